@@ -1,0 +1,76 @@
+cmake_minimum_required(VERSION 3.16)
+project(rcvc_depth)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+add_compile_options(-Wall -Wextra)
+
+find_package(catkin REQUIRED)
+find_package(Torch REQUIRED)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+find_package(Eigen3 REQUIRED)
+
+catkin_package(
+  INCLUDE_DIRS include
+  LIBRARIES rcvc_depth_core
+)
+
+# ---------------------------------------------------------------------------
+# rcvc_depth_core: networks, geometry, checkpoints. LibTorch, OpenCV, Eigen;
+# no ROS include path and no ROS library (target-scoped includes only).
+add_library(rcvc_depth_core
+  src/core/camera.cpp
+  src/core/pose.cpp
+  src/core/threads.cpp
+  src/core/checkpoint.cpp
+  src/core/depth_model.cpp
+  src/core/nets/resnet_encoder.cpp
+  src/core/nets/depth_decoder.cpp
+  src/core/nets/pose_decoder.cpp
+)
+target_include_directories(rcvc_depth_core PUBLIC
+  ${CMAKE_CURRENT_SOURCE_DIR}/include
+  ${OpenCV_INCLUDE_DIRS}
+  ${EIGEN3_INCLUDE_DIR}
+)
+target_link_libraries(rcvc_depth_core PUBLIC ${TORCH_LIBRARIES} ${OpenCV_LIBS})
+target_compile_options(rcvc_depth_core PUBLIC ${TORCH_CXX_FLAGS})
+
+# ---------------------------------------------------------------------------
+# Command-line tools over core.
+add_executable(rcvc_info src/tools/rcvc_info.cpp)
+target_link_libraries(rcvc_info rcvc_depth_core)
+
+install(TARGETS rcvc_depth_core rcvc_info
+  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(DIRECTORY include/${PROJECT_NAME}/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
+install(PROGRAMS scripts/import_monodepth2.py scripts/rcvc_checkpoint.py scripts/monodepth2_arch.py
+  DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+
+# ---------------------------------------------------------------------------
+if(CATKIN_ENABLE_TESTING)
+  # Paths the tests need: the source tree (scripts, shared data) and Python.
+  set(RCVC_TEST_DEFS
+    RCVC_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
+    RCVC_PYTHON="/usr/bin/python3")
+
+  catkin_add_gtest(test_core_geometry test/core/test_geometry.cpp)
+  target_link_libraries(test_core_geometry rcvc_depth_core Eigen3::Eigen)
+
+  catkin_add_gtest(test_core_nets test/core/test_nets.cpp)
+  target_link_libraries(test_core_nets rcvc_depth_core)
+  target_compile_definitions(test_core_nets PRIVATE ${RCVC_TEST_DEFS})
+
+  catkin_add_gtest(test_core_checkpoint test/core/test_checkpoint.cpp
+    TIMEOUT 300)
+  target_link_libraries(test_core_checkpoint rcvc_depth_core)
+  target_compile_definitions(test_core_checkpoint PRIVATE ${RCVC_TEST_DEFS})
+
+  catkin_add_gtest(test_core_ros_free test/core/test_ros_free.cpp)
+  target_compile_definitions(test_core_ros_free PRIVATE ${RCVC_TEST_DEFS})
+endif()

@@ -1,0 +1,21 @@
+# The two commands of the README: `make demo` and `make test`.
+# Both install missing Debian packages, then build in build/ws (a catkin
+# workspace whose src/rcvc_depth links back to this folder).
+.PHONY: all deps build test demo clean
+
+all: build
+
+deps:
+	bash scripts/install_deps.sh
+
+build: deps
+	bash scripts/build.sh
+
+test: build
+	bash scripts/run_tests.sh
+
+demo: build
+	bash scripts/demo.sh
+
+clean:
+	rm -rf build

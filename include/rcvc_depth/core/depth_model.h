@@ -1,0 +1,74 @@
+// DepthNet for inference and training: ResnetEncoder + DepthDecoder, an image of any
+// size in, disparity and depth at the model's resolution (or the input's) out.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <opencv2/core.hpp>
+#include <string>
+
+#include "rcvc_depth/core/checkpoint.h"
+#include "rcvc_depth/core/nets/depth_decoder.h"
+#include "rcvc_depth/core/nets/resnet_encoder.h"
+
+namespace rcvc_depth {
+namespace core {
+
+enum class ColorOrder { kRGB, kBGR };
+
+struct DepthOutput {
+  torch::Tensor disp;   // sigmoid disparity, [B, 1, h, w]
+  torch::Tensor depth;  // depth_scale * disp_to_depth(disp), [B, 1, h, w]
+};
+
+class DepthModel {
+ public:
+  // Randomly initialised networks for `card` (training starts here).
+  explicit DepthModel(const ModelCard& card, torch::Device device = torch::kCPU);
+
+  // Loads the "encoder" and "depth" networks of a checkpoint, switches to eval mode
+  // and folds batch norm for inference. Throws CheckpointError naming the file.
+  static DepthModel load(const std::string& path, torch::Device device = torch::kCPU);
+
+  // Saves encoder + depth decoder (and the card) atomically.
+  void save(const std::string& path, bool fp16 = false) const;
+
+  // images: [B, 3, H, W] float RGB in [0, 1], any H x W (resized to the model size).
+  // resize_to_input: outputs at H x W instead of the model size.
+  DepthOutput infer(const torch::Tensor& images, bool resize_to_input = false);
+
+  // An 8-bit (1, 3 or 4 channel), 16-bit (scaled by 1/65535) or float ([0, 1]) image.
+  DepthOutput infer(const cv::Mat& image, ColorOrder order, bool resize_to_input = false);
+
+  // Converts an image to the network's input: [1, 3, height, width] float RGB in [0, 1].
+  torch::Tensor preprocess(const cv::Mat& image, ColorOrder order) const;
+
+  // Encoder + decoder forward at whatever size `images` has (a multiple of 32).
+  DepthDecoderOutput forward(const torch::Tensor& images);
+
+  // Depth from a disparity with this model's range and scale.
+  torch::Tensor depth_from_disp(const torch::Tensor& disp) const;
+
+  // Folds batch norm into the encoder's convolutions (eval mode only). Call again
+  // after changing the weights; train(true) drops the folded copy.
+  void fold_batch_norm();
+  void eval();
+  void train(bool on = true);
+  void to(torch::Device device);
+
+  int64_t num_parameters() const;
+  const ModelCard& card() const { return card_; }
+  torch::Device device() const { return device_; }
+  ResnetEncoder& encoder() { return encoder_; }
+  DepthDecoder& decoder() { return decoder_; }
+
+ private:
+  ModelCard card_;
+  torch::Device device_;
+  ResnetEncoder encoder_{nullptr};
+  DepthDecoder decoder_{nullptr};
+  bool folded_ = false;
+};
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,65 @@
+// Monodepth2's depth decoder: U-Net upsampling with skips, reflection-padded 3x3 convs,
+// ELU, nearest upsampling, sigmoid disparities at scales 0-3. Module names follow the
+// state dict ("decoder.0.conv.conv.weight" ... "decoder.13.conv.weight").
+#pragma once
+
+#include <torch/torch.h>
+
+#include <vector>
+
+namespace rcvc_depth {
+namespace core {
+
+// Reflection pad 1 + 3x3 convolution ("pad", "conv").
+class Conv3x3Impl : public torch::nn::Module {
+ public:
+  Conv3x3Impl(int64_t in_channels, int64_t out_channels);
+  torch::Tensor forward(const torch::Tensor& x);
+
+ private:
+  torch::nn::ReflectionPad2d pad_{nullptr};
+  torch::nn::Conv2d conv_{nullptr};
+};
+TORCH_MODULE(Conv3x3);
+
+// Conv3x3 + ELU ("conv", "nonlin").
+class ConvBlockImpl : public torch::nn::Module {
+ public:
+  ConvBlockImpl(int64_t in_channels, int64_t out_channels);
+  torch::Tensor forward(const torch::Tensor& x);
+
+ private:
+  Conv3x3 conv_{nullptr};
+};
+TORCH_MODULE(ConvBlock);
+
+struct DepthDecoderOutput {
+  // disp[s]: sigmoid disparity at 1/2^s of the input size, [B, 1, H/2^s, W/2^s];
+  // undefined for scales not requested.
+  std::vector<torch::Tensor> disp;
+  // features[i]: decoder feature after upconv (i, 1), at 1/2^i of the input size,
+  // with num_ch_dec()[i] channels (16, 32, 64, 128, 256). The DFA loss aligns these.
+  std::vector<torch::Tensor> features;
+};
+
+class DepthDecoderImpl : public torch::nn::Module {
+ public:
+  explicit DepthDecoderImpl(std::vector<int64_t> num_ch_enc,
+                            std::vector<int> scales = {0, 1, 2, 3});
+
+  // features: the encoder's five feature maps.
+  DepthDecoderOutput forward(const std::vector<torch::Tensor>& features);
+
+  static const std::vector<int64_t>& num_ch_dec();
+  const std::vector<int>& scales() const { return scales_; }
+
+ private:
+  std::vector<int64_t> num_ch_enc_;
+  std::vector<int> scales_;
+  std::vector<ConvBlock> upconv0_, upconv1_;  // indexed by i = 0..4
+  std::vector<Conv3x3> dispconv_;             // indexed by scale 0..3 (null if unused)
+};
+TORCH_MODULE(DepthDecoder);
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,87 @@
+// ResNet 18/34/50 encoder with Monodepth2's state-dict layout ("encoder.conv1.weight",
+// "encoder.layer1.0.bn1.running_mean", ...). Returns the five feature maps.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <vector>
+
+namespace rcvc_depth {
+namespace core {
+
+// Weight and bias of a convolution with its batch norm folded in (inference only).
+struct FoldedConv {
+  torch::Tensor weight;
+  torch::Tensor bias;
+  int64_t stride = 1;
+  int64_t padding = 0;
+};
+
+FoldedConv fold_conv_bn(const torch::nn::Conv2d& conv, const torch::nn::BatchNorm2d& bn);
+torch::Tensor apply_folded(const FoldedConv& f, const torch::Tensor& x);
+
+namespace detail {
+
+// torchvision's BasicBlock (two 3x3 convs) or Bottleneck (1x1, 3x3, 1x1; stride on the 3x3).
+class ResidualBlockImpl : public torch::nn::Module {
+ public:
+  ResidualBlockImpl(int64_t inplanes, int64_t planes, int64_t stride, bool bottleneck);
+  torch::Tensor forward(torch::Tensor x);
+  void fold_batch_norm();
+  void clear_folded();
+
+ private:
+  std::vector<torch::nn::Conv2d> convs_;
+  std::vector<torch::nn::BatchNorm2d> bns_;
+  torch::nn::Conv2d down_conv_{nullptr};
+  torch::nn::BatchNorm2d down_bn_{nullptr};
+  std::vector<FoldedConv> folded_;  // convs_ then the downsample, when folded
+};
+TORCH_MODULE(ResidualBlock);
+
+// torchvision ResNet without its classifier: conv1, bn1, relu, maxpool, layer1..4.
+class ResNetImpl : public torch::nn::Module {
+ public:
+  ResNetImpl(int num_layers, int64_t in_channels);
+  std::vector<torch::Tensor> forward(torch::Tensor x);
+  void fold_batch_norm();
+  void clear_folded();
+
+ private:
+  torch::nn::Conv2d conv1_{nullptr};
+  torch::nn::BatchNorm2d bn1_{nullptr};
+  std::vector<torch::nn::Sequential> layers_;
+  std::vector<ResidualBlock> blocks_;
+  std::vector<FoldedConv> folded_stem_;
+};
+TORCH_MODULE(ResNet);
+
+}  // namespace detail
+
+class ResnetEncoderImpl : public torch::nn::Module {
+ public:
+  // num_layers: 18, 34 or 50; num_input_images: 1 (depth) or 2 (pose, 6 channels).
+  explicit ResnetEncoderImpl(int num_layers = 18, int num_input_images = 1);
+
+  // image: [B, 3 * num_input_images, H, W] in [0, 1]; normalised as (x - 0.45) / 0.225.
+  // Returns features at 1/2, 1/4, 1/8, 1/16, 1/32 of the input size.
+  std::vector<torch::Tensor> forward(const torch::Tensor& image);
+
+  // Channels of the five features: 64, 64, 128, 256, 512 (x4 after the first for R50).
+  const std::vector<int64_t>& num_ch_enc() const { return num_ch_enc_; }
+  int num_layers() const { return num_layers_; }
+
+  // Folds every batch norm into its convolution (used in eval mode only; the
+  // parameters stay untouched so the state dict is unchanged).
+  void fold_batch_norm();
+  void clear_folded();
+
+ private:
+  int num_layers_;
+  std::vector<int64_t> num_ch_enc_;
+  detail::ResNet encoder_{nullptr};
+};
+TORCH_MODULE(ResnetEncoder);
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,27 @@
+<?xml version="1.0"?>
+<package format="3">
+  <name>rcvc_depth</name>
+  <version>0.1.0</version>
+  <description>
+    Monocular depth for ROS 1 with a self-supervised depth network (LibTorch):
+    depth images and point clouds from one camera, and the Depth Feature
+    Alignment and Voxel Density Alignment cross-view consistency losses for
+    online checking and fine-tuning.
+  </description>
+  <maintainer email="rcvc-depth@example.org">rcvc_depth maintainers</maintainer>
+  <license>BSD-3-Clause</license>
+
+  <buildtool_depend>catkin</buildtool_depend>
+
+  <!-- core library: LibTorch, OpenCV, Eigen (no ROS) -->
+  <depend>libtorch-dev</depend>
+  <depend>libopencv-dev</depend>
+  <build_depend>eigen</build_depend>
+
+  <!-- tests and the Monodepth2 checkpoint importer -->
+  <test_depend>rosunit</test_depend>
+  <test_depend>gtest</test_depend>
+  <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-torchvision</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+</package>

@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Installs every Debian package rcvc_depth needs to build, test and run.
+# Idempotent: packages already present are skipped, so a second run is quick.
+set -euo pipefail
+
+PACKAGES=(
+  # toolchain
+  build-essential cmake pkg-config git
+  # catkin and the ROS 1 core (roscpp, messages, rosbag, rostest, roslaunch, roscore)
+  catkin python3-catkin-pkg python3-empy ros-core ros-core-dev
+  python3-roslaunch python3-rosmaster python3-rostest python3-rosbag
+  python3-rostopic python3-rosnode python3-rosparam rosout
+  # nodelets, plugins, image transport, conversions
+  libnodelet-dev libnodeletlib-dev pluginlib-dev libclass-loader-dev libbondcpp-dev
+  libimage-transport-dev libcv-bridge-dev libcamera-info-manager-dev
+  libpcl-conversions-dev libpcl-dev ros-pcl-msgs libpcl-msgs-dev
+  libtf2-dev libtf2-ros-dev libtf2-eigen-dev libtf2-sensor-msgs-dev
+  libtf2-geometry-msgs-dev libtf2-msgs-dev ros-tf2-msgs
+  libdiagnostic-updater-dev libdynamic-reconfigure-config-init-mutex-dev
+  python3-dynamic-reconfigure libdepth-image-proc-dev
+  # core library: LibTorch, OpenCV, Eigen
+  libtorch-dev libopencv-dev libeigen3-dev
+  # tests: gtest/gmock, the Python reference side (torch, torchvision, numpy)
+  googletest libgtest-dev libgmock-dev python3-torch python3-torchvision python3-numpy
+)
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "install_deps: all ${#PACKAGES[@]} packages present"
+  exit 0
+fi
+
+echo "install_deps: installing ${#missing[@]} missing packages: ${missing[*]}"
+SUDO=""
+if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
+export DEBIAN_FRONTEND=noninteractive
+$SUDO apt-get update -qq
+$SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"

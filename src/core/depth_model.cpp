@@ -1,0 +1,162 @@
+#include "rcvc_depth/core/depth_model.h"
+
+#include <opencv2/imgproc.hpp>
+#include <stdexcept>
+
+#include "rcvc_depth/core/camera.h"
+
+namespace rcvc_depth {
+namespace core {
+
+namespace F = torch::nn::functional;
+
+namespace {
+
+torch::Tensor resize_bilinear(const torch::Tensor& x, int64_t h, int64_t w) {
+  if (x.size(2) == h && x.size(3) == w) return x;
+  return F::interpolate(x, F::InterpolateFuncOptions()
+                               .size(std::vector<int64_t>{h, w})
+                               .mode(torch::kBilinear)
+                               .align_corners(false));
+}
+
+}  // namespace
+
+DepthModel::DepthModel(const ModelCard& card, torch::Device device) : card_(card), device_(device) {
+  card_.validate("model card");
+  encoder_ = ResnetEncoder(card_.num_layers, 1);
+  decoder_ = DepthDecoder(encoder_->num_ch_enc());
+  to(device_);
+}
+
+DepthModel DepthModel::load(const std::string& path, torch::Device device) {
+  Checkpoint ckpt = Checkpoint::load(path);
+  DepthModel model(ckpt.card, torch::kCPU);
+  load_module_state(*model.encoder_, ckpt, "encoder");
+  load_module_state(*model.decoder_, ckpt, "depth");
+  model.to(device);
+  model.eval();
+  model.fold_batch_norm();
+  return model;
+}
+
+void DepthModel::save(const std::string& path, bool fp16) const {
+  Checkpoint ckpt;
+  ckpt.card = card_;
+  add_module_state(ckpt, *encoder_, "encoder");
+  add_module_state(ckpt, *decoder_, "depth");
+  ckpt.save(path, fp16);
+}
+
+DepthDecoderOutput DepthModel::forward(const torch::Tensor& images) {
+  return decoder_->forward(encoder_->forward(images));
+}
+
+torch::Tensor DepthModel::depth_from_disp(const torch::Tensor& disp) const {
+  return card_.depth_scale * disp_to_depth(disp, card_.min_depth, card_.max_depth).second;
+}
+
+DepthOutput DepthModel::infer(const torch::Tensor& images, bool resize_to_input) {
+  TORCH_CHECK(images.dim() == 4 && images.size(1) == 3,
+              "DepthModel::infer: images must be [B,3,H,W], got ", images.sizes());
+  c10::InferenceMode guard;
+  const int64_t in_h = images.size(2), in_w = images.size(3);
+  torch::Tensor x = resize_bilinear(images.to(device_, torch::kFloat32), card_.height, card_.width);
+  DepthOutput out;
+  out.disp = forward(x).disp[0];
+  if (resize_to_input) out.disp = resize_bilinear(out.disp, in_h, in_w);
+  out.depth = depth_from_disp(out.disp);
+  return out;
+}
+
+torch::Tensor DepthModel::preprocess(const cv::Mat& image, ColorOrder order) const {
+  if (image.empty()) throw std::invalid_argument("DepthModel: empty image");
+  cv::Mat rgb;
+  const int ch = image.channels();
+  const bool bgr = order == ColorOrder::kBGR;
+  switch (ch) {
+    case 1:
+      cv::cvtColor(image, rgb, cv::COLOR_GRAY2RGB);
+      break;
+    case 3:
+      if (bgr)
+        cv::cvtColor(image, rgb, cv::COLOR_BGR2RGB);
+      else
+        rgb = image;
+      break;
+    case 4:
+      cv::cvtColor(image, rgb, bgr ? cv::COLOR_BGRA2RGB : cv::COLOR_RGBA2RGB);
+      break;
+    default:
+      throw std::invalid_argument("DepthModel: unsupported channel count " + std::to_string(ch));
+  }
+  double scale = 1.0;
+  switch (image.depth()) {
+    case CV_8U:
+      scale = 1.0 / 255.0;
+      break;
+    case CV_16U:
+      scale = 1.0 / 65535.0;
+      break;
+    case CV_32F:
+      scale = 1.0;
+      break;
+    default:
+      throw std::invalid_argument("DepthModel: unsupported pixel depth (need 8U, 16U or 32F)");
+  }
+  cv::Mat f;
+  rgb.convertTo(f, CV_32FC3, scale);
+  cv::Mat resized;
+  const bool shrink = f.cols > card_.width || f.rows > card_.height;
+  cv::resize(f, resized, cv::Size(card_.width, card_.height), 0, 0,
+             shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
+  torch::Tensor t =
+      torch::from_blob(resized.data, {1, card_.height, card_.width, 3}, torch::kFloat32);
+  return t.permute({0, 3, 1, 2}).contiguous();
+}
+
+DepthOutput DepthModel::infer(const cv::Mat& image, ColorOrder order, bool resize_to_input) {
+  DepthOutput out = infer(preprocess(image, order), false);
+  if (resize_to_input) {
+    c10::InferenceMode guard;
+    out.disp = resize_bilinear(out.disp, image.rows, image.cols);
+    out.depth = depth_from_disp(out.disp);
+  }
+  return out;
+}
+
+void DepthModel::fold_batch_norm() {
+  encoder_->fold_batch_norm();
+  folded_ = true;
+}
+
+void DepthModel::eval() {
+  encoder_->eval();
+  decoder_->eval();
+}
+
+void DepthModel::train(bool on) {
+  encoder_->train(on);
+  decoder_->train(on);
+  if (on) {
+    encoder_->clear_folded();
+    folded_ = false;
+  }
+}
+
+void DepthModel::to(torch::Device device) {
+  device_ = device;
+  encoder_->to(device);
+  decoder_->to(device);
+  if (folded_) encoder_->fold_batch_norm();  // folded weights follow the parameters
+}
+
+int64_t DepthModel::num_parameters() const {
+  int64_t n = 0;
+  for (const auto& p : encoder_->parameters()) n += p.numel();
+  for (const auto& p : decoder_->parameters()) n += p.numel();
+  return n;
+}
+
+}  // namespace core
+}  // namespace rcvc_depth

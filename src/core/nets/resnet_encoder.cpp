@@ -1,0 +1,162 @@
+#include "rcvc_depth/core/nets/resnet_encoder.h"
+
+#include <stdexcept>
+#include <string>
+
+namespace rcvc_depth {
+namespace core {
+
+namespace nn = torch::nn;
+
+FoldedConv fold_conv_bn(const nn::Conv2d& conv, const nn::BatchNorm2d& bn) {
+  torch::NoGradGuard no_grad;
+  const auto& bo = bn->options;
+  torch::Tensor scale = bn->weight / torch::sqrt(bn->running_var + bo.eps());
+  FoldedConv f;
+  f.weight = conv->weight * scale.view({-1, 1, 1, 1});
+  torch::Tensor conv_bias = conv->bias.defined() ? conv->bias : torch::zeros_like(bn->running_mean);
+  f.bias = bn->bias + (conv_bias - bn->running_mean) * scale;
+  const auto& co = conv->options;
+  f.stride = co.stride()->at(0);
+  f.padding = (co.kernel_size()->at(0) - 1) / 2;  // every ResNet conv pads to keep size/stride
+  return f;
+}
+
+torch::Tensor apply_folded(const FoldedConv& f, const torch::Tensor& x) {
+  return torch::conv2d(x, f.weight, f.bias, f.stride, f.padding);
+}
+
+namespace detail {
+namespace {
+
+nn::Conv2d conv(int64_t in, int64_t out, int64_t k, int64_t stride, int64_t pad) {
+  return nn::Conv2d(nn::Conv2dOptions(in, out, k).stride(stride).padding(pad).bias(false));
+}
+
+}  // namespace
+
+ResidualBlockImpl::ResidualBlockImpl(int64_t inplanes, int64_t planes, int64_t stride,
+                                     bool bottleneck) {
+  const int64_t expansion = bottleneck ? 4 : 1;
+  if (bottleneck) {
+    convs_ = {conv(inplanes, planes, 1, 1, 0), conv(planes, planes, 3, stride, 1),
+              conv(planes, planes * expansion, 1, 1, 0)};
+  } else {
+    convs_ = {conv(inplanes, planes, 3, stride, 1), conv(planes, planes, 3, 1, 1)};
+  }
+  for (size_t k = 0; k < convs_.size(); ++k) {
+    const int64_t ch = convs_[k]->options.out_channels();
+    bns_.push_back(nn::BatchNorm2d(ch));
+    register_module("conv" + std::to_string(k + 1), convs_[k]);
+    register_module("bn" + std::to_string(k + 1), bns_[k]);
+  }
+  if (stride != 1 || inplanes != planes * expansion) {
+    down_conv_ = conv(inplanes, planes * expansion, 1, stride, 0);
+    down_bn_ = nn::BatchNorm2d(planes * expansion);
+    register_module("downsample", nn::Sequential(down_conv_, down_bn_));
+  }
+}
+
+torch::Tensor ResidualBlockImpl::forward(torch::Tensor x) {
+  const bool folded = !folded_.empty() && !is_training();
+  const size_t n = convs_.size();
+  torch::Tensor identity = x;
+  torch::Tensor out = x;
+  for (size_t k = 0; k < n; ++k) {
+    out = folded ? apply_folded(folded_[k], out) : bns_[k](convs_[k](out));
+    if (k + 1 < n) out = torch::relu(out);
+  }
+  if (!down_conv_.is_empty()) {
+    identity = folded ? apply_folded(folded_[n], x) : down_bn_(down_conv_(x));
+  }
+  return torch::relu(out + identity);
+}
+
+void ResidualBlockImpl::fold_batch_norm() {
+  folded_.clear();
+  for (size_t k = 0; k < convs_.size(); ++k) folded_.push_back(fold_conv_bn(convs_[k], bns_[k]));
+  if (!down_conv_.is_empty()) folded_.push_back(fold_conv_bn(down_conv_, down_bn_));
+}
+
+void ResidualBlockImpl::clear_folded() { folded_.clear(); }
+
+ResNetImpl::ResNetImpl(int num_layers, int64_t in_channels) {
+  std::vector<int> blocks;
+  bool bottleneck = false;
+  switch (num_layers) {
+    case 18:
+      blocks = {2, 2, 2, 2};
+      break;
+    case 34:
+      blocks = {3, 4, 6, 3};
+      break;
+    case 50:
+      blocks = {3, 4, 6, 3};
+      bottleneck = true;
+      break;
+    default:
+      throw std::invalid_argument("ResNet: num_layers must be 18, 34 or 50, got " +
+                                  std::to_string(num_layers));
+  }
+  conv1_ = register_module("conv1", conv(in_channels, 64, 7, 2, 3));
+  bn1_ = register_module("bn1", nn::BatchNorm2d(64));
+  const int64_t expansion = bottleneck ? 4 : 1;
+  int64_t inplanes = 64;
+  const int64_t planes[4] = {64, 128, 256, 512};
+  for (int l = 0; l < 4; ++l) {
+    nn::Sequential layer;
+    for (int b = 0; b < blocks[l]; ++b) {
+      const int64_t stride = (l > 0 && b == 0) ? 2 : 1;
+      ResidualBlock block(inplanes, planes[l], stride, bottleneck);
+      inplanes = planes[l] * expansion;
+      layer->push_back(block);
+      blocks_.push_back(block);
+    }
+    layers_.push_back(register_module("layer" + std::to_string(l + 1), layer));
+  }
+}
+
+std::vector<torch::Tensor> ResNetImpl::forward(torch::Tensor x) {
+  const bool folded = !folded_stem_.empty() && !is_training();
+  std::vector<torch::Tensor> features;
+  features.push_back(torch::relu(folded ? apply_folded(folded_stem_[0], x) : bn1_(conv1_(x))));
+  x = torch::max_pool2d(features.back(), 3, 2, 1);
+  for (auto& layer : layers_) {
+    x = layer->forward(x);
+    features.push_back(x);
+  }
+  return features;
+}
+
+void ResNetImpl::fold_batch_norm() {
+  folded_stem_ = {fold_conv_bn(conv1_, bn1_)};
+  for (auto& b : blocks_) b->fold_batch_norm();
+}
+
+void ResNetImpl::clear_folded() {
+  folded_stem_.clear();
+  for (auto& b : blocks_) b->clear_folded();
+}
+
+}  // namespace detail
+
+ResnetEncoderImpl::ResnetEncoderImpl(int num_layers, int num_input_images)
+    : num_layers_(num_layers), num_ch_enc_{64, 64, 128, 256, 512} {
+  if (num_input_images < 1 || num_input_images > 2) {
+    throw std::invalid_argument("ResnetEncoder: num_input_images must be 1 or 2");
+  }
+  encoder_ = register_module("encoder", detail::ResNet(num_layers, 3 * num_input_images));
+  if (num_layers > 34) {
+    for (size_t i = 1; i < num_ch_enc_.size(); ++i) num_ch_enc_[i] *= 4;
+  }
+}
+
+std::vector<torch::Tensor> ResnetEncoderImpl::forward(const torch::Tensor& image) {
+  return encoder_->forward((image - 0.45) / 0.225);
+}
+
+void ResnetEncoderImpl::fold_batch_norm() { encoder_->fold_batch_norm(); }
+void ResnetEncoderImpl::clear_folded() { encoder_->clear_folded(); }
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,90 @@
+// rcvc_info: what this build has. With a checkpoint, prints its model card and runs it
+// on an image; without one, times the untrained default architecture.
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cstdio>
+#include <opencv2/imgcodecs.hpp>
+#include <string>
+
+#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/threads.h"
+
+using rcvc_depth::core::ColorOrder;
+using rcvc_depth::core::DepthModel;
+using rcvc_depth::core::ModelCard;
+
+namespace {
+
+void usage() {
+  std::printf(
+      "usage: rcvc_info [--model FILE.rcvc] [--image FILE] [--threads N]\n"
+      "  --model    checkpoint to describe and run (default: none, untrained R18 timing)\n"
+      "  --image    image to run on (default: none, a mid-gray image)\n"
+      "  --threads  torch intra-op threads (default: hardware concurrency)\n");
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string model_path, image_path;
+  int threads = 0;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == "--help" || a == "-h") {
+      usage();
+      return 0;
+    } else if (a == "--model" && i + 1 < argc) {
+      model_path = argv[++i];
+    } else if (a == "--image" && i + 1 < argc) {
+      image_path = argv[++i];
+    } else if (a == "--threads" && i + 1 < argc) {
+      threads = std::stoi(argv[++i]);
+    } else {
+      std::fprintf(stderr, "rcvc_info: unknown argument '%s'\n", a.c_str());
+      usage();
+      return 2;
+    }
+  }
+  const int used = rcvc_depth::core::configure_threads(threads);
+  std::printf("rcvc_depth core: LibTorch %s, %d intra-op threads, CUDA %s\n", TORCH_VERSION, used,
+              torch::cuda::is_available() ? "available" : "not available");
+  try {
+    DepthModel model = model_path.empty() ? DepthModel(ModelCard{}) : DepthModel::load(model_path);
+    if (model_path.empty()) {
+      model.eval();
+      model.fold_batch_norm();
+      std::printf("model: none given; untrained ResNet-18 DepthNet (timing only)\n");
+    } else {
+      std::printf("model: %s\n", model_path.c_str());
+    }
+    const ModelCard& c = model.card();
+    std::printf("  ResNet-%d, input %dx%d, depth %.3g..%.3g, %s (scale %.3g), trained on: %s\n",
+                c.num_layers, c.width, c.height, c.min_depth, c.max_depth,
+                c.metric ? "metric" : "relative", c.depth_scale, c.trained_on.c_str());
+    std::printf("  parameters: %.3f M\n", model.num_parameters() / 1e6);
+
+    cv::Mat image = image_path.empty() ? cv::Mat(375, 1242, CV_8UC3, cv::Scalar::all(128))
+                                       : cv::imread(image_path, cv::IMREAD_COLOR);
+    if (image.empty()) {
+      std::fprintf(stderr, "rcvc_info: cannot read image '%s'\n", image_path.c_str());
+      return 1;
+    }
+    model.infer(image, ColorOrder::kBGR);  // warm-up
+    const int runs = 5;
+    const auto t0 = std::chrono::steady_clock::now();
+    rcvc_depth::core::DepthOutput out;
+    for (int i = 0; i < runs; ++i) out = model.infer(image, ColorOrder::kBGR);
+    const double ms =
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count() /
+        runs;
+    std::printf("  image %dx%d -> depth %ldx%ld: %.1f ms per frame (%d runs), depth %.3g..%.3g\n",
+                image.cols, image.rows, static_cast<long>(out.depth.size(3)),
+                static_cast<long>(out.depth.size(2)), ms, runs, out.depth.min().item<double>(),
+                out.depth.max().item<double>());
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "rcvc_info: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

@@ -1,0 +1,281 @@
+// The .rcvc checkpoint: round trip, atomic writes, clear errors for missing,
+// truncated, corrupt and wrong-architecture files, and parity of Monodepth2
+// checkpoints imported by scripts/import_monodepth2.py.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <set>
+#include <string>
+
+#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/nets/pose_decoder.h"
+#include "rcvc_depth/core/threads.h"
+
+using namespace rcvc_depth::core;
+namespace fs = std::filesystem;
+
+namespace {
+
+fs::path fresh_dir(const std::string& name) {
+  fs::path dir =
+      fs::temp_directory_path() / ("rcvc_test_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir;
+}
+
+std::string read_bytes(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+
+void write_bytes(const fs::path& p, const std::string& bytes) {
+  std::ofstream out(p, std::ios::binary);
+  out << bytes;
+}
+
+// Runs `cmd`, returns its exit status; output goes to `log`.
+int run(const std::string& cmd, const fs::path& log) {
+  const int rc = std::system((cmd + " > '" + log.string() + "' 2>&1").c_str());
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+}
+
+std::string error_of(const std::string& path) {
+  try {
+    DepthModel::load(path);
+  } catch (const CheckpointError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
+  return (a - b).abs().max().item<double>();
+}
+
+}  // namespace
+
+TEST(Checkpoint, RoundTripKeepsWeightsAndCard) {
+  const fs::path dir = fresh_dir("roundtrip");
+  ModelCard card;
+  card.metric = true;
+  card.depth_scale = 5.4;
+  card.trained_on = "synthetic town 3";
+  card.extra["note"] = "kept";
+  DepthModel model(card);
+  model.eval();
+  const std::string path = (dir / "m.rcvc").string();
+  model.save(path);
+  DepthModel back = DepthModel::load(path);
+  EXPECT_EQ(back.card().trained_on, "synthetic town 3");
+  EXPECT_TRUE(back.card().metric);
+  EXPECT_DOUBLE_EQ(back.card().depth_scale, 5.4);
+  EXPECT_EQ(back.card().extra.at("note"), "kept");
+  torch::manual_seed(1);
+  torch::Tensor x = torch::rand({1, 3, 192, 640});
+  torch::NoGradGuard no_grad;
+  model.fold_batch_norm();
+  EXPECT_LE(max_abs(model.forward(x).disp[0], back.forward(x).disp[0]), 1e-6);
+
+  // fp16 halves the file and stays close.
+  const std::string half = (dir / "half.rcvc").string();
+  model.save(half, true);
+  EXPECT_LT(fs::file_size(half), fs::file_size(path) * 0.55);
+  EXPECT_LE(max_abs(DepthModel::load(half).forward(x).disp[0], back.forward(x).disp[0]), 2e-3);
+  fs::remove_all(dir);
+}
+
+TEST(Checkpoint, SaveIsAtomicAndLeavesNoTemporaryFile) {
+  const fs::path dir = fresh_dir("atomic");
+  DepthModel model{ModelCard{}};
+  const fs::path path = dir / "m.rcvc";
+  model.save(path.string());
+  const std::string first = read_bytes(path);
+  model.save(path.string());  // overwrite in place
+  int files = 0;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    ++files;
+    EXPECT_EQ(e.path().filename(), "m.rcvc");
+  }
+  EXPECT_EQ(files, 1);
+  EXPECT_EQ(read_bytes(path).size(), first.size());
+  // An unwritable target fails with the target named, and the old file survives.
+  const std::string bad = (dir / "no_such_dir" / "m.rcvc").string();
+  try {
+    model.save(bad);
+    FAIL() << "expected CheckpointError";
+  } catch (const CheckpointError& e) {
+    EXPECT_NE(std::string(e.what()).find(bad), std::string::npos) << e.what();
+  }
+  EXPECT_EQ(read_bytes(path), first);
+  fs::remove_all(dir);
+}
+
+TEST(Checkpoint, MissingTruncatedAndCorruptFilesGiveNamedErrors) {
+  const fs::path dir = fresh_dir("corrupt");
+  const std::string missing = (dir / "absent.rcvc").string();
+  std::string err = error_of(missing);
+  EXPECT_NE(err.find(missing), std::string::npos) << err;
+  EXPECT_NE(err.find("missing"), std::string::npos) << err;
+
+  DepthModel model{ModelCard{}};
+  const fs::path good = dir / "good.rcvc";
+  model.save(good.string());
+  const std::string bytes = read_bytes(good);
+
+  // Truncated at the end, in the middle of a tensor, and inside the header.
+  for (size_t keep : {bytes.size() - 1, bytes.size() / 2, size_t{20}}) {
+    const fs::path cut = dir / ("cut_" + std::to_string(keep) + ".rcvc");
+    write_bytes(cut, bytes.substr(0, keep));
+    err = error_of(cut.string());
+    EXPECT_NE(err.find(cut.string()), std::string::npos) << err;
+    EXPECT_NE(err.find("truncated"), std::string::npos) << keep << ": " << err;
+  }
+  // One flipped byte in the weights.
+  std::string flipped = bytes;
+  flipped[bytes.size() / 2] ^= 0x40;
+  write_bytes(dir / "flip.rcvc", flipped);
+  err = error_of((dir / "flip.rcvc").string());
+  EXPECT_NE(err.find("hash mismatch"), std::string::npos) << err;
+  // A pickled PyTorch file is recognised as not ours.
+  write_bytes(dir / "encoder.pth", std::string("PK\x03\x04 not a checkpoint", 24));
+  err = error_of((dir / "encoder.pth").string());
+  EXPECT_NE(err.find("import_monodepth2.py"), std::string::npos) << err;
+  fs::remove_all(dir);
+}
+
+TEST(Checkpoint, WrongArchitectureIsNamed) {
+  const fs::path dir = fresh_dir("arch");
+  DepthModel r34{ModelCard{34, 192, 640}};
+  Checkpoint ckpt;
+  ckpt.card = ModelCard{};  // claims ResNet-18
+  add_module_state(ckpt, *r34.encoder(), "encoder");
+  add_module_state(ckpt, *r34.decoder(), "depth");
+  const std::string path = (dir / "liar.rcvc").string();
+  ckpt.save(path);
+  const std::string err = error_of(path);
+  EXPECT_NE(err.find(path), std::string::npos) << err;
+  EXPECT_NE(err.find("does not match the architecture"), std::string::npos) << err;
+  EXPECT_NE(err.find("unexpected: encoder.layer1.2"), std::string::npos) << err;
+
+  // A card outside the supported range is refused before any tensor is used.
+  Checkpoint odd;
+  odd.card.width = 100;
+  EXPECT_THROW(odd.save((dir / "odd.rcvc").string()), CheckpointError);
+  fs::remove_all(dir);
+}
+
+// Builds the Monodepth2 architecture in Python with random weights, saves it in
+// Monodepth2's format, converts it and compares the outputs with LibTorch's.
+class Monodepth2Import : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    configure_threads(0);
+    dir_ = fresh_dir("m2import");
+    const std::string src = RCVC_SOURCE_DIR;
+    const std::string py = RCVC_PYTHON;
+    ref_rc_ = run(py + " " + src + "/test/python/monodepth2_reference.py --out " + dir_.string() +
+                      " --num-layers 18 --height 192 --width 640 --seed 0",
+                  dir_ / "reference.log");
+    import_rc_ = run(py + " " + src + "/scripts/import_monodepth2.py " + (dir_ / "model").string() +
+                         " -o " + (dir_ / "model.rcvc").string() + " --trained-on 'random test'",
+                     dir_ / "import.log");
+  }
+  static void TearDownTestSuite() { fs::remove_all(dir_); }
+  void SetUp() override {
+    ASSERT_EQ(ref_rc_, 0) << read_bytes(dir_ / "reference.log");
+    ASSERT_EQ(import_rc_, 0) << read_bytes(dir_ / "import.log");
+  }
+  static fs::path dir_;
+  static int ref_rc_, import_rc_;
+};
+fs::path Monodepth2Import::dir_;
+int Monodepth2Import::ref_rc_ = -1;
+int Monodepth2Import::import_rc_ = -1;
+
+TEST_F(Monodepth2Import, DepthOutputsMatchPythonWithin1e4OfRange) {
+  Checkpoint ref = Checkpoint::load_tensors((dir_ / "reference.rcvc").string());
+  DepthModel model = DepthModel::load((dir_ / "model.rcvc").string());
+  EXPECT_EQ(model.card().source, "monodepth2-import");
+  EXPECT_EQ(model.card().trained_on, "random test");
+  EXPECT_FALSE(model.card().metric);
+  torch::NoGradGuard no_grad;
+  auto out = model.forward(*ref.find("input"));
+  for (int s = 0; s < 4; ++s) {
+    const torch::Tensor& expected = *ref.find("disp_" + std::to_string(s));
+    const double range = (expected.max() - expected.min()).item<double>();
+    ASSERT_GT(range, 0.01) << "reference disparity is degenerate at scale " << s;
+    EXPECT_LE(max_abs(out.disp[s], expected) / range, 1e-4) << "scale " << s;
+  }
+  const torch::Tensor& depth = *ref.find("depth_0");
+  const double drange = (depth.max() - depth.min()).item<double>();
+  EXPECT_LE(max_abs(model.depth_from_disp(out.disp[0]), depth) / drange, 1e-4);
+  // The encoder features agree too (before the decoder could hide a difference).
+  auto feats = model.encoder()->forward(*ref.find("input"));
+  for (int i = 0; i < 5; ++i) {
+    const torch::Tensor& f = *ref.find("features_" + std::to_string(i));
+    EXPECT_LE(max_abs(feats[i], f) / (f.max() - f.min()).item<double>(), 1e-4) << i;
+  }
+}
+
+TEST_F(Monodepth2Import, PoseOutputsMatchPython) {
+  Checkpoint ref = Checkpoint::load_tensors((dir_ / "reference.rcvc").string());
+  Checkpoint ckpt = Checkpoint::load((dir_ / "model.rcvc").string());
+  ResnetEncoder enc(ckpt.card.num_layers, 2);
+  PoseDecoder pose(enc->num_ch_enc(), 1, 2);
+  load_module_state(*enc, ckpt, "pose_encoder");
+  load_module_state(*pose, ckpt, "pose");
+  enc->eval();
+  pose->eval();
+  torch::NoGradGuard no_grad;
+  auto [aa, t] = pose->forward({enc->forward(*ref.find("pose_input")).back()});
+  const torch::Tensor& eaa = *ref.find("axisangle");
+  const torch::Tensor& et = *ref.find("translation");
+  EXPECT_GT(eaa.abs().max().item<double>(), 1e-4);
+  EXPECT_LE(max_abs(aa, eaa), 1e-6 + 1e-4 * eaa.abs().max().item<double>());
+  EXPECT_LE(max_abs(t, et), 1e-6 + 1e-4 * et.abs().max().item<double>());
+}
+
+TEST_F(Monodepth2Import, StateDictKeysEqualMonodepth2s) {
+  std::set<std::string> python;
+  std::ifstream in(dir_ / "keys.txt");
+  std::string line;
+  int fc = 0;
+  while (std::getline(in, line)) {
+    if (line.rfind("encoder.encoder.fc.", 0) == 0) {
+      ++fc;  // torchvision's ImageNet classifier: saved by Monodepth2, never run
+      continue;
+    }
+    if (!line.empty()) python.insert(line);
+  }
+  EXPECT_EQ(fc, 2);
+  std::set<std::string> ours;
+  DepthModel model{ModelCard{}};
+  ResnetEncoder pose_enc(18, 2);
+  PoseDecoder pose(pose_enc->num_ch_enc(), 1, 2);
+  Checkpoint ckpt;
+  add_module_state(ckpt, *model.encoder(), "encoder");
+  add_module_state(ckpt, *model.decoder(), "depth");
+  add_module_state(ckpt, *pose_enc, "pose_encoder");
+  add_module_state(ckpt, *pose, "pose");
+  for (const auto& kv : ckpt.tensors) ours.insert(kv.first);
+  EXPECT_EQ(python.size(), 120u + 28u + 120u + 8u);
+  EXPECT_EQ(ours, python);
+}
+
+TEST_F(Monodepth2Import, ConverterNamesAMissingFile) {
+  const fs::path broken = dir_ / "broken";
+  fs::create_directories(broken);
+  fs::copy_file(dir_ / "model" / "encoder.pth", broken / "encoder.pth");
+  const int rc =
+      run(std::string(RCVC_PYTHON) + " " + RCVC_SOURCE_DIR + "/scripts/import_monodepth2.py " +
+              broken.string() + " -o " + (dir_ / "broken.rcvc").string(),
+          dir_ / "broken.log");
+  EXPECT_EQ(rc, 2);
+  const std::string log = read_bytes(dir_ / "broken.log");
+  EXPECT_NE(log.find("depth.pth"), std::string::npos) << log;
+  EXPECT_FALSE(fs::exists(dir_ / "broken.rcvc"));
+}

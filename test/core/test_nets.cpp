@@ -1,0 +1,192 @@
+// Networks: output shapes, parameter count of the paper's R18 model, Monodepth2
+// state-dict names, batch-norm folding, DepthModel on real images of any size.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <set>
+#include <string>
+
+#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/nets/pose_decoder.h"
+#include "rcvc_depth/core/threads.h"
+
+using namespace rcvc_depth::core;
+
+namespace {
+
+std::set<std::string> state_keys(const torch::nn::Module& m) {
+  std::set<std::string> keys;
+  for (const auto& p : m.named_parameters(true)) keys.insert(p.key());
+  for (const auto& b : m.named_buffers(true)) keys.insert(b.key());
+  return keys;
+}
+
+// Batch-norm statistics away from their defaults, so folding has work to do.
+void randomise_batch_norm(torch::nn::Module& m, int seed) {
+  torch::manual_seed(seed);
+  torch::NoGradGuard no_grad;
+  for (auto& kv : m.named_modules()) {
+    if (auto* bn = kv.value()->as<torch::nn::BatchNorm2d>()) {
+      bn->weight.uniform_(0.5, 1.5);
+      bn->bias.normal_(0.0, 0.1);
+      bn->running_mean.normal_(0.0, 0.1);
+      bn->running_var.uniform_(0.5, 2.0);
+    }
+  }
+}
+
+}  // namespace
+
+class NetsTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() { configure_threads(0); }
+};
+
+TEST_F(NetsTest, EncoderAndDecoderShapesAt640x192And1024x320) {
+  torch::NoGradGuard no_grad;
+  ResnetEncoder enc(18, 1);
+  DepthDecoder dec(enc->num_ch_enc());
+  enc->eval();
+  dec->eval();
+  for (auto [w, h] : {std::pair<int64_t, int64_t>{640, 192}, {1024, 320}}) {
+    auto feats = enc->forward(torch::rand({1, 3, h, w}));
+    ASSERT_EQ(feats.size(), 5u);
+    const int64_t ch[5] = {64, 64, 128, 256, 512};
+    for (int i = 0; i < 5; ++i) {
+      EXPECT_EQ(feats[i].sizes(), (std::vector<int64_t>{1, ch[i], h >> (i + 1), w >> (i + 1)}));
+    }
+    auto out = dec->forward(feats);
+    for (int s = 0; s < 4; ++s) {
+      EXPECT_EQ(out.disp[s].sizes(), (std::vector<int64_t>{1, 1, h >> s, w >> s}));
+      EXPECT_GE(out.disp[s].min().item<float>(), 0.0f);
+      EXPECT_LE(out.disp[s].max().item<float>(), 1.0f);
+    }
+    const int64_t dch[5] = {16, 32, 64, 128, 256};
+    for (int i = 0; i < 5; ++i) {
+      EXPECT_EQ(out.features[i].sizes(), (std::vector<int64_t>{1, dch[i], h >> i, w >> i}));
+    }
+  }
+}
+
+TEST_F(NetsTest, DeeperEncodersHaveMonodepth2Channels) {
+  torch::NoGradGuard no_grad;
+  ResnetEncoder r34(34, 1);
+  ResnetEncoder r50(50, 1);
+  EXPECT_EQ(r34->num_ch_enc(), (std::vector<int64_t>{64, 64, 128, 256, 512}));
+  EXPECT_EQ(r50->num_ch_enc(), (std::vector<int64_t>{64, 256, 512, 1024, 2048}));
+  r50->eval();
+  auto feats = r50->forward(torch::rand({1, 3, 64, 96}));
+  EXPECT_EQ(feats[4].sizes(), (std::vector<int64_t>{1, 2048, 2, 3}));
+  DepthDecoder dec(r50->num_ch_enc());
+  EXPECT_EQ(dec->forward(feats).disp[0].sizes(), (std::vector<int64_t>{1, 1, 64, 96}));
+  EXPECT_THROW(ResnetEncoder(20, 1), std::invalid_argument);
+}
+
+TEST_F(NetsTest, R18DepthModelHas14Point3MillionParameters) {
+  DepthModel model{ModelCard{}};
+  // Paper, Table of model complexity: 14.3 M for the ResNet-18 DepthNet.
+  EXPECT_NEAR(model.num_parameters() / 1e6, 14.3, 0.1);
+}
+
+TEST_F(NetsTest, StateDictNamesFollowMonodepth2) {
+  ResnetEncoder enc(18, 1);
+  const auto keys = state_keys(*enc);
+  for (const char* k :
+       {"encoder.conv1.weight", "encoder.bn1.running_var", "encoder.bn1.num_batches_tracked",
+        "encoder.layer1.0.conv1.weight", "encoder.layer2.0.downsample.0.weight",
+        "encoder.layer2.0.downsample.1.running_mean", "encoder.layer4.1.bn2.bias"}) {
+    EXPECT_EQ(keys.count(k), 1u) << k;
+  }
+  EXPECT_EQ(keys.count("encoder.layer1.0.downsample.0.weight"), 0u);
+  // 20 convs, 20 batch norms (5 tensors each), ResNet-18 without the classifier.
+  EXPECT_EQ(keys.size(), 20u + 20u * 5u);
+
+  DepthDecoder dec(enc->num_ch_enc());
+  const auto dkeys = state_keys(*dec);
+  EXPECT_EQ(dkeys.size(), 28u);                              // 14 convs with weight + bias
+  EXPECT_EQ(dkeys.count("decoder.0.conv.conv.weight"), 1u);  // (upconv, 4, 0)
+  EXPECT_EQ(dkeys.count("decoder.9.conv.conv.bias"), 1u);    // (upconv, 0, 1)
+  EXPECT_EQ(dkeys.count("decoder.13.conv.weight"), 1u);      // (dispconv, 3)
+  EXPECT_EQ(dec->named_parameters()["decoder.1.conv.conv.weight"].size(1), 256 + 256);
+
+  ResnetEncoder pose_enc(18, 2);
+  EXPECT_EQ(pose_enc->named_parameters()["encoder.conv1.weight"].size(1), 6);
+  PoseDecoder pose(pose_enc->num_ch_enc(), 1, 2);
+  EXPECT_EQ(state_keys(*pose),
+            (std::set<std::string>{"net.0.weight", "net.0.bias", "net.1.weight", "net.1.bias",
+                                   "net.2.weight", "net.2.bias", "net.3.weight", "net.3.bias"}));
+}
+
+TEST_F(NetsTest, PoseDecoderGivesScaledAxisAngleAndTranslation) {
+  torch::NoGradGuard no_grad;
+  ResnetEncoder enc(18, 2);
+  PoseDecoder pose(enc->num_ch_enc(), 1, 2);
+  enc->eval();
+  auto feats = enc->forward(torch::rand({3, 6, 192, 640}));
+  auto [aa, t] = pose->forward({feats.back()});
+  EXPECT_EQ(aa.sizes(), (std::vector<int64_t>{3, 2, 1, 3}));
+  EXPECT_EQ(t.sizes(), (std::vector<int64_t>{3, 2, 1, 3}));
+  // The 0.01 factor keeps the initial motion small.
+  EXPECT_LT(aa.abs().max().item<float>(), 0.05f);
+}
+
+TEST_F(NetsTest, FoldedBatchNormMatchesUnfoldedTo1e5) {
+  torch::NoGradGuard no_grad;
+  for (int layers : {18, 50}) {
+    DepthModel model{ModelCard{layers, 192, 640}};
+    randomise_batch_norm(*model.encoder(), layers);
+    model.eval();
+    torch::manual_seed(7);
+    torch::Tensor x = torch::rand({2, 3, 192, 640});
+    torch::Tensor plain = model.forward(x).disp[0];
+    model.fold_batch_norm();
+    torch::Tensor folded = model.forward(x).disp[0];
+    EXPECT_GT(plain.std().item<double>(), 1e-4) << "degenerate output, R" << layers;
+    EXPECT_LE((plain - folded).abs().max().item<double>(), 1e-5) << "R" << layers;
+    // Training drops the folded copy.
+    model.train(true);
+    model.eval();
+    EXPECT_EQ((model.forward(x).disp[0] - plain).abs().max().item<double>(), 0.0);
+  }
+}
+
+TEST_F(NetsTest, DepthModelTakesAnyImageSize) {
+  DepthModel model{ModelCard{}};
+  model.eval();
+  model.fold_batch_norm();
+  const std::string path =
+      std::string(RCVC_SOURCE_DIR) + "/../shared/data/real/monodepth2_sample/test_image.jpg";
+  cv::Mat image = cv::imread(path, cv::IMREAD_COLOR);
+  ASSERT_FALSE(image.empty()) << path;
+  ASSERT_EQ(image.cols, 638);
+  auto out = model.infer(image, ColorOrder::kBGR);
+  EXPECT_EQ(out.disp.sizes(), (std::vector<int64_t>{1, 1, 192, 640}));
+  auto full = model.infer(image, ColorOrder::kBGR, true);
+  EXPECT_EQ(full.depth.sizes(), (std::vector<int64_t>{1, 1, 235, 638}));
+  EXPECT_GE(full.depth.min().item<double>(), 0.1 - 1e-5);
+  EXPECT_LE(full.depth.max().item<double>(), 100.0 + 1e-3);
+  // Grayscale (KITTI odometry) and float inputs go through the same path.
+  cv::Mat gray = cv::imread(
+      std::string(RCVC_SOURCE_DIR) + "/../shared/data/real/kitti_odometry_00/image_0/000000.png",
+      cv::IMREAD_UNCHANGED);
+  ASSERT_EQ(gray.channels(), 1);
+  EXPECT_EQ(model.infer(gray, ColorOrder::kRGB).depth.size(3), 640);
+  // RGB order: the BGR image converted by hand gives the same network input.
+  cv::Mat rgb;
+  cv::cvtColor(image, rgb, cv::COLOR_BGR2RGB);
+  EXPECT_EQ((model.preprocess(rgb, ColorOrder::kRGB) - model.preprocess(image, ColorOrder::kBGR))
+                .abs()
+                .max()
+                .item<float>(),
+            0.0f);
+  EXPECT_THROW(model.infer(cv::Mat(), ColorOrder::kRGB), std::invalid_argument);
+  EXPECT_THROW(model.infer(cv::Mat(4, 4, CV_8UC2), ColorOrder::kRGB), std::invalid_argument);
+}
+
+TEST_F(NetsTest, ThreadsDefaultToHardwareConcurrency) {
+  EXPECT_EQ(configure_threads(0), hardware_threads());
+  EXPECT_EQ(configure_threads(1), 1);
+  EXPECT_EQ(configure_threads(0), hardware_threads());
+}
