@@ -60,17 +60,18 @@ if(CATKIN_ENABLE_TESTING)
     RCVC_PYTHON="/usr/bin/python3")
 
   catkin_add_gtest(test_core_geometry test/core/test_geometry.cpp)
-  target_link_libraries(test_core_geometry rcvc_depth_core Eigen3::Eigen)
+  target_link_libraries(test_core_geometry rcvc_depth_core Eigen3::Eigen gtest_main)
 
   catkin_add_gtest(test_core_nets test/core/test_nets.cpp)
-  target_link_libraries(test_core_nets rcvc_depth_core)
+  target_link_libraries(test_core_nets rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_nets PRIVATE ${RCVC_TEST_DEFS})
 
   catkin_add_gtest(test_core_checkpoint test/core/test_checkpoint.cpp
     TIMEOUT 300)
-  target_link_libraries(test_core_checkpoint rcvc_depth_core)
+  target_link_libraries(test_core_checkpoint rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_checkpoint PRIVATE ${RCVC_TEST_DEFS})
 
   catkin_add_gtest(test_core_ros_free test/core/test_ros_free.cpp)
+  target_link_libraries(test_core_ros_free gtest_main)
   target_compile_definitions(test_core_ros_free PRIVATE ${RCVC_TEST_DEFS})
 endif()

@@ -245,13 +245,14 @@ TEST_F(Monodepth2Import, StateDictKeysEqualMonodepth2s) {
   std::string line;
   int fc = 0;
   while (std::getline(in, line)) {
-    if (line.rfind("encoder.encoder.fc.", 0) == 0) {
+    if (line.rfind("encoder.encoder.fc.", 0) == 0 ||
+        line.rfind("pose_encoder.encoder.fc.", 0) == 0) {
       ++fc;  // torchvision's ImageNet classifier: saved by Monodepth2, never run
       continue;
     }
     if (!line.empty()) python.insert(line);
   }
-  EXPECT_EQ(fc, 2);
+  EXPECT_EQ(fc, 4);
   std::set<std::string> ours;
   DepthModel model{ModelCard{}};
   ResnetEncoder pose_enc(18, 2);
