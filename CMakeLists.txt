@@ -8,14 +8,16 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 add_compile_options(-Wall -Wextra)
 
-find_package(catkin REQUIRED)
+find_package(catkin REQUIRED COMPONENTS
+  roscpp rosbag sensor_msgs geometry_msgs tf2_msgs std_msgs)
 find_package(Torch REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(Eigen3 REQUIRED)
 
 catkin_package(
   INCLUDE_DIRS include
-  LIBRARIES rcvc_depth_core
+  LIBRARIES rcvc_depth_core rcvc_depth_ros
+  CATKIN_DEPENDS roscpp rosbag sensor_msgs geometry_msgs tf2_msgs std_msgs
 )
 
 # ---------------------------------------------------------------------------
@@ -30,6 +32,12 @@ add_library(rcvc_depth_core
   src/core/nets/resnet_encoder.cpp
   src/core/nets/depth_decoder.cpp
   src/core/nets/pose_decoder.cpp
+  src/core/nets/deform_conv.cpp
+  src/core/synth/noise.cpp
+  src/core/synth/scene.cpp
+  src/core/synth/renderer.cpp
+  src/core/synth/sequence.cpp
+  src/core/synth/kitti_writer.cpp
 )
 target_include_directories(rcvc_depth_core PUBLIC
   ${CMAKE_CURRENT_SOURCE_DIR}/include
@@ -40,11 +48,24 @@ target_link_libraries(rcvc_depth_core PUBLIC ${TORCH_LIBRARIES} ${OpenCV_LIBS})
 target_compile_options(rcvc_depth_core PUBLIC ${TORCH_CXX_FLAGS})
 
 # ---------------------------------------------------------------------------
-# Command-line tools over core.
+# rcvc_depth_ros: the ROS layer (messages, bags) over core.
+add_library(rcvc_depth_ros
+  src/ros/synth_bag_writer.cpp
+)
+target_include_directories(rcvc_depth_ros PUBLIC ${catkin_INCLUDE_DIRS})
+target_link_libraries(rcvc_depth_ros PUBLIC rcvc_depth_core ${catkin_LIBRARIES})
+add_dependencies(rcvc_depth_ros ${catkin_EXPORTED_TARGETS})
+
+# ---------------------------------------------------------------------------
+# Command-line tools and benchmarks.
 add_executable(rcvc_info src/tools/rcvc_info.cpp)
 target_link_libraries(rcvc_info rcvc_depth_core)
+add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
+target_link_libraries(rcvc_synth rcvc_depth_ros)
+add_executable(bench_synth bench/bench_synth.cpp)
+target_link_libraries(bench_synth rcvc_depth_core)
 
-install(TARGETS rcvc_depth_core rcvc_info
+install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -70,6 +91,22 @@ if(CATKIN_ENABLE_TESTING)
     TIMEOUT 300)
   target_link_libraries(test_core_checkpoint rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_checkpoint PRIVATE ${RCVC_TEST_DEFS})
+
+  catkin_add_gtest(test_core_deform_conv test/core/test_deform_conv.cpp TIMEOUT 300)
+  target_link_libraries(test_core_deform_conv rcvc_depth_core gtest_main)
+  target_compile_definitions(test_core_deform_conv PRIVATE ${RCVC_TEST_DEFS})
+
+  catkin_add_gtest(test_core_synth test/core/test_synth.cpp TIMEOUT 300)
+  target_link_libraries(test_core_synth rcvc_depth_core gtest_main)
+  target_compile_definitions(test_core_synth PRIVATE ${RCVC_TEST_DEFS})
+
+  catkin_add_gtest(test_ros_synth_bag test/ros/test_synth_bag.cpp TIMEOUT 300)
+  target_link_libraries(test_ros_synth_bag rcvc_depth_ros gtest_main)
+  target_compile_definitions(test_ros_synth_bag PRIVATE ${RCVC_TEST_DEFS})
+
+  find_package(rostest REQUIRED)
+  add_rostest_gtest(test_synth_bag_play test/ros/synth_bag_play.test test/ros/test_synth_bag_play.cpp)
+  target_link_libraries(test_synth_bag_play rcvc_depth_ros ${GTEST_LIBRARIES})
 
   catkin_add_gtest(test_core_ros_free test/core/test_ros_free.cpp)
   target_link_libraries(test_core_ros_free gtest_main)

@@ -18,8 +18,17 @@
   <depend>libopencv-dev</depend>
   <build_depend>eigen</build_depend>
 
+  <!-- ROS layer -->
+  <depend>roscpp</depend>
+  <depend>rosbag</depend>
+  <depend>sensor_msgs</depend>
+  <depend>geometry_msgs</depend>
+  <depend>tf2_msgs</depend>
+  <depend>std_msgs</depend>
+
   <!-- tests and the Monodepth2 checkpoint importer -->
   <test_depend>rosunit</test_depend>
+  <test_depend>rostest</test_depend>
   <test_depend>gtest</test_depend>
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-torchvision</exec_depend>

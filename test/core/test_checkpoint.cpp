@@ -19,6 +19,12 @@ namespace fs = std::filesystem;
 
 namespace {
 
+ModelCard card_with_layers(int layers) {
+  ModelCard card;
+  card.num_layers = layers;
+  return card;
+}
+
 fs::path fresh_dir(const std::string& name) {
   fs::path dir =
       fs::temp_directory_path() / ("rcvc_test_" + name + "_" + std::to_string(::getpid()));
@@ -149,7 +155,7 @@ TEST(Checkpoint, MissingTruncatedAndCorruptFilesGiveNamedErrors) {
 
 TEST(Checkpoint, WrongArchitectureIsNamed) {
   const fs::path dir = fresh_dir("arch");
-  DepthModel r34{ModelCard{34, 192, 640}};
+  DepthModel r34{card_with_layers(34)};
   Checkpoint ckpt;
   ckpt.card = ModelCard{};  // claims ResNet-18
   add_module_state(ckpt, *r34.encoder(), "encoder");

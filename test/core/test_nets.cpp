@@ -16,6 +16,12 @@ using namespace rcvc_depth::core;
 
 namespace {
 
+ModelCard card_with_layers(int layers) {
+  ModelCard card;
+  card.num_layers = layers;
+  return card;
+}
+
 std::set<std::string> state_keys(const torch::nn::Module& m) {
   std::set<std::string> keys;
   for (const auto& p : m.named_parameters(true)) keys.insert(p.key());
@@ -135,7 +141,7 @@ TEST_F(NetsTest, PoseDecoderGivesScaledAxisAngleAndTranslation) {
 TEST_F(NetsTest, FoldedBatchNormMatchesUnfoldedTo1e5) {
   torch::NoGradGuard no_grad;
   for (int layers : {18, 50}) {
-    DepthModel model{ModelCard{layers, 192, 640}};
+    DepthModel model{card_with_layers(layers)};
     randomise_batch_norm(*model.encoder(), layers);
     model.eval();
     torch::manual_seed(7);

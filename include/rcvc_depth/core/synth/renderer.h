@@ -1,0 +1,51 @@
+// Ray caster for synthetic scenes: RGB, exact depth along the optical axis and a
+// mask of moving objects, one ray per pixel through the pixel centre.
+#pragma once
+
+#include <Eigen/Geometry>
+#include <opencv2/core.hpp>
+#include <vector>
+
+#include "rcvc_depth/core/synth/scene.h"
+
+namespace rcvc_depth {
+namespace core {
+namespace synth {
+
+struct PinholeCamera {
+  int width = 640;
+  int height = 192;
+  double fx = 371.2, fy = 368.64, cx = 320.0, cy = 96.0;
+  // KITTI's normalised intrinsics (fx = 0.58 W, fy = 1.92 H, principal point at the centre).
+  static PinholeCamera kitti_like(int width, int height);
+};
+
+struct RenderedFrame {
+  cv::Mat rgb;     // CV_8UC3, RGB order
+  cv::Mat depth;   // CV_32FC1, metres along the optical axis, 0 = no value (sky)
+  cv::Mat moving;  // CV_8UC1, 255 where the pixel shows a moving object
+};
+
+class Renderer {
+ public:
+  explicit Renderer(const PinholeCamera& camera);
+
+  // T_world_cam maps the camera optical frame (x right, y down, z forward) to the
+  // world; `time` places moving objects; `exposure` scales every radiance.
+  void render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, double time,
+              double exposure, RenderedFrame* out);
+
+  const PinholeCamera& camera() const { return camera_; }
+
+ private:
+  PinholeCamera camera_;
+  std::vector<Primitive> prims_;
+  std::vector<Eigen::Vector3d> dirs_;  // world ray per pixel, camera-z component 1
+  std::vector<double> t_;
+  std::vector<int> hit_;  // primitive index, or a negative ground kind
+  std::vector<int8_t> face_;
+};
+
+}  // namespace synth
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,148 @@
+#include "rcvc_depth/core/nets/deform_conv.h"
+
+#include <cmath>
+
+namespace rcvc_depth {
+namespace core {
+
+namespace F = torch::nn::functional;
+
+namespace {
+
+// Smallest 2^k + 1 >= n. grid_sample(align_corners=true) unnormalises by (n - 1) / 2; when
+// that is a power of two, integer sample points map to exact integers, so floor() picks the
+// same corners as torchvision (the offset gradient is one-sided at integer points).
+int64_t exact_grid_size(int64_t n) {
+  int64_t p = 1;
+  while (p + 1 < n) p *= 2;
+  return p + 1;
+}
+
+}  // namespace
+
+torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& offset,
+                            const torch::Tensor& weight, const torch::Tensor& bias, int64_t stride,
+                            int64_t padding, int64_t dilation) {
+  TORCH_CHECK(input.defined() && input.dim() == 4,
+              "deform_conv2d: input must be [B, C, H, W], got ",
+              input.defined() ? input.sizes() : c10::IntArrayRef{});
+  TORCH_CHECK(offset.defined() && offset.dim() == 4,
+              "deform_conv2d: offset must be [B, 2*G*kh*kw, Ho, Wo], got ",
+              offset.defined() ? offset.sizes() : c10::IntArrayRef{});
+  TORCH_CHECK(weight.defined() && weight.dim() == 4,
+              "deform_conv2d: weight must be [O, C, kh, kw], got ",
+              weight.defined() ? weight.sizes() : c10::IntArrayRef{});
+  TORCH_CHECK(stride >= 1 && dilation >= 1 && padding >= 0,
+              "deform_conv2d: need stride >= 1, dilation >= 1, padding >= 0; got stride ", stride,
+              ", dilation ", dilation, ", padding ", padding);
+  TORCH_CHECK(input.is_floating_point(), "deform_conv2d: input must be floating point, got ",
+              input.scalar_type());
+  TORCH_CHECK(offset.scalar_type() == input.scalar_type() &&
+                  weight.scalar_type() == input.scalar_type() &&
+                  (!bias.defined() || bias.scalar_type() == input.scalar_type()),
+              "deform_conv2d: input, offset, weight and bias must share one dtype; got ",
+              input.scalar_type(), ", ", offset.scalar_type(), ", ", weight.scalar_type(),
+              bias.defined() ? ", " : "", bias.defined() ? c10::toString(bias.scalar_type()) : "");
+  TORCH_CHECK(offset.device() == input.device() && weight.device() == input.device() &&
+                  (!bias.defined() || bias.device() == input.device()),
+              "deform_conv2d: input, offset, weight and bias must be on one device");
+
+  const int64_t B = input.size(0), C = input.size(1), H = input.size(2), W = input.size(3);
+  const int64_t O = weight.size(0), kh = weight.size(2), kw = weight.size(3), K = kh * kw;
+  TORCH_CHECK(weight.size(1) == C, "deform_conv2d: weight ", weight.sizes(), " expects ",
+              weight.size(1), " input channels but input ", input.sizes(), " has ", C);
+  TORCH_CHECK(K > 0, "deform_conv2d: empty kernel ", weight.sizes());
+  TORCH_CHECK(!bias.defined() || (bias.dim() == 1 && bias.size(0) == O), "deform_conv2d: bias ",
+              bias.defined() ? bias.sizes() : c10::IntArrayRef{}, " must be [", O, "] for weight ",
+              weight.sizes());
+  const int64_t Ho = (H + 2 * padding - dilation * (kh - 1) - 1) / stride + 1;
+  const int64_t Wo = (W + 2 * padding - dilation * (kw - 1) - 1) / stride + 1;
+  TORCH_CHECK(Ho > 0 && Wo > 0, "deform_conv2d: input ", input.sizes(), " is too small for a ", kh,
+              "x", kw, " kernel with stride ", stride, ", padding ", padding, ", dilation ",
+              dilation);
+  TORCH_CHECK(offset.size(0) == B, "deform_conv2d: offset batch ", offset.size(0),
+              " differs from input batch ", B);
+  TORCH_CHECK(offset.size(1) > 0 && offset.size(1) % (2 * K) == 0, "deform_conv2d: offset has ",
+              offset.size(1), " channels, expected 2*G*kh*kw (a positive multiple of ", 2 * K, ")");
+  const int64_t G = offset.size(1) / (2 * K);
+  TORCH_CHECK(C % G == 0, "deform_conv2d: input channels ", C,
+              " are not divisible by the deformable groups G = ", G, " (offset channels ",
+              offset.size(1), ")");
+  TORCH_CHECK(offset.size(2) == Ho && offset.size(3) == Wo, "deform_conv2d: offset spatial size ",
+              offset.size(2), "x", offset.size(3), " differs from the output size ", Ho, "x", Wo,
+              " (input ", H, "x", W, ", stride ", stride, ", padding ", padding, ", dilation ",
+              dilation, ")");
+
+  // Zero rows/columns at the bottom/right do not change any sample or gradient (outside
+  // the image is zero either way) and make the normalisation exact; their input gradient
+  // is cut off by pad's backward.
+  const int64_t Hp = exact_grid_size(H), Wp = exact_grid_size(W);
+  torch::Tensor grid;
+  {
+    // Sample points in pixels, [B, G, kh, kw, Ho, Wo]; scoped so they are freed early.
+    const auto opts = offset.options().requires_grad(false);
+    const torch::Tensor base_y = (torch::arange(Ho, opts) * stride - padding).view({1, Ho, 1}) +
+                                 (torch::arange(kh, opts) * dilation).view({kh, 1, 1});
+    const torch::Tensor base_x = (torch::arange(Wo, opts) * stride - padding).view({1, Wo}) +
+                                 (torch::arange(kw, opts) * dilation).view({kw, 1});
+    const torch::Tensor off = offset.reshape({B, G, kh, kw, 2, Ho, Wo});
+    const torch::Tensor py = off.select(4, 0) + base_y.view({kh, 1, Ho, 1});
+    const torch::Tensor px = off.select(4, 1) + base_x.view({1, kw, 1, Wo});
+    grid = torch::stack({px * (2.0 / static_cast<double>(Wp - 1)) - 1.0,
+                         py * (2.0 / static_cast<double>(Hp - 1)) - 1.0},
+                        -1)
+               .view({B * G, K * Ho, Wo, 2});
+  }
+
+  torch::Tensor x = input;
+  if (Hp != H || Wp != W) x = F::pad(x, F::PadFuncOptions({0, Wp - W, 0, Hp - H}));
+  x = x.reshape({B * G, C / G, Hp, Wp});
+
+  // One grid_sample over every group and kernel tap: [B*G, C/G, K*Ho, Wo] is, in memory,
+  // the im2col matrix [B, C*K, Ho*Wo] in weight's (c, i, j) order, so no copy is needed.
+  const torch::Tensor cols = F::grid_sample(x, grid,
+                                            F::GridSampleFuncOptions()
+                                                .mode(torch::kBilinear)
+                                                .padding_mode(torch::kZeros)
+                                                .align_corners(true))
+                                 .view({B, C * K, Ho * Wo});
+  torch::Tensor out = torch::matmul(weight.reshape({O, C * K}), cols);
+  if (bias.defined()) out = out + bias.view({1, O, 1});
+  return out.view({B, O, Ho, Wo});
+}
+
+DeformConv2dImpl::DeformConv2dImpl(const DeformConv2dOptions& options) : options_(options) {
+  TORCH_CHECK(
+      options_.in_channels() > 0 && options_.out_channels() > 0 && options_.kernel_size() > 0,
+      "DeformConv2d: in_channels, out_channels and kernel_size must be positive; got ",
+      options_.in_channels(), ", ", options_.out_channels(), ", ", options_.kernel_size());
+  const int64_t k = options_.kernel_size();
+  weight = register_parameter(
+      "weight", torch::empty({options_.out_channels(), options_.in_channels(), k, k}));
+  bias = register_parameter("bias", torch::empty({options_.out_channels()}));
+  reset_parameters();
+}
+
+void DeformConv2dImpl::reset_parameters() {
+  // torch::nn::Conv2d's init, so a DeformConv2d starts like the conv it replaces.
+  torch::NoGradGuard no_grad;
+  torch::nn::init::kaiming_uniform_(weight, std::sqrt(5.0));
+  const double fan_in = static_cast<double>(weight.size(1) * weight.size(2) * weight.size(3));
+  const double bound = 1.0 / std::sqrt(fan_in);
+  torch::nn::init::uniform_(bias, -bound, bound);
+}
+
+int64_t DeformConv2dImpl::offset_channels(int64_t deformable_groups) const {
+  return 2 * deformable_groups * options_.kernel_size() * options_.kernel_size();
+}
+
+torch::Tensor DeformConv2dImpl::forward(const torch::Tensor& input, const torch::Tensor& offset) {
+  TORCH_CHECK(input.dim() == 4 && input.size(1) == options_.in_channels(),
+              "DeformConv2d: input must be [B, ", options_.in_channels(), ", H, W], got ",
+              input.sizes());
+  return deform_conv2d(input, offset, weight, bias, options_.stride(), options_.padding(),
+                       options_.dilation());
+}
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,398 @@
+#include "rcvc_depth/core/synth/renderer.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "rcvc_depth/core/synth/noise.h"
+
+namespace rcvc_depth {
+namespace core {
+namespace synth {
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+constexpr double kEps = 1e-6;
+constexpr int kNoHit = -100;
+// Ground kinds stored in the hit buffer (primitives use indices >= 0).
+constexpr int kRoad = -1, kSidewalk = -2, kCurb = -3;
+
+inline double fract(double x) { return x - std::floor(x); }
+inline float smoothstep(float a, float b, float x) {
+  const float t = std::clamp((x - a) / (b - a), 0.0f, 1.0f);
+  return t * t * (3 - 2 * t);
+}
+
+// Ray (o + t d) against an oriented box; returns t of entry and the entry face
+// (2 * axis + (0: negative side, 1: positive side)).
+double hit_box(const Primitive& p, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+               int8_t* face) {
+  const double c = std::cos(p.yaw), s = std::sin(p.yaw);
+  const Eigen::Vector3d r = o - p.centre;
+  const double ol[3] = {c * r.x() + s * r.y(), -s * r.x() + c * r.y(), r.z()};
+  const double dl[3] = {c * d.x() + s * d.y(), -s * d.x() + c * d.y(), d.z()};
+  double tn = -kInf, tf = kInf;
+  int8_t f = -1;
+  for (int a = 0; a < 3; ++a) {
+    const double h = p.half[a];
+    if (std::abs(dl[a]) < 1e-12) {
+      if (std::abs(ol[a]) > h) return kInf;
+      continue;
+    }
+    double t1 = (-h - ol[a]) / dl[a], t2 = (h - ol[a]) / dl[a];
+    int8_t fa = static_cast<int8_t>(2 * a);
+    if (t1 > t2) {
+      std::swap(t1, t2);
+      fa = static_cast<int8_t>(2 * a + 1);
+    }
+    if (t1 > tn) {
+      tn = t1;
+      f = fa;
+    }
+    tf = std::min(tf, t2);
+    if (tn > tf) return kInf;
+  }
+  if (tn <= kEps) return kInf;  // camera inside or box behind
+  *face = f;
+  return tn;
+}
+
+double hit_cylinder(const Primitive& p, const Eigen::Vector3d& o, const Eigen::Vector3d& d) {
+  const double ox = o.x() - p.centre.x(), oy = o.y() - p.centre.y();
+  const double a = d.x() * d.x() + d.y() * d.y();
+  if (a < 1e-18) return kInf;
+  const double b = ox * d.x() + oy * d.y();
+  const double c = ox * ox + oy * oy - p.half.x() * p.half.x();
+  const double disc = b * b - a * c;
+  if (disc < 0) return kInf;
+  const double t = (-b - std::sqrt(disc)) / a;
+  if (t <= kEps) return kInf;
+  const double z = o.z() + t * d.z();
+  return std::abs(z - p.centre.z()) <= p.half.z() ? t : kInf;
+}
+
+double hit_sphere(const Primitive& p, const Eigen::Vector3d& o, const Eigen::Vector3d& d) {
+  const Eigen::Vector3d r = o - p.centre;
+  const double a = d.squaredNorm(), b = r.dot(d), c = r.squaredNorm() - p.half.x() * p.half.x();
+  const double disc = b * b - a * c;
+  if (disc < 0) return kInf;
+  const double t = (-b - std::sqrt(disc)) / a;
+  return t > kEps ? t : kInf;
+}
+
+// Conservative image rectangle of a primitive; false when it cannot be seen.
+bool screen_rect(const Primitive& p, const Eigen::Isometry3d& T_cam_world, const PinholeCamera& cam,
+                 int* x0, int* y0, int* x1, int* y1) {
+  Eigen::Vector3d half = p.half;
+  if (p.shape != Shape::kBox)
+    half = Eigen::Vector3d(p.half.x(), p.half.x(),
+                           p.shape == Shape::kSphere ? p.half.x() : p.half.z());
+  const double c = std::cos(p.yaw), s = std::sin(p.yaw);
+  double umin = kInf, umax = -kInf, vmin = kInf, vmax = -kInf;
+  bool behind = false;
+  int in_front = 0;
+  for (int k = 0; k < 8; ++k) {
+    const double lx = (k & 1 ? 1 : -1) * half.x(), ly = (k & 2 ? 1 : -1) * half.y();
+    const double lz = (k & 4 ? 1 : -1) * half.z();
+    const Eigen::Vector3d w = p.shape == Shape::kBox
+                                  ? p.centre + Eigen::Vector3d(c * lx - s * ly, s * lx + c * ly, lz)
+                                  : p.centre + Eigen::Vector3d(lx, ly, lz);
+    const Eigen::Vector3d q = T_cam_world * w;
+    if (q.z() < 0.05) {
+      behind = true;
+      continue;
+    }
+    ++in_front;
+    const double u = cam.fx * q.x() / q.z() + cam.cx, v = cam.fy * q.y() / q.z() + cam.cy;
+    umin = std::min(umin, u);
+    umax = std::max(umax, u);
+    vmin = std::min(vmin, v);
+    vmax = std::max(vmax, v);
+  }
+  if (in_front == 0) return false;
+  if (behind) {  // straddles the camera plane: test the whole image
+    umin = vmin = -kInf;
+    umax = vmax = kInf;
+  }
+  *x0 = static_cast<int>(std::max(0.0, std::floor(umin) - 1));
+  *y0 = static_cast<int>(std::max(0.0, std::floor(vmin) - 1));
+  *x1 = static_cast<int>(std::min(double(cam.width - 1), std::ceil(umax) + 1));
+  *y1 = static_cast<int>(std::min(double(cam.height - 1), std::ceil(vmax) + 1));
+  return *x0 <= *x1 && *y0 <= *y1;
+}
+
+Eigen::Vector3f sky(const Eigen::Vector3d& dir) {
+  const double elev = dir.z() / dir.norm();
+  const float t = static_cast<float>(std::clamp(elev * 3.0, 0.0, 1.0));
+  const Eigen::Vector3f horizon(0.78f, 0.84f, 0.9f), zenith(0.36f, 0.55f, 0.85f);
+  return horizon + t * (zenith - horizon);
+}
+
+}  // namespace
+
+PinholeCamera PinholeCamera::kitti_like(int width, int height) {
+  PinholeCamera c;
+  c.width = width;
+  c.height = height;
+  c.fx = 0.58 * width;
+  c.fy = 1.92 * height;
+  c.cx = 0.5 * width;
+  c.cy = 0.5 * height;
+  return c;
+}
+
+Renderer::Renderer(const PinholeCamera& camera) : camera_(camera) {
+  const size_t n = size_t(camera.width) * camera.height;
+  dirs_.resize(n);
+  t_.resize(n);
+  hit_.resize(n);
+  face_.resize(n);
+}
+
+void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, double time,
+                      double exposure, RenderedFrame* out) {
+  const int W = camera_.width, H = camera_.height;
+  const Eigen::Matrix3d R = T_world_cam.rotation();
+  const Eigen::Vector3d o = T_world_cam.translation();
+  const Eigen::Isometry3d T_cam_world = T_world_cam.inverse();
+  const RoadLayout& road = scene.road;
+  const double hw = road.half_width();
+  const bool has_road = !scene.path.empty();
+
+  // Rays with camera-frame z = 1, so t is the depth along the optical axis.
+  for (int v = 0; v < H; ++v) {
+    for (int u = 0; u < W; ++u) {
+      const size_t k = size_t(v) * W + u;
+      dirs_[k] =
+          R * Eigen::Vector3d((u - camera_.cx) / camera_.fx, (v - camera_.cy) / camera_.fy, 1.0);
+      t_[k] = kInf;
+      hit_[k] = kNoHit;
+    }
+  }
+
+  // Ground: the road at z = 0, everything beyond the curbs raised by curb_height.
+  if (scene.has_ground) {
+    for (size_t k = 0; k < dirs_.size(); ++k) {
+      const Eigen::Vector3d& d = dirs_[k];
+      if (d.z() > -1e-9) continue;
+      const double t0 = -o.z() / d.z();
+      if (!has_road) {
+        t_[k] = t0;
+        hit_[k] = kRoad;
+        continue;
+      }
+      double s, da, db;
+      const double th = (road.curb_height - o.z()) / d.z();
+      const Eigen::Vector3d a = o + th * d;
+      scene.path.road_coordinates(a.x(), a.y(), &s, &da);
+      if (std::abs(da) >= hw) {
+        t_[k] = th;
+        hit_[k] = kSidewalk;
+        continue;
+      }
+      const Eigen::Vector3d b = o + t0 * d;
+      scene.path.road_coordinates(b.x(), b.y(), &s, &db);
+      if (std::abs(db) < hw) {
+        t_[k] = t0;
+        hit_[k] = kRoad;
+        continue;
+      }
+      // The ray crosses the curb face |d| = hw between a and b (secant steps).
+      double ta = th, tb = t0, fa = std::abs(da) - hw, fb = std::abs(db) - hw;
+      double t = tb;
+      for (int it = 0; it < 3; ++it) {
+        t = ta + (tb - ta) * (-fa) / (fb - fa);
+        const Eigen::Vector3d p = o + t * d;
+        double dd;
+        scene.path.road_coordinates(p.x(), p.y(), &s, &dd);
+        const double f = std::abs(dd) - hw;
+        if (f < 0) {
+          ta = t;
+          fa = f;
+        } else {
+          tb = t;
+          fb = f;
+        }
+      }
+      t_[k] = t;
+      hit_[k] = kCurb;
+    }
+  }
+
+  // Solids, each tested only inside its screen rectangle.
+  scene.primitives_at(time, &prims_);
+  for (size_t i = 0; i < prims_.size(); ++i) {
+    const Primitive& p = prims_[i];
+    int x0, y0, x1, y1;
+    if (!screen_rect(p, T_cam_world, camera_, &x0, &y0, &x1, &y1)) continue;
+    for (int v = y0; v <= y1; ++v) {
+      for (int u = x0; u <= x1; ++u) {
+        const size_t k = size_t(v) * W + u;
+        int8_t face = 0;
+        double t;
+        switch (p.shape) {
+          case Shape::kBox:
+            t = hit_box(p, o, dirs_[k], &face);
+            break;
+          case Shape::kCylinder:
+            t = hit_cylinder(p, o, dirs_[k]);
+            break;
+          default:
+            t = hit_sphere(p, o, dirs_[k]);
+            break;
+        }
+        if (t < t_[k]) {
+          t_[k] = t;
+          hit_[k] = static_cast<int>(i);
+          face_[k] = face;
+        }
+      }
+    }
+  }
+
+  // Shading: Lambertian, world-anchored textures, so a static point looks the same
+  // from every frame (what photometric consistency assumes) up to exposure.
+  out->rgb.create(H, W, CV_8UC3);
+  out->depth.create(H, W, CV_32FC1);
+  out->moving.create(H, W, CV_8UC1);
+  const float gain = static_cast<float>(exposure);
+  const Eigen::Vector3f sun = scene.sun.cast<float>();
+  for (int v = 0; v < H; ++v) {
+    auto* rgb = out->rgb.ptr<cv::Vec3b>(v);
+    auto* depth = out->depth.ptr<float>(v);
+    auto* moving = out->moving.ptr<uint8_t>(v);
+    for (int u = 0; u < W; ++u) {
+      const size_t k = size_t(v) * W + u;
+      const Eigen::Vector3d& d = dirs_[k];
+      Eigen::Vector3f c;
+      moving[u] = 0;
+      if (hit_[k] == kNoHit) {
+        c = sky(d);
+        depth[u] = 0.0f;
+      } else {
+        const double t = t_[k];
+        depth[u] = static_cast<float>(t);
+        const Eigen::Vector3d P = o + t * d;
+        const double dist = t * d.norm();
+        Eigen::Vector3f n(0, 0, 1);
+        float shade_ground = 1.0f;
+        auto footprint = [&](const Eigen::Vector3f& nn) {
+          const double cosi = std::abs(nn.cast<double>().dot(d)) / d.norm();
+          return dist / camera_.fx / std::max(cosi, 0.08);
+        };
+        if (hit_[k] < 0) {
+          // Road, sidewalk or curb.
+          double s = 0, dd = 0;
+          if (has_road) scene.path.road_coordinates(P.x(), P.y(), &s, &dd);
+          const double ad = std::abs(dd);
+          const uint32_t gs = scene.ground_seed;
+          if (hit_[k] == kCurb) {
+            const Eigen::Vector2d nrm = scene.path.at(s).normal() * (dd > 0 ? -1.0 : 1.0);
+            n = Eigen::Vector3f(float(nrm.x()), float(nrm.y()), 0.0f);
+          }
+          const double fp = footprint(n);
+          const float grain = fbm(P.x(), P.y() + P.z(), 2.0, 5, fp, gs);
+          const float blotch = fbm(P.x(), P.y(), 0.15, 3, fp, gs + 17);
+          if (hit_[k] == kRoad && has_road) {
+            float g = 0.33f + 0.07f * grain + 0.05f * blotch;
+            const double lane = road.lane_width;
+            const bool centre = ad > 0.08 && ad < 0.22;
+            const bool dashes = std::abs(ad - lane) < 0.075 && fract(s / 9.0) < 0.33;
+            const bool edge = std::abs(ad - road.lanes_per_side * lane) < 0.1;
+            if (centre || dashes || edge) g = 0.82f + 0.04f * grain;
+            c = Eigen::Vector3f(g, g, g * 1.02f);
+          } else if (hit_[k] == kRoad) {  // test ground: a textured plane
+            const float g = 0.45f + 0.15f * grain + 0.1f * blotch;
+            c = Eigen::Vector3f(g, g * 0.95f, g * 0.9f);
+          } else if (hit_[k] == kCurb) {
+            const float g = 0.6f + 0.05f * grain;
+            c = Eigen::Vector3f(g, g, g);
+          } else if (ad < hw + road.sidewalk_width) {
+            float g = 0.55f + 0.06f * grain + 0.04f * blotch;
+            const bool joint = fract(s) < 0.04 || fract(ad - hw) < 0.04;
+            if (joint) g -= 0.12f;
+            c = Eigen::Vector3f(g, g * 0.98f, g * 0.95f);
+          } else {  // verge: grass and dirt
+            const float g = 0.3f + 0.1f * grain + 0.08f * blotch;
+            c = Eigen::Vector3f(g * 0.8f, g * 1.1f, g * 0.55f);
+          }
+          // Darker patches (cloud / building shadows), low frequency.
+          if (scene.shadow_strength > 0) {
+            const float patch = value_noise(P.x() * 0.04, P.y() * 0.04, gs + 5);
+            shade_ground = 1.0f - float(scene.shadow_strength) * smoothstep(0.1f, 0.4f, patch);
+          }
+        } else {
+          const Primitive& p = prims_[hit_[k]];
+          if (p.object >= 0 && scene.objects[p.object].moving) moving[u] = 255;
+          double tu = 0, tv = 0;  // surface texture coordinates (metres)
+          if (p.shape == Shape::kBox) {
+            const int axis = face_[k] / 2;
+            const double sign = (face_[k] % 2) ? 1.0 : -1.0;  // side of the entry face
+            const double cy = std::cos(p.yaw), sy = std::sin(p.yaw);
+            const Eigen::Vector3d r = P - p.centre;
+            const double l[3] = {cy * r.x() + sy * r.y(), -sy * r.x() + cy * r.y(), r.z()};
+            Eigen::Vector3d nl = Eigen::Vector3d::Zero();
+            nl[axis] = sign;  // outward normal of the entry face
+            n = Eigen::Vector3f(float(cy * nl.x() - sy * nl.y()), float(sy * nl.x() + cy * nl.y()),
+                                float(nl.z()));
+            if (axis == 2) {
+              tu = l[0];
+              tv = l[1];
+            } else {
+              tu = axis == 0 ? l[1] : l[0];
+              tv = l[2] + p.half.z();  // height above the box bottom
+            }
+          } else if (p.shape == Shape::kCylinder) {
+            const Eigen::Vector2d r(P.x() - p.centre.x(), P.y() - p.centre.y());
+            n = Eigen::Vector3f(float(r.x()), float(r.y()), 0.0f).normalized();
+            tu = std::atan2(r.y(), r.x()) * p.half.x();
+            tv = P.z();
+          } else {
+            n = (P - p.centre).cast<float>().normalized();
+            tu = P.x() + 0.7 * P.z();
+            tv = P.y() - 0.6 * P.z();
+          }
+          const double fp = footprint(n);
+          const uint32_t ts = p.texture_seed;
+          const bool top = p.shape == Shape::kBox && face_[k] / 2 == 2;
+          switch (p.material) {
+            case Material::kFacade: {
+              c = p.albedo * (1.0f + 0.25f * fbm(tu, tv, 0.6, 5, fp, ts));
+              const double floor_h = 3.2, bay = 3.0;
+              const double wu = fract(tu / bay + 0.5 * (ts % 7)), wv = fract((tv - 1.0) / floor_h);
+              const bool window = !top && tv > 2.0 && tv < 2 * p.half.z() - 1.0 && wu > 0.22 &&
+                                  wu < 0.78 && wv > 0.25 && wv < 0.75;
+              if (window)
+                c = Eigen::Vector3f(0.12f, 0.15f, 0.2f) *
+                    (1.0f + 0.3f * fbm(tu, tv, 1.5, 3, fp, ts + 3));
+              if (top) c = Eigen::Vector3f(0.3f, 0.3f, 0.32f);
+              break;
+            }
+            case Material::kPlainWall:
+              c = p.albedo * (1.0f + 0.03f * fbm(tu, tv, 0.3, 2, fp, ts));
+              break;
+            case Material::kFoliage:
+              c = p.albedo * (1.0f + 0.6f * fbm(tu, tv, 1.5, 4, fp, ts));
+              break;
+            case Material::kCarGlass:
+              c = p.albedo * (1.0f + 0.2f * fbm(tu, tv, 1.0, 3, fp, ts));
+              break;
+            default:
+              c = p.albedo * (1.0f + 0.15f * fbm(tu, tv, 1.0, 5, fp, ts));
+              break;
+          }
+        }
+        const float lambert = 0.45f + 0.55f * std::max(0.0f, n.dot(sun));
+        c *= lambert * shade_ground;
+      }
+      c *= gain;
+      rgb[u] = cv::Vec3b(cv::saturate_cast<uint8_t>(c.x() * 255.0f + 0.5f),
+                         cv::saturate_cast<uint8_t>(c.y() * 255.0f + 0.5f),
+                         cv::saturate_cast<uint8_t>(c.z() * 255.0f + 0.5f));
+    }
+  }
+}
+
+}  // namespace synth
+}  // namespace core
+}  // namespace rcvc_depth
