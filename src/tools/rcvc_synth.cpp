@@ -1,8 +1,11 @@
 // rcvc_synth: renders synthetic KITTI-like drives with exact depth, poses and
 // moving-object masks, in the KITTI raw layout, with split files and optional bags.
+#include <unistd.h>
+
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -110,6 +113,7 @@ int main(int argc, char** argv) {
     if (opt.bags) fs::create_directories(fs::path(opt.out) / "bags");
     std::vector<synth::DriveRecord> train, test;
     const auto t0 = std::chrono::steady_clock::now();
+    const bool tty = ::isatty(::fileno(stdout));
     for (int drive = 1; drive <= opt.drives; ++drive) {
       synth::SequenceConfig cfg;
       cfg.seed = opt.seed * 1000 + drive;
@@ -132,11 +136,14 @@ int main(int argc, char** argv) {
         seq.render(i, &renderer, &frame);
         writer.add(i, seq.time(i), seq.camera_pose(i), frame);
         if (bag) bag->add(seq.time(i), seq.base_pose(i), frame);
-        std::printf("\rdrive %d/%d frame %d/%d", drive, opt.drives, i + 1, seq.size());
-        std::fflush(stdout);
+        if (tty) {
+          std::printf("\rdrive %d/%d frame %d/%d", drive, opt.drives, i + 1, seq.size());
+          std::fflush(stdout);
+        }
       }
       if (bag) bag->close();
       const synth::DriveRecord rec = writer.finish();
+      if (!tty) std::printf("drive %d/%d: %d frames\n", drive, opt.drives, seq.size());
       (drive > opt.drives - opt.test_drives ? test : train).push_back(rec);
     }
     synth::write_splits(opt.out, opt.split, train, test);

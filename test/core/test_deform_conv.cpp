@@ -6,14 +6,16 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
-#include <atomic>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <mutex>
 #include <string>
+#include <unordered_map>
 
 #include "rcvc_depth/core/checkpoint.h"
 #include "rcvc_depth/core/nets/deform_conv.h"
@@ -76,44 +78,53 @@ torch::Tensor texture(int64_t B, int64_t C, int64_t H, int64_t W) {
 }
 
 // Wraps LibTorch's CPU allocator and records the peak of the bytes it handed out that are
-// still alive, so a test can bound what one call allocates.
+// still alive, so a test can bound what one call allocates. oneDNN allocates through
+// raw_allocate, so the data pointer is its own context and sizes live in a table.
 class PeakCpuAllocator final : public c10::Allocator {
  public:
-  explicit PeakCpuAllocator(c10::Allocator* inner) : inner_(inner) {}
+  explicit PeakCpuAllocator(c10::Allocator* inner) : inner_(inner) { instance_ = this; }
 
   c10::DataPtr allocate(size_t n) const override {
-    c10::DataPtr data = inner_->allocate(n);
-    void* ptr = data.get();
-    const c10::Device device = data.device();
-    auto* ctx = new Block{std::move(data), static_cast<int64_t>(n), this};
-    const int64_t now = live_ += static_cast<int64_t>(n);
-    int64_t peak = peak_.load();
-    while (now > peak && !peak_.compare_exchange_weak(peak, now)) {
-    }
-    return {ptr, ctx, &release, device};
+    void* ptr = inner_->raw_allocate(n);
+    std::lock_guard<std::mutex> lock(mutex_);
+    sizes_[ptr] = static_cast<int64_t>(n);
+    live_ += static_cast<int64_t>(n);
+    peak_ = std::max(peak_, live_);
+    return {ptr, ptr, &release, c10::Device(c10::DeviceType::CPU)};
   }
-  // Peak live bytes since the last reset, not counting blocks allocated before it.
-  int64_t peak() const { return peak_.load() - base_; }
+  c10::DeleterFnPtr raw_deleter() const override { return &release; }
+
+  // Peak live bytes since the last reset, above what was live at the reset.
+  int64_t peak() const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return peak_ - base_;
+  }
   void reset() {
-    base_ = live_.load();
-    peak_.store(base_);
+    std::lock_guard<std::mutex> lock(mutex_);
+    base_ = peak_ = live_;
   }
 
  private:
-  struct Block {
-    c10::DataPtr data;
-    int64_t bytes;
-    const PeakCpuAllocator* owner;
-  };
-  static void release(void* ctx) {
-    auto* block = static_cast<Block*>(ctx);
-    block->owner->live_ -= block->bytes;
-    delete block;
+  static void release(void* ptr) {
+    PeakCpuAllocator* self = instance_;
+    {
+      std::lock_guard<std::mutex> lock(self->mutex_);
+      auto it = self->sizes_.find(ptr);
+      if (it != self->sizes_.end()) {
+        self->live_ -= it->second;
+        self->sizes_.erase(it);
+      }
+    }
+    self->inner_->raw_deallocate(ptr);
   }
+  static PeakCpuAllocator* instance_;
   c10::Allocator* inner_;
-  mutable std::atomic<int64_t> live_{0}, peak_{0};
+  mutable std::mutex mutex_;
+  mutable std::unordered_map<void*, int64_t> sizes_;
+  mutable int64_t live_ = 0, peak_ = 0;
   int64_t base_ = 0;
 };
+PeakCpuAllocator* PeakCpuAllocator::instance_ = nullptr;
 
 }  // namespace
 

@@ -77,21 +77,23 @@ torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& off
   // the image is zero either way) and make the normalisation exact; their input gradient
   // is cut off by pad's backward.
   const int64_t Hp = exact_grid_size(H), Wp = exact_grid_size(W);
+  const double sy = 2.0 / static_cast<double>(Hp - 1), sx = 2.0 / static_cast<double>(Wp - 1);
   torch::Tensor grid;
   {
-    // Sample points in pixels, [B, G, kh, kw, Ho, Wo]; scoped so they are freed early.
+    // Normalised sample points [B, G, K, 2 (y, x), Ho, Wo], computed in the offset's own
+    // layout (no strided copies before the one that builds the grid); scoped to free early.
     const auto opts = offset.options().requires_grad(false);
-    const torch::Tensor base_y = (torch::arange(Ho, opts) * stride - padding).view({1, Ho, 1}) +
-                                 (torch::arange(kh, opts) * dilation).view({kh, 1, 1});
-    const torch::Tensor base_x = (torch::arange(Wo, opts) * stride - padding).view({1, Wo}) +
-                                 (torch::arange(kw, opts) * dilation).view({kw, 1});
-    const torch::Tensor off = offset.reshape({B, G, kh, kw, 2, Ho, Wo});
-    const torch::Tensor py = off.select(4, 0) + base_y.view({kh, 1, Ho, 1});
-    const torch::Tensor px = off.select(4, 1) + base_x.view({1, kw, 1, Wo});
-    grid = torch::stack({px * (2.0 / static_cast<double>(Wp - 1)) - 1.0,
-                         py * (2.0 / static_cast<double>(Hp - 1)) - 1.0},
-                        -1)
-               .view({B * G, K * Ho, Wo, 2});
+    const torch::Tensor tap_y = (torch::arange(Ho, opts) * stride - padding).view({1, 1, Ho, 1}) +
+                                (torch::arange(kh, opts) * dilation).view({kh, 1, 1, 1});
+    const torch::Tensor tap_x = (torch::arange(Wo, opts) * stride - padding).view({1, 1, 1, Wo}) +
+                                (torch::arange(kw, opts) * dilation).view({1, kw, 1, 1});
+    const torch::Tensor base = torch::stack({(tap_y * sy - 1.0).expand({kh, kw, Ho, Wo}),
+                                             (tap_x * sx - 1.0).expand({kh, kw, Ho, Wo})},
+                                            2)
+                                   .view({K, 2, Ho, Wo});
+    const torch::Tensor scale = torch::tensor({sy, sx}, opts).view({2, 1, 1});
+    const torch::Tensor p = offset.reshape({B, G, K, 2, Ho, Wo}) * scale + base;
+    grid = torch::stack({p.select(3, 1), p.select(3, 0)}, -1).view({B * G, K * Ho, Wo, 2});
   }
 
   torch::Tensor x = input;
@@ -99,16 +101,16 @@ torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& off
   x = x.reshape({B * G, C / G, Hp, Wp});
 
   // One grid_sample over every group and kernel tap: [B*G, C/G, K*Ho, Wo] is, in memory,
-  // the im2col matrix [B, C*K, Ho*Wo] in weight's (c, i, j) order, so no copy is needed.
+  // the im2col matrix [B, C*K, Ho, Wo] in weight's (c, i, j) order, so no copy is needed.
   const torch::Tensor cols = F::grid_sample(x, grid,
                                             F::GridSampleFuncOptions()
                                                 .mode(torch::kBilinear)
                                                 .padding_mode(torch::kZeros)
                                                 .align_corners(true))
-                                 .view({B, C * K, Ho * Wo});
-  torch::Tensor out = torch::matmul(weight.reshape({O, C * K}), cols);
-  if (bias.defined()) out = out + bias.view({1, O, 1});
-  return out.view({B, O, Ho, Wo});
+                                 .view({B, C * K, Ho, Wo});
+  // A 1x1 convolution, not matmul: LibTorch's oneDNN convolution is several times faster
+  // here than the generic BLAS behind matmul.
+  return torch::conv2d(cols, weight.reshape({O, C * K, 1, 1}), bias);
 }
 
 DeformConv2dImpl::DeformConv2dImpl(const DeformConv2dOptions& options) : options_(options) {
