@@ -33,6 +33,11 @@ add_library(rcvc_depth_core
   src/core/nets/depth_decoder.cpp
   src/core/nets/pose_decoder.cpp
   src/core/nets/deform_conv.cpp
+  src/core/nets/offset_net.cpp
+  src/core/nets/pose_net.cpp
+  src/core/losses/photometric.cpp
+  src/core/losses/vda_loss.cpp
+  src/core/objective.cpp
   src/core/synth/noise.cpp
   src/core/synth/scene.cpp
   src/core/synth/renderer.cpp
@@ -64,6 +69,8 @@ add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
 target_link_libraries(rcvc_synth rcvc_depth_ros)
 add_executable(bench_synth bench/bench_synth.cpp)
 target_link_libraries(bench_synth rcvc_depth_core)
+add_executable(bench_vda bench/bench_vda.cpp)
+target_link_libraries(bench_vda rcvc_depth_core)
 
 install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
@@ -95,6 +102,17 @@ if(CATKIN_ENABLE_TESTING)
   catkin_add_gtest(test_core_deform_conv test/core/test_deform_conv.cpp TIMEOUT 300)
   target_link_libraries(test_core_deform_conv rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_deform_conv PRIVATE ${RCVC_TEST_DEFS})
+
+  catkin_add_gtest(test_core_losses test/core/test_losses.cpp TIMEOUT 300)
+  target_link_libraries(test_core_losses rcvc_depth_core gtest_main)
+  target_compile_definitions(test_core_losses PRIVATE ${RCVC_TEST_DEFS})
+
+  catkin_add_gtest(test_core_offset_net test/core/test_offset_net.cpp TIMEOUT 600)
+  target_link_libraries(test_core_offset_net rcvc_depth_core gtest_main)
+  target_compile_definitions(test_core_offset_net PRIVATE ${RCVC_TEST_DEFS})
+
+  catkin_add_gtest(test_core_objective test/core/test_objective.cpp TIMEOUT 300)
+  target_link_libraries(test_core_objective rcvc_depth_core gtest_main)
 
   catkin_add_gtest(test_core_synth test/core/test_synth.cpp TIMEOUT 300)
   target_link_libraries(test_core_synth rcvc_depth_core gtest_main)

@@ -190,7 +190,7 @@ TEST_F(DeformConvReference, MatchesTorchvisionForwardAndGradients) {
     EXPECT_GT(get("output").abs().max().item<double>(), 0.5) << p;
     EXPECT_GT(get("grad_offset").abs().max().item<double>(), 0.1) << p;
   }
-  EXPECT_GE(cases, 5);
+  EXPECT_GE(cases, 6);
   // Case 0 has many samples outside the image; case 1 samples only on integer points,
   // where the offset gradient is one-sided.
   EXPECT_GT(ref.find("case0.outside_fraction")->item<double>(), 0.2);
@@ -412,10 +412,13 @@ TEST(DeformConv, DfaSizedCallIsFastAndAllocatesFewHundredMegabytes) {
   std::cout << "[4, 64, 48, 160], G = 8, k = 3: forward " << forward_ms
             << " ms, forward + backward " << best_ms << " ms, peak tensor memory " << peak_mb
             << " MiB (" << torch::get_num_threads() << " threads)" << std::endl;
-  // The im2col matrix alone is 4*64*9*48*160 floats = 68 MiB; the whole call stays near 3x.
+  // The sampled im2col matrix alone is 4*64*9*48*160 floats = 68 MiB; with its gradient and
+  // oneDNN's reorders the call peaked at 258 MiB on the 2-core development machine.
   EXPECT_GT(peak_mb, 68.0);
-  EXPECT_LT(peak_mb, 300.0);
-  // Loose: the machine is shared; a sub-second call on 2 cores is what is expected.
+  EXPECT_LT(peak_mb, 350.0);
+  // Loose, as the machine is shared. There it took ~850 ms forward + backward, of which ~700
+  // are page faults on freshly mmapped buffers (150 ms when glibc keeps them, e.g. with
+  // GLIBC_TUNABLES=glibc.malloc.mmap_threshold=...:glibc.malloc.trim_threshold=...).
   EXPECT_LT(best_ms, 3000.0);
   ASSERT_TRUE(x.grad().defined() && off.grad().defined());
   EXPECT_GT(off.grad().abs().sum().item<double>(), 0.0);

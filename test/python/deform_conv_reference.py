@@ -53,6 +53,9 @@ CASES = [
     # Non-square kernel, no padding, offsets mostly far outside.
     dict(B=1, C=4, O=3, H=6, W=7, G=4, kh=2, kw=3, stride=1, padding=0, dilation=1,
          std=4.0, integer=False, bias=True),
+    # A one-row image (grid_sample's normalisation divides by H - 1).
+    dict(B=1, C=2, O=2, H=1, W=5, G=1, kh=3, kw=3, stride=1, padding=1, dilation=1,
+         std=0.7, integer=False, bias=True),
 ]
 
 

@@ -17,7 +17,9 @@ namespace core {
 // read bilinearly with zeros outside the image (0 when py <= -1, py >= H, px <= -1 or
 // px >= W; otherwise each of the four corners counts only if inside). At integer points the
 // offset gradient is the one-sided one of the cell [floor(p), floor(p) + 1], as torchvision's.
-// Ho, Wo are torch::conv2d's output size. Float or double, any device grid_sample supports.
+// Ho, Wo are torch::conv2d's output size. Float or double; tested on CPU. Cost: one
+// grid_sample into the sampled [B, C*kh*kw, Ho, Wo] matrix and a 1x1 convolution; with
+// backward the peak is about 4x that matrix.
 torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& offset,
                             const torch::Tensor& weight, const torch::Tensor& bias,
                             int64_t stride = 1, int64_t padding = 1, int64_t dilation = 1);

@@ -1,0 +1,71 @@
+// Voxel Density Alignment (paper Eqs. for nu(P), C_i, rho, the STE and L_VDA) and the
+// point-cloud alignment baseline L_pc.
+//
+// Gradient. The paper's STE acts on the floored voxel index, whose derivative is zero, so
+// as written no gradient reaches the points. Here the count of cell j is, per axis a,
+//   C_j = sum_i prod_a m_a(u_ia, j_a),  u = (p - lo) / delta (unfloored voxel coordinates),
+// with the forward membership m_a = [floor(u_ia) == j_a] (the exact count, as the paper's
+// n - ||sign(|V - j|)||_1) and the backward of the paper's STE, Htanh, applied to the
+// distance from the cell centre:  m_a ~ 1 - Htanh(|u_ia - (j_a + 1/2)|)  (a tent of
+// width 2 cells), so
+//   dC_j / du_ia = -sign(u_ia - (j_a + 1/2)) * [|u_ia - (j_a + 1/2)| < 1] * prod_{b != a} m_b.
+// A point thus feels the cell it is in and the neighbouring cell it is closest to along
+// each axis: moving it towards an under-populated neighbour lowers the KL.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <array>
+
+namespace rcvc_depth {
+namespace core {
+
+struct VoxelGridConfig {
+  // Cells along camera x (right), y (down: the vertical axis) and z (forward).
+  int64_t nx = 40, ny = 24, nz = 40;
+  // Adaptive: bounds from robust quantiles of the frame-t cloud (mono depth has no
+  // metric scale). Otherwise the metric box below, in camera coordinates (metres).
+  bool adaptive = true;
+  double low_quantile = 0.01, high_quantile = 0.99;
+  double margin = 0.05;  // adaptive box grown by this share of its size on each side
+  std::array<double, 3> metric_min{-20.0, -3.0, 0.5};
+  std::array<double, 3> metric_max{20.0, 3.0, 80.0};
+  double eps = 1e-6;  // keeps the KL finite where a source cell is empty
+  int64_t cells() const { return nx * ny * nz; }
+};
+
+struct VoxelBounds {
+  torch::Tensor lo, hi;  // [B, 3], no gradient
+};
+
+// points: [B, 3, n] (or [B, 4, n] homogeneous; the 4th row is ignored).
+VoxelBounds voxel_bounds(const torch::Tensor& points_t, const VoxelGridConfig& cfg);
+
+// Continuous voxel coordinates u = (p - lo) / delta, [B, n, 3].
+torch::Tensor voxel_coordinates(const torch::Tensor& points, const VoxelBounds& b,
+                                const VoxelGridConfig& cfg);
+
+// Exact per-cell counts [B, cells] of points inside the grid (outside points are
+// dropped); backward is the straight-through gradient above. O(n + cells).
+torch::Tensor voxel_counts(const torch::Tensor& coords, const VoxelGridConfig& cfg);
+
+// The same counts by the paper's literal formulation, C_j = n - ||sign(|V - j|)||_1 over
+// an [n, cells] table, with the same STE: for small clouds and tests only.
+torch::Tensor voxel_counts_reference(const torch::Tensor& coords, const VoxelGridConfig& cfg);
+
+// KL(rho_t || rho_s) per batch element from counts, rho = C / sum(C).
+torch::Tensor kl_from_counts(const torch::Tensor& counts_t, const torch::Tensor& counts_s,
+                             double eps);
+
+// L_VDA = KL(rho_t || rho_{t+m->t}), averaged over the batch. points_t: the cloud of
+// frame t; points_s: the cloud of frame t+m transformed into frame t.
+torch::Tensor vda_loss(const torch::Tensor& points_t, const torch::Tensor& points_s,
+                       const VoxelGridConfig& cfg = {});
+torch::Tensor vda_loss_reference(const torch::Tensor& points_t, const torch::Tensor& points_s,
+                                 const VoxelGridConfig& cfg = {});
+
+// L_pc: mean L1 distance between corresponding points of the two clouds.
+torch::Tensor point_cloud_loss(const torch::Tensor& points_t, const torch::Tensor& points_s);
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,30 @@
+// PoseNet (Monodepth2's separate pose network): a two-image ResNet encoder and the pose
+// decoder, giving the rigid transform between a target frame and a source frame.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <vector>
+
+#include "rcvc_depth/core/nets/pose_decoder.h"
+#include "rcvc_depth/core/nets/resnet_encoder.h"
+
+namespace rcvc_depth {
+namespace core {
+
+class PoseNetImpl : public torch::nn::Module {
+ public:
+  explicit PoseNetImpl(int num_layers = 18);
+
+  // T [B, 4, 4] mapping target-camera points into the source camera. As Monodepth2, the
+  // pair is fed in temporal order (source first when frame_id < 0) and the transform is
+  // inverted for earlier frames.
+  torch::Tensor transform(const torch::Tensor& target, const torch::Tensor& source, int frame_id);
+
+  ResnetEncoder encoder{nullptr};
+  PoseDecoder decoder{nullptr};
+};
+TORCH_MODULE(PoseNet);
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,53 @@
+// The training objective (paper Eq. of the overall pipeline):
+//   L = L_ph + alpha L_sm + beta L_DFA + gamma L_VDA,  alpha, beta, gamma = 0.01, 0.05, 0.05,
+// with L_pc in place of L_VDA for the ablation. One implementation serves offline
+// training and the online adaptation nodelet.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <map>
+#include <vector>
+
+#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/losses/vda_loss.h"
+#include "rcvc_depth/core/nets/offset_net.h"
+#include "rcvc_depth/core/nets/pose_net.h"
+
+namespace rcvc_depth {
+namespace core {
+
+struct ObjectiveConfig {
+  std::vector<int> scales{0, 1, 2, 3};
+  double smoothness = 0.01;  // alpha (per scale divided by 2^s, as Monodepth2)
+  double dfa_weight = 0.05;  // beta
+  double vda_weight = 0.05;  // gamma
+  double pc_weight = 0.05;   // weight of L_pc when it replaces L_VDA
+  bool use_dfa = true;
+  bool use_vda = true;
+  bool use_pc = false;  // point-cloud alignment instead of VDA (ablation)
+  bool automask = true;
+  VoxelGridConfig voxel;
+};
+
+struct Batch {
+  std::map<int, torch::Tensor> images;  // frame id (0, -1, 1) -> [B, 3, H, W] in [0, 1]
+  std::map<int, torch::Tensor> inputs;  // the same after colour augmentation (empty: images)
+  torch::Tensor K;                      // [B, 4, 4] intrinsics at H x W
+};
+
+struct LossTerms {
+  torch::Tensor total, photometric, smoothness, re, df, dfa, vda, pc;  // scalars
+  torch::Tensor disp;                  // [B, 1, H, W] target disparity at scale 0
+  torch::Tensor error_map;             // [B, 1, H, W] per-pixel photometric minimum at scale 0
+  std::map<int, torch::Tensor> poses;  // frame id -> T target -> source used
+};
+
+// `poses` (optional): frame id -> T [B, 4, 4] target -> source, e.g. from TF; frames
+// without one use PoseNet. `offset` may be null when DFA is off.
+LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset, const Batch& batch,
+                            const ObjectiveConfig& cfg,
+                            const std::map<int, torch::Tensor>* poses = nullptr);
+
+}  // namespace core
+}  // namespace rcvc_depth

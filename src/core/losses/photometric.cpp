@@ -1,0 +1,87 @@
+#include "rcvc_depth/core/losses/photometric.h"
+
+#include "rcvc_depth/core/camera.h"
+
+namespace rcvc_depth {
+namespace core {
+
+namespace F = torch::nn::functional;
+
+torch::Tensor ssim(const torch::Tensor& x, const torch::Tensor& y) {
+  const auto pad = F::PadFuncOptions({1, 1, 1, 1}).mode(torch::kReflect);
+  const torch::Tensor xp = F::pad(x, pad), yp = F::pad(y, pad);
+  auto pool = [](const torch::Tensor& t) { return torch::avg_pool2d(t, 3, 1); };
+  const torch::Tensor mu_x = pool(xp), mu_y = pool(yp);
+  const torch::Tensor sigma_x = pool(xp * xp) - mu_x * mu_x;
+  const torch::Tensor sigma_y = pool(yp * yp) - mu_y * mu_y;
+  const torch::Tensor sigma_xy = pool(xp * yp) - mu_x * mu_y;
+  const torch::Tensor n = (2 * mu_x * mu_y + kSsimC1) * (2 * sigma_xy + kSsimC2);
+  const torch::Tensor d = (mu_x * mu_x + mu_y * mu_y + kSsimC1) * (sigma_x + sigma_y + kSsimC2);
+  return torch::clamp((1 - n / d) / 2, 0, 1);
+}
+
+torch::Tensor reprojection_loss(const torch::Tensor& pred, const torch::Tensor& target) {
+  const torch::Tensor l1 = (target - pred).abs().mean(1, true);
+  const torch::Tensor s = ssim(pred, target).mean(1, true);
+  return kSsimWeight * s + (1 - kSsimWeight) * l1;
+}
+
+torch::Tensor smoothness_loss(const torch::Tensor& disp, const torch::Tensor& image) {
+  const torch::Tensor mean = disp.mean({2, 3}, true);
+  const torch::Tensor d = disp / (mean + 1e-7);
+  using torch::indexing::None;
+  using torch::indexing::Slice;
+  const torch::Tensor gdx =
+      (d.index({"...", Slice(0, -1)}) - d.index({"...", Slice(1, None)})).abs();
+  const torch::Tensor gdy =
+      (d.index({"...", Slice(0, -1), Slice()}) - d.index({"...", Slice(1, None), Slice()})).abs();
+  const torch::Tensor gix =
+      (image.index({"...", Slice(0, -1)}) - image.index({"...", Slice(1, None)}))
+          .abs()
+          .mean(1, true);
+  const torch::Tensor giy =
+      (image.index({"...", Slice(0, -1), Slice()}) - image.index({"...", Slice(1, None), Slice()}))
+          .abs()
+          .mean(1, true);
+  return (gdx * torch::exp(-gix)).mean() + (gdy * torch::exp(-giy)).mean();
+}
+
+torch::Tensor warp_to_target(const torch::Tensor& source, const torch::Tensor& depth,
+                             const torch::Tensor& K, const torch::Tensor& T) {
+  const int64_t h = depth.size(2), w = depth.size(3);
+  const torch::Tensor points = backproject_depth(depth, torch::inverse(K));
+  const torch::Tensor grid = project_points(points, K, T, h, w);
+  return F::grid_sample(source, grid,
+                        F::GridSampleFuncOptions()
+                            .mode(torch::kBilinear)
+                            .padding_mode(torch::kBorder)
+                            .align_corners(true));
+}
+
+PhotometricResult photometric_loss(const torch::Tensor& target,
+                                   const std::vector<torch::Tensor>& warped,
+                                   const std::vector<torch::Tensor>& sources) {
+  TORCH_CHECK(!warped.empty(), "photometric_loss: need at least one warped source");
+  std::vector<torch::Tensor> reproj;
+  for (const auto& w : warped) reproj.push_back(reprojection_loss(w, target));
+  PhotometricResult r;
+  r.reprojection = std::get<0>(torch::cat(reproj, 1).min(1, true));
+  if (sources.empty()) {
+    r.min_error = r.reprojection;
+    r.automask = torch::ones_like(r.reprojection, torch::kBool);
+  } else {
+    std::vector<torch::Tensor> ident;
+    for (const auto& s : sources) ident.push_back(reprojection_loss(s, target));
+    torch::Tensor identity = std::get<0>(torch::cat(ident, 1).min(1, true));
+    // Monodepth2 breaks ties between identical candidates with tiny noise.
+    identity = identity + 1e-5 * torch::randn_like(identity);
+    auto [best, idx] = torch::cat({identity, r.reprojection}, 1).min(1, true);
+    r.min_error = best;
+    r.automask = idx > 0;
+  }
+  r.loss = r.min_error.mean();
+  return r;
+}
+
+}  // namespace core
+}  // namespace rcvc_depth

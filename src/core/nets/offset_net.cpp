@@ -1,0 +1,72 @@
+#include "rcvc_depth/core/nets/offset_net.h"
+
+namespace rcvc_depth {
+namespace core {
+
+namespace nn = torch::nn;
+
+namespace {
+
+nn::Conv2d conv3(int64_t in, int64_t out, int64_t stride = 1) {
+  return nn::Conv2d(nn::Conv2dOptions(in, out, 3).stride(stride).padding(1));
+}
+
+nn::LeakyReLU lrelu() { return nn::LeakyReLU(nn::LeakyReLUOptions().negative_slope(0.1)); }
+
+}  // namespace
+
+OffsetNetImpl::OffsetNetImpl(const OffsetNetOptions& o) : options_(o) {
+  const int64_t c = o.channels;
+  // Phi: two stride-2 convs to 1/4 resolution, then two at that resolution.
+  phi_ = register_module("phi", nn::Sequential(conv3(3, 32, 2), lrelu(), conv3(32, c, 2), lrelu(),
+                                               conv3(c, c), lrelu(), conv3(c, c), lrelu()));
+  // f_align: offsets from the concatenated features (TDAN), then f_dc.
+  offset_head_ = register_module("offset_head",
+                                 nn::Sequential(conv3(2 * c, c), lrelu(), conv3(c, c), lrelu()));
+  dcn_ = register_module("dcn", DeformConv2d(DeformConv2dOptions(c, c)));
+  offset_out_ = register_module("offset_out", conv3(c, dcn_->offset_channels(o.deformable_groups)));
+  // Zero offsets at start: f_dc begins as a plain convolution.
+  torch::NoGradGuard no_grad;
+  offset_out_->weight.zero_();
+  offset_out_->bias.zero_();
+  // Re: three convolutions back to an RGB image at full resolution (pixel shuffle x4).
+  re_ = register_module("re", nn::Sequential(conv3(c, c), lrelu(), conv3(c, c), lrelu(),
+                                             conv3(c, 3 * 16), nn::PixelShuffle(4)));
+}
+
+torch::Tensor OffsetNetImpl::extract(const torch::Tensor& image) {
+  return phi_->forward((image - 0.45) / 0.225);
+}
+
+AlignmentOutput OffsetNetImpl::align(const torch::Tensor& feature_src,
+                                     const torch::Tensor& feature_ref) {
+  AlignmentOutput out;
+  out.offset = offset_out_(offset_head_->forward(torch::cat({feature_src, feature_ref}, 1)));
+  out.aligned = dcn_(feature_src, out.offset);
+  out.reconstructed = torch::sigmoid(re_->forward(torch::leaky_relu(out.aligned, 0.1)));
+  return out;
+}
+
+torch::Tensor OffsetNetImpl::deform(const torch::Tensor& feature, const torch::Tensor& offset) {
+  return dcn_(feature, offset);
+}
+
+torch::Tensor OffsetNetImpl::reconstruction_loss(const torch::Tensor& image_ref,
+                                                 const torch::Tensor& image_src) {
+  const AlignmentOutput a = align(extract(image_src), extract(image_ref));
+  return (a.reconstructed - image_ref).pow(2).mean();
+}
+
+DfaTerms OffsetNetImpl::dfa_loss(const torch::Tensor& image_ref, const torch::Tensor& image_src,
+                                 const torch::Tensor& depth_feature_ref,
+                                 const torch::Tensor& depth_feature_src) {
+  const AlignmentOutput a = align(extract(image_src), extract(image_ref));
+  DfaTerms t;
+  t.re = (a.reconstructed - image_ref).pow(2).mean();
+  t.df = (depth_feature_ref - deform(depth_feature_src, a.offset)).pow(2).mean();
+  t.dfa = t.re + t.df;
+  return t;
+}
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,128 @@
+#include "rcvc_depth/core/objective.h"
+
+#include "rcvc_depth/core/camera.h"
+#include "rcvc_depth/core/losses/photometric.h"
+
+namespace rcvc_depth {
+namespace core {
+
+namespace F = torch::nn::functional;
+
+namespace {
+
+torch::Tensor resize(const torch::Tensor& x, int64_t h, int64_t w, bool area) {
+  if (x.size(2) == h && x.size(3) == w) return x;
+  auto o = F::InterpolateFuncOptions().size(std::vector<int64_t>{h, w});
+  if (area) return F::interpolate(x, o.mode(torch::kArea));
+  return F::interpolate(x, o.mode(torch::kBilinear).align_corners(false));
+}
+
+}  // namespace
+
+LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset, const Batch& batch,
+                            const ObjectiveConfig& cfg, const std::map<int, torch::Tensor>* poses) {
+  const auto& images = batch.images;
+  auto input = [&](int f) {
+    auto it = batch.inputs.find(f);
+    return it != batch.inputs.end() ? it->second : images.at(f);
+  };
+  const torch::Tensor target = images.at(0);
+  const int64_t h = target.size(2), w = target.size(3);
+  std::vector<int> sources;
+  for (const auto& kv : images) {
+    if (kv.first != 0) sources.push_back(kv.first);
+  }
+  TORCH_CHECK(!sources.empty(), "compute_objective: need source frames besides frame 0");
+  const ModelCard& card = depth.card();
+
+  LossTerms L;
+  const torch::Tensor zero = torch::zeros({}, target.options());
+  L.re = L.df = L.dfa = L.vda = L.pc = zero;
+
+  // DepthNet on the target (and on the sources when a cross-view term needs them).
+  const DepthDecoderOutput out = depth.forward(input(0));
+  const bool need_source_depth = cfg.use_dfa || cfg.use_vda || cfg.use_pc;
+  std::map<int, DepthDecoderOutput> src_out;
+  if (need_source_depth) {
+    for (int f : sources) src_out.emplace(f, depth.forward(input(f)));
+  }
+  for (int f : sources) {
+    if (poses && poses->count(f)) {
+      L.poses[f] = poses->at(f);
+    } else {
+      L.poses[f] = pose->transform(input(0), input(f), f);
+    }
+  }
+
+  // L_ph and L_sm per scale, disparities upsampled to full resolution (Monodepth2).
+  torch::Tensor ph = zero, sm = zero;
+  for (int s : cfg.scales) {
+    const torch::Tensor disp = out.disp.at(s);
+    const torch::Tensor d_full = resize(disp, h, w, false);
+    const torch::Tensor dep = disp_to_depth(d_full, card.min_depth, card.max_depth).second;
+    std::vector<torch::Tensor> warped, identity;
+    for (int f : sources) {
+      warped.push_back(warp_to_target(images.at(f), dep, batch.K, L.poses.at(f)));
+      if (cfg.automask) identity.push_back(images.at(f));
+    }
+    const PhotometricResult r = photometric_loss(target, warped, identity);
+    ph = ph + r.loss;
+    const torch::Tensor color = resize(target, disp.size(2), disp.size(3), true);
+    sm = sm + smoothness_loss(disp, color) / double(1 << s);
+    if (s == 0) {
+      L.error_map = r.min_error.detach();
+      L.disp = d_full;
+    }
+  }
+  const double ns = double(cfg.scales.size());
+  L.photometric = ph / ns;
+  L.smoothness = sm / ns;
+  L.total = L.photometric + cfg.smoothness * L.smoothness;
+
+  // L_DFA: OffsetNet's alignment of frame t+m to t, reused on the depth features.
+  if (cfg.use_dfa) {
+    TORCH_CHECK(offset != nullptr, "compute_objective: DFA needs an OffsetNet");
+    const int64_t level = (*offset)->options().depth_feature_level;
+    torch::Tensor re = zero, df = zero;
+    for (int f : sources) {
+      const DfaTerms t = (*offset)->dfa_loss(target, images.at(f), out.features.at(level),
+                                             src_out.at(f).features.at(level));
+      re = re + t.re;
+      df = df + t.df;
+    }
+    L.re = re / double(sources.size());
+    L.df = df / double(sources.size());
+    L.dfa = L.re + L.df;
+    L.total = L.total + cfg.dfa_weight * L.dfa;
+  }
+
+  // L_VDA (or L_pc): the cloud of frame t against the cloud of t+m moved into frame t.
+  if (cfg.use_vda || cfg.use_pc) {
+    const torch::Tensor inv_K = torch::inverse(batch.K);
+    const torch::Tensor depth_t =
+        disp_to_depth(out.disp.at(0), card.min_depth, card.max_depth).second;
+    const torch::Tensor P_t = backproject_depth(depth_t, inv_K);
+    torch::Tensor vda = zero, pc = zero;
+    for (int f : sources) {
+      const torch::Tensor depth_s =
+          disp_to_depth(src_out.at(f).disp.at(0), card.min_depth, card.max_depth).second;
+      // T maps t -> t+m; its inverse brings the t+m cloud into frame t.
+      const torch::Tensor P_s =
+          torch::matmul(torch::inverse(L.poses.at(f)), backproject_depth(depth_s, inv_K));
+      if (cfg.use_vda) vda = vda + vda_loss(P_t, P_s, cfg.voxel);
+      if (cfg.use_pc) pc = pc + point_cloud_loss(P_t, P_s);
+    }
+    if (cfg.use_vda) {
+      L.vda = vda / double(sources.size());
+      L.total = L.total + cfg.vda_weight * L.vda;
+    }
+    if (cfg.use_pc) {
+      L.pc = pc / double(sources.size());
+      L.total = L.total + cfg.pc_weight * L.pc;
+    }
+  }
+  return L;
+}
+
+}  // namespace core
+}  // namespace rcvc_depth

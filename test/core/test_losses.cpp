@@ -1,0 +1,191 @@
+// The baseline losses and VDA / L_pc, as numbers: the paper's properties, the fast VDA
+// against the literal reference, and the straight-through gradient doing its job.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <cmath>
+
+#include "rcvc_depth/core/camera.h"
+#include "rcvc_depth/core/losses/photometric.h"
+#include "rcvc_depth/core/losses/vda_loss.h"
+
+using namespace rcvc_depth::core;
+
+namespace {
+
+double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
+  return (a - b).abs().max().item<double>();
+}
+
+// A small metric grid: cells of 1 m on [0, nx) x [0, ny) x [0, nz).
+VoxelGridConfig metric_grid(int64_t nx, int64_t ny, int64_t nz) {
+  VoxelGridConfig c;
+  c.nx = nx;
+  c.ny = ny;
+  c.nz = nz;
+  c.adaptive = false;
+  c.metric_min = {0.0, 0.0, 0.0};
+  c.metric_max = {double(nx), double(ny), double(nz)};
+  return c;
+}
+
+// Points at random cell centres of a metric grid: [1, 3, n].
+torch::Tensor cell_centres(int64_t n, const VoxelGridConfig& c, int seed) {
+  torch::manual_seed(seed);
+  torch::Tensor x = torch::randint(0, c.nx, {n}).to(torch::kFloat32) + 0.5;
+  torch::Tensor y = torch::randint(0, c.ny, {n}).to(torch::kFloat32) + 0.5;
+  torch::Tensor z = torch::randint(0, c.nz, {n}).to(torch::kFloat32) + 0.5;
+  return torch::stack({x, y, z}, 0).unsqueeze(0);
+}
+
+}  // namespace
+
+TEST(Photometric, SsimOfAnImageWithItselfIsZero) {
+  torch::manual_seed(0);
+  torch::Tensor x = torch::rand({2, 3, 24, 40});
+  EXPECT_LE(ssim(x, x).abs().max().item<double>(), 1e-6);
+  EXPECT_LE(reprojection_loss(x, x).abs().max().item<double>(), 1e-6);
+  EXPECT_GT(ssim(x, torch::rand({2, 3, 24, 40})).mean().item<double>(), 0.2);
+}
+
+TEST(Photometric, SmoothnessOfConstantDisparityIsZero) {
+  torch::Tensor img = torch::rand({2, 3, 24, 40});
+  EXPECT_EQ(smoothness_loss(torch::full({2, 1, 24, 40}, 0.3), img).item<double>(), 0.0);
+  // A disparity step costs less where the image has an edge (e^{-|dI|}).
+  torch::Tensor disp = torch::full({1, 1, 8, 8}, 0.2);
+  disp.slice(3, 4, 8).fill_(0.4);
+  torch::Tensor flat = torch::full({1, 3, 8, 8}, 0.5);
+  torch::Tensor edge = flat.clone();
+  edge.slice(3, 4, 8).fill_(1.0);
+  const double on_flat = smoothness_loss(disp, flat).item<double>();
+  const double on_edge = smoothness_loss(disp, edge).item<double>();
+  EXPECT_NEAR(on_edge / on_flat, std::exp(-0.5), 1e-5);
+}
+
+TEST(Photometric, IdentityPoseWarpReturnsTheImageForAnyDepth) {
+  torch::manual_seed(1);
+  torch::Tensor img = torch::rand({2, 3, 24, 40});
+  torch::Tensor depth = 0.5 + 50 * torch::rand({2, 1, 24, 40});
+  torch::Tensor K = intrinsics_matrix(23.2, 46.1, 20.0, 12.0, 2);
+  torch::Tensor T = torch::eye(4).unsqueeze(0).repeat({2, 1, 1});
+  EXPECT_LE(max_abs(warp_to_target(img, depth, K, T), img), 1e-5);
+}
+
+TEST(Photometric, MinimumOverSourcesAndAutomasking) {
+  torch::manual_seed(2);
+  torch::Tensor target = torch::rand({1, 3, 16, 16});
+  torch::Tensor good = target.clone(), bad = torch::rand({1, 3, 16, 16});
+  // Without automasking the per-pixel minimum picks the perfect source.
+  PhotometricResult r = photometric_loss(target, {bad, good}, {});
+  EXPECT_LE(r.loss.item<double>(), 1e-6);
+  // A source identical to the target before warping (a static camera) is masked out:
+  // the identity reprojection wins everywhere.
+  r = photometric_loss(target, {bad}, {good});
+  EXPECT_EQ(r.automask.sum().item<int64_t>(), 0);
+  EXPECT_LE(r.loss.item<double>(), 1e-4);
+  EXPECT_GT(r.reprojection.mean().item<double>(), 0.1);
+}
+
+TEST(VdaLoss, IdenticalCloudsCostNothing) {
+  torch::manual_seed(3);
+  torch::Tensor p =
+      torch::randn({2, 3, 5000}) * torch::tensor({10.0f, 1.5f, 20.0f}).view({1, 3, 1});
+  p.select(1, 2).add_(25.0);
+  EXPECT_EQ(vda_loss(p, p).item<double>(), 0.0);
+}
+
+TEST(VdaLoss, SmallMotionInsideVoxelCostsNothingWhilePointCloudLossDoesNot) {
+  const VoxelGridConfig g = metric_grid(8, 6, 10);
+  torch::Tensor p = cell_centres(2000, g, 4);
+  // Every point moves by up to 0.4 of a cell: none crosses a voxel boundary.
+  torch::Tensor moved = p + 0.8 * (torch::rand_like(p) - 0.5);
+  EXPECT_EQ(vda_loss(p, moved, g).item<double>(), 0.0);
+  EXPECT_GT(point_cloud_loss(p, moved).item<double>(), 0.25);  // mean |dx|+|dy|+|dz| ~ 0.3
+}
+
+TEST(VdaLoss, GrowsWhenABlockOfPointsMovesAcrossVoxels) {
+  const VoxelGridConfig g = metric_grid(8, 6, 10);
+  torch::Tensor p = cell_centres(4000, g, 5);
+  double last = 0.0;
+  for (int64_t block : {400, 1000, 2000}) {
+    torch::Tensor moved = p.clone();
+    moved.slice(2, 0, block).select(1, 2).add_(3.0);  // 3 cells along z
+    const double v = vda_loss(p, moved, g).item<double>();
+    EXPECT_GT(v, last + 1e-3) << block;
+    last = v;
+  }
+}
+
+TEST(VdaLoss, IsKlOfFrameTAgainstTheWarpedSource) {
+  const VoxelGridConfig g = metric_grid(4, 1, 1);
+  // rho_t = (0.5, 0.5, 0, 0) from 4 points, rho_s = (0.25, 0.25, 0.25, 0.25).
+  torch::Tensor t =
+      torch::tensor({{0.5f, 0.5f, 1.5f, 1.5f}, {0.5f, 0.5f, 0.5f, 0.5f}, {0.5f, 0.5f, 0.5f, 0.5f}})
+          .unsqueeze(0);
+  torch::Tensor s =
+      torch::tensor({{0.5f, 1.5f, 2.5f, 3.5f}, {0.5f, 0.5f, 0.5f, 0.5f}, {0.5f, 0.5f, 0.5f, 0.5f}})
+          .unsqueeze(0);
+  const double eps = g.eps;
+  const double expected = 2 * 0.5 * (std::log(0.5 + eps) - std::log(0.25 + eps));
+  EXPECT_NEAR(vda_loss(t, s, g).item<double>(), expected, 1e-6);  // KL(rho_t || rho_s) = log 2
+  // The other direction is a different number (KL is not symmetric).
+  EXPECT_GT(std::abs(vda_loss(s, t, g).item<double>() - expected), 1.0);
+}
+
+TEST(VdaLoss, PointsOutsideTheGridAreDroppedFromBothCounts) {
+  const VoxelGridConfig g = metric_grid(4, 4, 4);
+  torch::Tensor p = cell_centres(500, g, 6);
+  torch::Tensor extra = torch::full({1, 3, 100}, 50.0f);  // far outside
+  torch::Tensor with = torch::cat({p, extra}, 2);
+  const VoxelBounds b = voxel_bounds(p, g);
+  const torch::Tensor c1 = voxel_counts(voxel_coordinates(p, b, g), g);
+  const torch::Tensor c2 = voxel_counts(voxel_coordinates(with, b, g), g);
+  EXPECT_EQ(max_abs(c1, c2), 0.0);
+  EXPECT_EQ(c1.sum().item<double>(), 500.0);
+}
+
+TEST(VdaLoss, FastEqualsReferenceExactlyAndGradientsWithin1e5) {
+  for (bool adaptive : {false, true}) {
+    VoxelGridConfig g = metric_grid(6, 5, 7);
+    g.adaptive = adaptive;
+    torch::manual_seed(adaptive ? 8 : 7);
+    torch::Tensor base =
+        torch::rand({2, 3, 300}) * torch::tensor({6.0f, 5.0f, 7.0f}).view({1, 3, 1});
+    torch::Tensor pt = base.clone().requires_grad_(true);
+    torch::Tensor ps = (base + 0.7 * torch::randn_like(base)).requires_grad_(true);
+    torch::Tensor fast = vda_loss(pt, ps, g);
+    fast.backward();
+    const torch::Tensor gt_fast = pt.grad().clone(), gs_fast = ps.grad().clone();
+    pt.grad().zero_();
+    ps.grad().zero_();
+    torch::Tensor ref = vda_loss_reference(pt, ps, g);
+    ref.backward();
+    EXPECT_GT(ref.item<double>(), 0.01);
+    EXPECT_EQ(fast.item<double>(), ref.item<double>()) << "adaptive " << adaptive;
+    EXPECT_GT(gs_fast.abs().max().item<double>(), 1e-4);
+    EXPECT_LE(max_abs(gs_fast, ps.grad()), 1e-5) << "adaptive " << adaptive;
+    EXPECT_LE(max_abs(gt_fast, pt.grad()), 1e-5) << "adaptive " << adaptive;
+  }
+}
+
+TEST(VdaLoss, GradientDescentOnPointPositionsLowersIt) {
+  const VoxelGridConfig g = metric_grid(8, 6, 10);
+  torch::Tensor pt = cell_centres(3000, g, 9);
+  // The source cloud: a third of the points pushed 0.7 cells along x, into the next
+  // voxel (the straight-through gradient reaches one neighbouring cell per axis).
+  torch::Tensor init = pt.clone();
+  init.slice(2, 0, 1000).select(1, 0).add_(0.7);
+  torch::Tensor ps = init.clone().requires_grad_(true);
+  torch::optim::SGD opt({ps}, torch::optim::SGDOptions(200.0));
+  const double before = vda_loss(pt, ps, g).item<double>();
+  for (int i = 0; i < 200; ++i) {
+    opt.zero_grad();
+    torch::Tensor l = vda_loss(pt, ps, g);
+    l.backward();
+    opt.step();
+  }
+  const double after = vda_loss(pt, ps, g).item<double>();
+  std::printf("VDA under gradient descent on the points: %.4f -> %.4f\n", before, after);
+  EXPECT_GT(before, 0.05);
+  EXPECT_LT(after, 0.4 * before);
+}

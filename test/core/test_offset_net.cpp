@@ -1,0 +1,71 @@
+// OffsetNet: shapes, zero initial offsets, and a tiny training on two real KITTI frames
+// that lowers L_RE and learns non-zero offsets.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "rcvc_depth/core/nets/offset_net.h"
+#include "rcvc_depth/core/threads.h"
+
+using namespace rcvc_depth::core;
+
+namespace {
+
+// KITTI odometry 00 frame, gray replicated to RGB, resized to w x h: [1, 3, h, w].
+torch::Tensor kitti_frame(int index, int w, int h) {
+  char name[128];
+  std::snprintf(name, sizeof(name), "%s/../shared/data/real/kitti_odometry_00/image_0/%06d.png",
+                RCVC_SOURCE_DIR, index);
+  cv::Mat gray = cv::imread(name, cv::IMREAD_GRAYSCALE);
+  if (gray.empty()) throw std::runtime_error(std::string("cannot read ") + name);
+  cv::Mat small, f;
+  cv::resize(gray, small, cv::Size(w, h), 0, 0, cv::INTER_AREA);
+  small.convertTo(f, CV_32F, 1.0 / 255.0);
+  torch::Tensor t = torch::from_blob(f.data, {1, 1, h, w}, torch::kFloat32).clone();
+  return t.repeat({1, 3, 1, 1});
+}
+
+}  // namespace
+
+TEST(OffsetNet, ShapesAndZeroInitialOffsets) {
+  OffsetNet net;
+  torch::Tensor a = torch::rand({2, 3, 64, 96}), b = torch::rand({2, 3, 64, 96});
+  torch::Tensor fa = net->extract(a);
+  EXPECT_EQ(fa.sizes(), (std::vector<int64_t>{2, 64, 16, 24}));
+  AlignmentOutput o = net->align(net->extract(b), fa);
+  EXPECT_EQ(o.offset.sizes(), (std::vector<int64_t>{2, 8 * 2 * 9, 16, 24}));
+  EXPECT_EQ(o.aligned.sizes(), (std::vector<int64_t>{2, 64, 16, 24}));
+  EXPECT_EQ(o.reconstructed.sizes(), (std::vector<int64_t>{2, 3, 64, 96}));
+  EXPECT_EQ(o.offset.abs().max().item<double>(), 0.0);
+  // DFA reuses f_dc: the depth feature branch sees the same offsets and weights.
+  torch::Tensor fd = torch::rand({2, 64, 16, 24});
+  DfaTerms t = net->dfa_loss(a, b, fd, fd);
+  EXPECT_NEAR(t.dfa.item<double>(), t.re.item<double>() + t.df.item<double>(), 1e-6);
+  EXPECT_GT(t.df.item<double>(), 0.0);
+}
+
+TEST(OffsetNet, TrainingOnTwoRealFramesLowersReconstructionLoss) {
+  configure_threads(0);
+  torch::manual_seed(0);
+  const torch::Tensor ref = kitti_frame(1, 256, 80), src = kitti_frame(0, 256, 80);
+  OffsetNet net;
+  torch::optim::Adam opt(net->parameters(), torch::optim::AdamOptions(1e-3));
+  double first = 0, last = 0;
+  for (int step = 0; step < 300; ++step) {
+    opt.zero_grad();
+    torch::Tensor l = net->reconstruction_loss(ref, src);
+    l.backward();
+    opt.step();
+    if (step == 0) first = l.item<double>();
+    last = l.item<double>();
+  }
+  torch::NoGradGuard no_grad;
+  const AlignmentOutput o = net->align(net->extract(src), net->extract(ref));
+  const double offset = o.offset.abs().mean().item<double>();
+  std::printf("L_RE over 300 Adam steps: %.5f -> %.5f (x%.1f lower), mean |offset| %.3f px\n",
+              first, last, first / last, offset);
+  EXPECT_GT(first / last, 5.0);
+  EXPECT_GT(offset, 1e-3);
+}
