@@ -8,8 +8,12 @@ if(NOT CMAKE_BUILD_TYPE)
 endif()
 add_compile_options(-Wall -Wextra)
 
-find_package(catkin REQUIRED COMPONENTS
-  roscpp rosbag sensor_msgs geometry_msgs tf2_msgs std_msgs)
+set(RCVC_CATKIN_COMPONENTS
+  roscpp rosbag sensor_msgs geometry_msgs tf2_msgs std_msgs
+  nodelet pluginlib image_transport cv_bridge tf2 tf2_ros tf2_eigen tf2_sensor_msgs
+  pcl_conversions diagnostic_updater dynamic_reconfigure)
+find_package(catkin REQUIRED COMPONENTS ${RCVC_CATKIN_COMPONENTS})
+find_package(PCL REQUIRED COMPONENTS common filters sample_consensus segmentation io)
 find_package(Torch REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(Eigen3 REQUIRED)
@@ -17,7 +21,7 @@ find_package(Eigen3 REQUIRED)
 catkin_package(
   INCLUDE_DIRS include
   LIBRARIES rcvc_depth_core rcvc_depth_ros
-  CATKIN_DEPENDS roscpp rosbag sensor_msgs geometry_msgs tf2_msgs std_msgs
+  CATKIN_DEPENDS ${RCVC_CATKIN_COMPONENTS}
 )
 
 # ---------------------------------------------------------------------------
@@ -38,6 +42,8 @@ add_library(rcvc_depth_core
   src/core/losses/photometric.cpp
   src/core/losses/vda_loss.cpp
   src/core/objective.cpp
+  src/core/dataset.cpp
+  src/core/trainer.cpp
   src/core/synth/noise.cpp
   src/core/synth/scene.cpp
   src/core/synth/renderer.cpp
@@ -61,10 +67,15 @@ target_include_directories(rcvc_depth_ros PUBLIC ${catkin_INCLUDE_DIRS})
 target_link_libraries(rcvc_depth_ros PUBLIC rcvc_depth_core ${catkin_LIBRARIES})
 add_dependencies(rcvc_depth_ros ${catkin_EXPORTED_TARGETS})
 
+# The depth nodelet, its tests and benchmark (ROS layer).
+include(cmake/depth_nodelet.cmake)
+
 # ---------------------------------------------------------------------------
 # Command-line tools and benchmarks.
 add_executable(rcvc_info src/tools/rcvc_info.cpp)
 target_link_libraries(rcvc_info rcvc_depth_core)
+add_executable(rcvc_train src/tools/rcvc_train.cpp)
+target_link_libraries(rcvc_train rcvc_depth_core)
 add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
 target_link_libraries(rcvc_synth rcvc_depth_ros)
 add_executable(bench_synth bench/bench_synth.cpp)
@@ -72,7 +83,7 @@ target_link_libraries(bench_synth rcvc_depth_core)
 add_executable(bench_vda bench/bench_vda.cpp)
 target_link_libraries(bench_vda rcvc_depth_core)
 
-install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth
+install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})

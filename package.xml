@@ -13,6 +13,7 @@
 
   <buildtool_depend>catkin</buildtool_depend>
 
+
   <!-- core library: LibTorch, OpenCV, Eigen (no ROS) -->
   <depend>libtorch-dev</depend>
   <depend>libopencv-dev</depend>
@@ -25,12 +26,28 @@
   <depend>geometry_msgs</depend>
   <depend>tf2_msgs</depend>
   <depend>std_msgs</depend>
+  <depend>nodelet</depend>
+  <depend>pluginlib</depend>
+  <depend>image_transport</depend>
+  <depend>cv_bridge</depend>
+  <depend>tf2</depend>
+  <depend>tf2_ros</depend>
+  <depend>tf2_eigen</depend>
+  <depend>tf2_sensor_msgs</depend>
+  <depend>pcl_conversions</depend>
+  <depend>libpcl-all-dev</depend>
+  <depend>diagnostic_updater</depend>
+  <depend>dynamic_reconfigure</depend>
 
   <!-- tests and the Monodepth2 checkpoint importer -->
   <test_depend>rosunit</test_depend>
   <test_depend>rostest</test_depend>
   <test_depend>gtest</test_depend>
+  <exec_depend>rviz</exec_depend>
   <exec_depend>python3-torch</exec_depend>
   <exec_depend>python3-torchvision</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <export>
+    <nodelet plugin="${prefix}/nodelet_plugins.xml"/>
+  </export>
 </package>

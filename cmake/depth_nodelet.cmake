@@ -1,0 +1,1 @@
+# The depth nodelet (issue 5): filled in by its implementation.

@@ -1,0 +1,95 @@
+// A reader for the KITTI raw layout (real KITTI drives and our synthetic ones):
+// snippets of frames (0, -1, +1) from Monodepth2-style split files, intrinsics from
+// calib_cam_to_cam.txt, Monodepth2's augmentation, and a multi-threaded loader.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <cstdint>
+#include <deque>
+#include <future>
+#include <map>
+#include <opencv2/core.hpp>
+#include <string>
+#include <vector>
+
+namespace rcvc_depth {
+namespace core {
+
+struct SplitEntry {
+  std::string folder;  // "<date>/<drive>"
+  int frame = 0;
+  char side = 'l';  // l: image_02, r: image_03
+  std::string tag;  // optional 4th column, e.g. motion / static
+};
+
+// Reads "<folder> <frame> <l|r> [tag]" lines; throws std::runtime_error naming the file
+// and line when one is malformed.
+std::vector<SplitEntry> read_split(const std::string& path);
+
+// Intrinsics of a camera from calib_cam_to_cam.txt as a normalised 4x4 matrix (row 0
+// divided by the image width, row 1 by the height), Monodepth2's convention.
+torch::Tensor read_normalised_intrinsics(const std::string& calib_file, char side = 'l');
+
+struct DatasetConfig {
+  std::string root;               // folder holding <date>/... and splits/
+  std::string split_file;         // path of the split list
+  int width = 640, height = 192;  // training resolution
+  std::vector<int> frame_ids{0, -1, 1};
+  bool augment = true;  // colour jitter (p = 0.5) and horizontal flip (p = 0.5)
+  uint64_t seed = 0;
+};
+
+struct Sample {
+  std::map<int, torch::Tensor> images;  // [3, H, W] in [0, 1], the loss sees these
+  std::map<int, torch::Tensor> inputs;  // colour-jittered copies for the networks
+  torch::Tensor K;                      // [4, 4] at H x W
+  SplitEntry entry;
+};
+
+class KittiDataset {
+ public:
+  explicit KittiDataset(const DatasetConfig& config);
+
+  size_t size() const { return entries_.size(); }
+  const std::vector<SplitEntry>& entries() const { return entries_; }
+  // Deterministic: the augmentation depends only on (seed, epoch, index).
+  Sample get(size_t index, int epoch = 0) const;
+  std::string image_path(const SplitEntry& e, int frame) const;
+
+ private:
+  DatasetConfig config_;
+  std::vector<SplitEntry> entries_;
+  mutable std::map<std::string, torch::Tensor> intrinsics_;  // per date folder
+  mutable std::mutex mutex_;
+};
+
+struct TrainBatch {
+  std::map<int, torch::Tensor> images, inputs;  // [B, 3, H, W]
+  torch::Tensor K;                              // [B, 4, 4]
+  std::vector<size_t> indices;
+};
+
+// Shuffles per epoch from the seed and loads batches on `workers` threads, a few
+// batches ahead. Drops the last incomplete batch.
+class DataLoader {
+ public:
+  DataLoader(const KittiDataset& dataset, int batch_size, int workers, uint64_t seed,
+             bool shuffle = true);
+  size_t batches_per_epoch() const { return dataset_.size() / batch_size_; }
+  // The order of sample indices of an epoch.
+  std::vector<size_t> epoch_order(int epoch) const;
+  // Batch `b` of epoch `epoch` (prefetches the following ones).
+  TrainBatch get(int epoch, size_t b);
+
+ private:
+  TrainBatch load(int epoch, size_t b) const;
+  const KittiDataset& dataset_;
+  int batch_size_, workers_;
+  uint64_t seed_;
+  bool shuffle_;
+  std::map<std::pair<int, size_t>, std::shared_future<TrainBatch>> pending_;
+};
+
+}  // namespace core
+}  // namespace rcvc_depth

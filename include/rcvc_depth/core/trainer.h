@@ -1,0 +1,61 @@
+// Self-supervised training of DepthNet + PoseNet + OffsetNet with the paper's objective:
+// Adam, a step schedule (paper: 8e-5 for 10 epochs, then 8e-6 for 30), checkpoints
+// (weights + optimiser state, atomic) and resume. Shared by rcvc_train and online
+// adaptation.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <memory>
+#include <string>
+
+#include "rcvc_depth/core/dataset.h"
+#include "rcvc_depth/core/objective.h"
+
+namespace rcvc_depth {
+namespace core {
+
+struct TrainerConfig {
+  ModelCard card;  // architecture (num_layers), training size (width, height), depth range
+  double learning_rate = 8e-5;
+  int lr_step_epochs = 10;  // epochs before the rate drops
+  double lr_decay = 0.1;    // factor applied then (8e-5 -> 8e-6)
+  ObjectiveConfig objective;
+  uint64_t seed = 0;
+  torch::Device device = torch::kCPU;
+};
+
+class Trainer {
+ public:
+  explicit Trainer(const TrainerConfig& config);
+
+  // One optimiser step on a batch; returns the loss terms (detached).
+  LossTerms step(const TrainBatch& batch, int epoch);
+
+  // <dir>/checkpoint.rcvc (all networks, card with step and epoch) and
+  // <dir>/optimizer.pt, each written to a temporary file and renamed.
+  void save(const std::string& dir) const;
+  // Loads both when present; returns false when there is nothing to resume.
+  bool resume(const std::string& dir);
+
+  int64_t global_step() const { return step_; }
+  int epoch() const { return epoch_; }
+  double learning_rate(int epoch) const;
+
+  DepthModel& depth() { return *depth_; }
+  PoseNet& pose() { return pose_; }
+  OffsetNet& offset() { return offset_; }
+  const TrainerConfig& config() const { return config_; }
+
+ private:
+  TrainerConfig config_;
+  std::unique_ptr<DepthModel> depth_;
+  PoseNet pose_{nullptr};
+  OffsetNet offset_{nullptr};
+  std::unique_ptr<torch::optim::Adam> optimizer_;
+  int64_t step_ = 0;
+  int epoch_ = 0;
+};
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,349 @@
+// rcvc_train: self-supervised training of DepthNet + PoseNet + OffsetNet on a KITTI raw
+// layout folder (real KITTI or rcvc_synth output) with the paper's objective.
+#include <malloc.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <opencv2/imgproc.hpp>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/core/trainer.h"
+
+using namespace rcvc_depth::core;
+namespace fs = std::filesystem;
+
+namespace {
+
+std::atomic<bool> g_stop{false};
+void on_sigint(int) { g_stop = true; }
+
+struct Settings {
+  std::string data, split = "splits/synthetic/train_files.txt", out = "train_out", trained_on;
+  std::string export_path;
+  int batch_size = 4, workers = 2, epochs = 40, threads = 0, checkpoint_every = 500;
+  int64_t max_steps = 0;
+  int log_every = 50;
+  bool resume = false;
+  TrainerConfig trainer;
+};
+
+struct Option {
+  std::string name, help;
+  std::function<void(const std::string&)> set;
+  std::string value;  // default, as text
+  bool flag = false;
+};
+
+bool parse_bool(const std::string& v) { return v == "true" || v == "1" || v == "yes" || v.empty(); }
+
+std::vector<Option> options(Settings& s) {
+  auto& t = s.trainer;
+  auto& o = t.objective;
+  auto str = [](std::string* p) { return [p](const std::string& v) { *p = v; }; };
+  auto num = [](auto* p) {
+    return [p](const std::string& v) {
+      std::istringstream is(v);
+      if (!(is >> *p)) throw std::invalid_argument("not a number: '" + v + "'");
+    };
+  };
+  auto flag = [](bool* p, bool value_when_set) {
+    return [p, value_when_set](const std::string& v) {
+      *p = parse_bool(v) ? value_when_set : !value_when_set;
+    };
+  };
+  return {
+      {"data", "dataset root in KITTI raw layout (required)", str(&s.data), ""},
+      {"split", "split file, relative to --data or absolute", str(&s.split), s.split},
+      {"out", "output folder: checkpoints, log.csv, losses.png", str(&s.out), s.out},
+      {"width", "training width (multiple of 32)", num(&t.card.width), "640"},
+      {"height", "training height (multiple of 32)", num(&t.card.height), "192"},
+      {"num-layers", "ResNet depth of the encoders: 18, 34, 50", num(&t.card.num_layers), "18"},
+      {"batch-size", "snippets per batch", num(&s.batch_size), "4"},
+      {"workers", "data loading threads", num(&s.workers), "2"},
+      {"threads", "torch intra-op threads (0: all cores)", num(&s.threads), "0"},
+      {"learning-rate", "Adam learning rate of the first stage", num(&t.learning_rate), "8e-05"},
+      {"lr-step-epochs", "epochs before the learning rate drops", num(&t.lr_step_epochs), "10"},
+      {"lr-decay", "factor of the drop (8e-5 -> 8e-6)", num(&t.lr_decay), "0.1"},
+      {"epochs", "epochs to train", num(&s.epochs), "40"},
+      {"max-steps", "stop after this many steps in all (0: no limit)", num(&s.max_steps), "0"},
+      {"seed", "seed of weights, data order and augmentation", num(&t.seed), "0"},
+      {"checkpoint-every", "steps between checkpoints", num(&s.checkpoint_every), "500"},
+      {"log-every", "steps between log lines when not on a terminal", num(&s.log_every), "50"},
+      {"smoothness", "alpha, weight of L_sm", num(&o.smoothness), "0.01"},
+      {"dfa-weight", "beta, weight of L_DFA", num(&o.dfa_weight), "0.05"},
+      {"vda-weight", "gamma, weight of L_VDA", num(&o.vda_weight), "0.05"},
+      {"pc-weight", "weight of L_pc with --pc-loss", num(&o.pc_weight), "0.05"},
+      {"no-dfa", "train without the DFA loss", flag(&o.use_dfa, false), "false", true},
+      {"no-vda", "train without the VDA loss", flag(&o.use_vda, false), "false", true},
+      {"pc-loss", "point-cloud alignment instead of VDA", flag(&o.use_pc, true), "false", true},
+      {"no-automask", "disable auto-masking", flag(&o.automask, false), "false", true},
+      {"voxels-x", "VDA voxels along camera x", num(&o.voxel.nx), "40"},
+      {"voxels-y", "VDA voxels along camera y (vertical)", num(&o.voxel.ny), "24"},
+      {"voxels-z", "VDA voxels along camera z", num(&o.voxel.nz), "40"},
+      {"trained-on", "text for the model card", str(&s.trained_on), ""},
+      {"resume", "continue from <out>/checkpoint.rcvc", flag(&s.resume, true), "false", true},
+      {"export", "after training, write the depth model (fp16) here", str(&s.export_path), ""},
+  };
+}
+
+void usage(std::vector<Option>& opts) {
+  std::printf(
+      "usage: rcvc_train --data DIR [--config FILE.yaml] [--option value ...]\n"
+      "Every option can also be a 'name: value' line of the YAML config (flags: true).\n"
+      "Command-line values override the config file.\n\n");
+  for (const auto& o : opts) {
+    std::printf(
+        "  --%-18s %s%s\n", o.name.c_str(), o.help.c_str(),
+        o.flag ? ""
+               : (" (default " + (o.value.empty() ? std::string("none") : o.value) + ")").c_str());
+  }
+}
+
+void apply(std::vector<Option>& opts, const std::string& name, const std::string& value) {
+  std::string n = name;
+  for (auto& c : n) c = c == '_' ? '-' : c;
+  for (auto& o : opts) {
+    if (o.name == n) {
+      o.set(value);
+      return;
+    }
+  }
+  throw std::invalid_argument("unknown option '" + name + "'");
+}
+
+void read_config(std::vector<Option>& opts, const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw std::invalid_argument("cannot open config " + path);
+  std::string line;
+  while (std::getline(in, line)) {
+    const auto hash = line.find('#');
+    if (hash != std::string::npos) line = line.substr(0, hash);
+    const auto colon = line.find(':');
+    if (colon == std::string::npos) continue;
+    auto trim = [](std::string s) {
+      s.erase(0, s.find_first_not_of(" \t\r\"'"));
+      s.erase(s.find_last_not_of(" \t\r\"'") + 1);
+      return s;
+    };
+    apply(opts, trim(line.substr(0, colon)), trim(line.substr(colon + 1)));
+  }
+}
+
+// Loss curves on a log scale, one colour per term.
+void plot(const std::vector<std::vector<double>>& rows, const std::vector<std::string>& names,
+          const std::string& path) {
+  const int W = 900, H = 420, L = 60, R = 160, T = 20, B = 40;
+  cv::Mat img(H, W, CV_8UC3, cv::Scalar(255, 255, 255));
+  if (rows.size() < 2) return;
+  double lo = 1e9, hi = -1e9;
+  for (const auto& r : rows) {
+    for (size_t k = 1; k < r.size(); ++k) {
+      if (r[k] > 0) {
+        lo = std::min(lo, std::log10(r[k]));
+        hi = std::max(hi, std::log10(r[k]));
+      }
+    }
+  }
+  if (!(hi > lo)) hi = lo + 1;
+  const double x0 = rows.front()[0], x1 = std::max(rows.back()[0], x0 + 1);
+  auto px = [&](double x) { return int(L + (W - L - R) * (x - x0) / (x1 - x0)); };
+  auto py = [&](double v) { return int(T + (H - T - B) * (hi - std::log10(v)) / (hi - lo)); };
+  const cv::Scalar colours[] = {{0, 0, 0},     {200, 0, 0},   {0, 150, 0},   {0, 0, 220},
+                                {150, 0, 150}, {0, 150, 150}, {120, 120, 0}, {80, 80, 200}};
+  cv::rectangle(img, {L, T}, {W - R, H - B}, cv::Scalar(180, 180, 180));
+  for (size_t k = 1; k < names.size(); ++k) {
+    const cv::Scalar c = colours[(k - 1) % 8];
+    for (size_t i = 1; i < rows.size(); ++i) {
+      if (rows[i - 1][k] > 0 && rows[i][k] > 0) {
+        cv::line(img, {px(rows[i - 1][0]), py(rows[i - 1][k])}, {px(rows[i][0]), py(rows[i][k])}, c,
+                 1, cv::LINE_AA);
+      }
+    }
+    cv::putText(img, names[k], {W - R + 10, T + 18 * int(k)}, cv::FONT_HERSHEY_SIMPLEX, 0.45, c, 1);
+  }
+  char buf[64];
+  std::snprintf(buf, sizeof(buf), "1e%.1f", hi);
+  cv::putText(img, buf, {5, T + 10}, cv::FONT_HERSHEY_SIMPLEX, 0.4, {0, 0, 0});
+  std::snprintf(buf, sizeof(buf), "1e%.1f", lo);
+  cv::putText(img, buf, {5, H - B}, cv::FONT_HERSHEY_SIMPLEX, 0.4, {0, 0, 0});
+  std::snprintf(buf, sizeof(buf), "step %.0f .. %.0f (log-scale losses)", x0, x1);
+  cv::putText(img, buf, {L, H - 12}, cv::FONT_HERSHEY_SIMPLEX, 0.45, {0, 0, 0});
+  synth::write_png_atomic(path, img);
+}
+
+std::string hms(double s) {
+  char buf[32];
+  const long t = long(s);
+  std::snprintf(buf, sizeof(buf), "%02ld:%02ld:%02ld", t / 3600, (t / 60) % 60, t % 60);
+  return buf;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  // Keep freed buffers in the process: LibTorch's large temporaries otherwise pay for
+  // fresh pages on every step (measured several times slower on this CPU).
+  mallopt(M_MMAP_THRESHOLD, 1 << 30);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  Settings s;
+  std::vector<Option> opts = options(s);
+  try {
+    for (int i = 1; i < argc; ++i) {  // the config file first, then the command line
+      if (std::string(argv[i]) == "--config" && i + 1 < argc) read_config(opts, argv[i + 1]);
+    }
+    for (int i = 1; i < argc; ++i) {
+      std::string a = argv[i];
+      if (a == "--help" || a == "-h") {
+        usage(opts);
+        return 0;
+      }
+      if (a == "--config") {
+        ++i;
+        continue;
+      }
+      if (a.rfind("--", 0) != 0) throw std::invalid_argument("unexpected argument '" + a + "'");
+      a = a.substr(2);
+      bool is_flag = false;
+      for (const auto& o : opts) is_flag |= (o.name == a && o.flag);
+      if (is_flag) {
+        apply(opts, a, "true");
+      } else {
+        if (i + 1 >= argc) throw std::invalid_argument("--" + a + " needs a value");
+        apply(opts, a, argv[++i]);
+      }
+    }
+    if (s.data.empty()) throw std::invalid_argument("--data is required");
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "rcvc_train: %s (see --help)\n", e.what());
+    return 2;
+  }
+
+  try {
+    const int threads = configure_threads(s.threads);
+    auto& card = s.trainer.card;
+    card.source = "rcvc_train";
+    card.trained_on =
+        s.trained_on.empty() ? ("self-supervised on " + s.data + " " + s.split) : s.trained_on;
+    DatasetConfig dc;
+    dc.root = s.data;
+    dc.split_file = fs::path(s.split).is_absolute() ? s.split : s.data + "/" + s.split;
+    dc.width = card.width;
+    dc.height = card.height;
+    dc.seed = s.trainer.seed;
+    const KittiDataset dataset(dc);
+    DataLoader loader(dataset, s.batch_size, s.workers, s.trainer.seed);
+    Trainer trainer(s.trainer);
+    fs::create_directories(s.out);
+    if (s.resume && trainer.resume(s.out)) {
+      std::printf("rcvc_train: resumed from %s/checkpoint.rcvc at step %ld\n", s.out.c_str(),
+                  static_cast<long>(trainer.global_step()));
+    }
+    const int64_t per_epoch = static_cast<int64_t>(loader.batches_per_epoch());
+    int64_t total = per_epoch * s.epochs;
+    if (s.max_steps > 0) total = std::min(total, s.max_steps);
+    std::printf(
+        "rcvc_train: %zu snippets, %ld steps/epoch, %ld steps, %dx%d, batch %d, %d threads, "
+        "DFA %s, VDA %s, PC %s\n",
+        dataset.size(), static_cast<long>(per_epoch), static_cast<long>(total), card.width,
+        card.height, s.batch_size, threads, s.trainer.objective.use_dfa ? "on" : "off",
+        s.trainer.objective.use_vda ? "on" : "off", s.trainer.objective.use_pc ? "on" : "off");
+
+    const std::vector<std::string> names = {"step", "total", "photometric", "smoothness",
+                                            "re",   "df",    "vda",         "pc"};
+    const std::string csv = s.out + "/log.csv";
+    std::vector<std::vector<double>> history;
+    if (trainer.global_step() > 0 && fs::exists(csv)) {  // keep the curve across resumes
+      std::ifstream in(csv);
+      std::string line;
+      std::getline(in, line);
+      while (std::getline(in, line)) {
+        std::vector<double> r;
+        std::istringstream is(line);
+        std::string cell;
+        int col = 0;
+        while (std::getline(is, cell, ',')) {
+          if (col == 0 || (col >= 3 && col <= 9)) r.push_back(std::stod(cell));
+          ++col;
+        }
+        if (r.size() == names.size() && r[0] <= trainer.global_step()) history.push_back(r);
+      }
+    }
+    std::ofstream log(csv, trainer.global_step() > 0 ? std::ios::app : std::ios::trunc);
+    if (trainer.global_step() == 0) {
+      log << "step,epoch,lr,total,photometric,smoothness,re,df,vda,pc,dfa,seconds\n";
+    }
+    std::signal(SIGINT, on_sigint);
+    const bool tty = ::isatty(::fileno(stdout));
+    const auto t0 = std::chrono::steady_clock::now();
+    const int64_t start = trainer.global_step();
+    auto checkpoint = [&]() {
+      trainer.save(s.out);
+      plot(history, names, s.out + "/losses.png");
+    };
+    while (trainer.global_step() < total && !g_stop) {
+      const int64_t step = trainer.global_step();
+      const int epoch = static_cast<int>(step / per_epoch);
+      const TrainBatch batch = loader.get(epoch, static_cast<size_t>(step % per_epoch));
+      const LossTerms L = trainer.step(batch, epoch);
+      const double el =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      const double v[] = {L.total.item<double>(),      L.photometric.item<double>(),
+                          L.smoothness.item<double>(), L.re.item<double>(),
+                          L.df.item<double>(),         L.vda.item<double>(),
+                          L.pc.item<double>()};
+      for (double x : v) {
+        if (!std::isfinite(x))
+          throw std::runtime_error("a loss became non-finite at step " + std::to_string(step));
+      }
+      char line[512];
+      std::snprintf(line, sizeof(line),
+                    "%ld,%d,%.3g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.2f\n",
+                    static_cast<long>(step + 1), epoch, trainer.learning_rate(epoch), v[0], v[1],
+                    v[2], v[3], v[4], v[5], v[6], L.dfa.item<double>(), el);
+      log << line;
+      log.flush();
+      history.push_back({double(step + 1), v[0], v[1], v[2], v[3], v[4], v[5], v[6]});
+      const double rate = (trainer.global_step() - start) / std::max(el, 1e-9);
+      const double eta = (total - trainer.global_step()) / std::max(rate, 1e-9);
+      if (tty) {
+        const int width = 30, done = int(width * double(trainer.global_step()) / total);
+        std::printf("\r[%s%s] %ld/%ld ep %d loss %.4f %.2f it/s ETA %s ",
+                    std::string(done, '#').c_str(), std::string(width - done, '-').c_str(),
+                    static_cast<long>(trainer.global_step()), static_cast<long>(total), epoch, v[0],
+                    rate, hms(eta).c_str());
+        std::fflush(stdout);
+      } else if (trainer.global_step() % s.log_every == 0 || trainer.global_step() == total) {
+        std::printf(
+            "step %ld/%ld epoch %d loss %.4f (ph %.4f re %.4f df %.4f vda %.4f) %.2f it/s ETA %s\n",
+            static_cast<long>(trainer.global_step()), static_cast<long>(total), epoch, v[0], v[1],
+            v[3], v[4], v[5], rate, hms(eta).c_str());
+        std::fflush(stdout);
+      }
+      if (trainer.global_step() % s.checkpoint_every == 0) checkpoint();
+    }
+    checkpoint();
+    if (g_stop)
+      std::printf("\nrcvc_train: interrupted; checkpoint saved at step %ld\n",
+                  static_cast<long>(trainer.global_step()));
+    if (!s.export_path.empty() && !g_stop) {
+      trainer.depth().save(s.export_path, true);
+      std::printf("\nrcvc_train: exported %s\n", s.export_path.c_str());
+    }
+    std::printf("\nrcvc_train: done at step %ld; %s/checkpoint.rcvc, log.csv, losses.png\n",
+                static_cast<long>(trainer.global_step()), s.out.c_str());
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "\nrcvc_train: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
