@@ -44,6 +44,7 @@ add_library(rcvc_depth_core
   src/core/objective.cpp
   src/core/dataset.cpp
   src/core/trainer.cpp
+  src/core/metrics.cpp
   src/core/synth/noise.cpp
   src/core/synth/scene.cpp
   src/core/synth/renderer.cpp
@@ -68,7 +69,10 @@ target_link_libraries(rcvc_depth_ros PUBLIC rcvc_depth_core ${catkin_LIBRARIES})
 add_dependencies(rcvc_depth_ros ${catkin_EXPORTED_TARGETS})
 
 # The depth nodelet, its tests and benchmark (ROS layer).
-include(cmake/depth_nodelet.cmake)
+option(RCVC_WITH_NODELET "build the depth nodelet" ON)
+if(RCVC_WITH_NODELET)
+  include(cmake/depth_nodelet.cmake)
+endif()
 
 # ---------------------------------------------------------------------------
 # Command-line tools and benchmarks.
@@ -76,6 +80,8 @@ add_executable(rcvc_info src/tools/rcvc_info.cpp)
 target_link_libraries(rcvc_info rcvc_depth_core)
 add_executable(rcvc_train src/tools/rcvc_train.cpp)
 target_link_libraries(rcvc_train rcvc_depth_core)
+add_executable(rcvc_eval src/tools/rcvc_eval.cpp)
+target_link_libraries(rcvc_eval rcvc_depth_core)
 add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
 target_link_libraries(rcvc_synth rcvc_depth_ros)
 add_executable(bench_synth bench/bench_synth.cpp)
@@ -83,7 +89,7 @@ target_link_libraries(bench_synth rcvc_depth_core)
 add_executable(bench_vda bench/bench_vda.cpp)
 target_link_libraries(bench_vda rcvc_depth_core)
 
-install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train
+install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train rcvc_eval
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -124,6 +130,13 @@ if(CATKIN_ENABLE_TESTING)
 
   catkin_add_gtest(test_core_objective test/core/test_objective.cpp TIMEOUT 300)
   target_link_libraries(test_core_objective rcvc_depth_core gtest_main)
+
+  catkin_add_gtest(test_core_metrics test/core/test_metrics.cpp)
+  target_link_libraries(test_core_metrics rcvc_depth_core gtest_main)
+  target_compile_definitions(test_core_metrics PRIVATE ${RCVC_TEST_DEFS})
+
+  catkin_add_gtest(test_core_trainer test/core/test_trainer.cpp TIMEOUT 600)
+  target_link_libraries(test_core_trainer rcvc_depth_core gtest_main)
 
   catkin_add_gtest(test_core_synth test/core/test_synth.cpp TIMEOUT 300)
   target_link_libraries(test_core_synth rcvc_depth_core gtest_main)

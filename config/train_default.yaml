@@ -13,6 +13,7 @@ lr_step_epochs: 4       # then 1e-5
 lr_decay: 0.1
 epochs: 40
 max_steps: 3000
+cross_view_warmup: 1500 # photometric only first: from scratch, early DFA/VDA collapse the disparity
 seed: 0
 checkpoint_every: 250
 log_every: 25

@@ -3,3 +3,5 @@ export PATH="/usr/bin:$PATH"
 RCVC_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 RCVC_WS="${RCVC_WS:-$RCVC_ROOT/build/ws}"
 export RCVC_ROOT RCVC_WS
+# Idle OpenMP threads sleep instead of spinning (LibTorch on a shared 2-core machine).
+export OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-PASSIVE}"

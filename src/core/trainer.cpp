@@ -46,8 +46,12 @@ LossTerms Trainer::step(const TrainBatch& batch, int epoch) {
   for (const auto& kv : batch.inputs) b.inputs[kv.first] = kv.second.to(config_.device);
   b.K = batch.K.to(config_.device);
   optimizer_->zero_grad();
-  LossTerms L = compute_objective(*depth_, pose_, config_.objective.use_dfa ? &offset_ : nullptr, b,
-                                  config_.objective);
+  ObjectiveConfig objective = config_.objective;
+  if (step_ < config_.cross_view_warmup) {
+    objective.use_dfa = objective.use_vda = objective.use_pc = false;
+  }
+  LossTerms L =
+      compute_objective(*depth_, pose_, objective.use_dfa ? &offset_ : nullptr, b, objective);
   L.total.backward();
   optimizer_->step();
   ++step_;

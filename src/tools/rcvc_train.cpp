@@ -7,6 +7,7 @@
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <functional>
@@ -83,6 +84,8 @@ std::vector<Option> options(Settings& s) {
       {"dfa-weight", "beta, weight of L_DFA", num(&o.dfa_weight), "0.05"},
       {"vda-weight", "gamma, weight of L_VDA", num(&o.vda_weight), "0.05"},
       {"pc-weight", "weight of L_pc with --pc-loss", num(&o.pc_weight), "0.05"},
+      {"cross-view-warmup", "steps with L_ph + L_sm only before DFA/VDA/PC join",
+       num(&t.cross_view_warmup), "0"},
       {"no-dfa", "train without the DFA loss", flag(&o.use_dfa, false), "false", true},
       {"no-vda", "train without the VDA loss", flag(&o.use_vda, false), "false", true},
       {"pc-loss", "point-cloud alignment instead of VDA", flag(&o.use_pc, true), "false", true},
@@ -195,6 +198,13 @@ int main(int argc, char** argv) {
   // fresh pages on every step (measured several times slower on this CPU).
   mallopt(M_MMAP_THRESHOLD, 1 << 30);
   mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  // Idle OpenMP threads should sleep, not spin: on a shared 2-core machine spinning
+  // threads made each step up to 10x slower. OpenMP reads the variable when it loads,
+  // so set it and start again (an explicit setting wins).
+  if (!std::getenv("OMP_WAIT_POLICY")) {
+    setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
+    execv("/proc/self/exe", argv);
+  }
   Settings s;
   std::vector<Option> opts = options(s);
   try {

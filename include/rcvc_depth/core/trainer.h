@@ -21,6 +21,10 @@ struct TrainerConfig {
   int lr_step_epochs = 10;  // epochs before the rate drops
   double lr_decay = 0.1;    // factor applied then (8e-5 -> 8e-6)
   ObjectiveConfig objective;
+  // Steps trained with L_ph + L_sm only before DFA / VDA / L_pc join. From scratch (no
+  // ImageNet weights) the cross-view terms early on pull DepthNet to the trivial constant
+  // disparity (L_DF -> 0 with constant features); a photometric warm-up avoids it.
+  int64_t cross_view_warmup = 0;
   uint64_t seed = 0;
   torch::Device device = torch::kCPU;
 };

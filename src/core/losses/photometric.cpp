@@ -73,8 +73,9 @@ PhotometricResult photometric_loss(const torch::Tensor& target,
     std::vector<torch::Tensor> ident;
     for (const auto& s : sources) ident.push_back(reprojection_loss(s, target));
     torch::Tensor identity = std::get<0>(torch::cat(ident, 1).min(1, true));
-    // Monodepth2 breaks ties between identical candidates with tiny noise.
-    identity = identity + 1e-5 * torch::randn_like(identity);
+    // Monodepth2 breaks ties between identical candidates with 1e-5 noise; a constant
+    // 1e-5 does the same (ties go to the warped source) and keeps training deterministic.
+    identity = identity + 1e-5;
     auto [best, idx] = torch::cat({identity, r.reprojection}, 1).min(1, true);
     r.min_error = best;
     r.automask = idx > 0;

@@ -87,7 +87,9 @@ VoxelBounds voxel_bounds(const torch::Tensor& points_t, const VoxelGridConfig& c
     const torch::Tensor q = torch::tensor({cfg.low_quantile, cfg.high_quantile}, p.options());
     const torch::Tensor qs = torch::quantile(p, q, 2);  // [2, B, 3]
     torch::Tensor lo = qs[0], hi = qs[1];
-    const torch::Tensor size = (hi - lo).clamp_min(1e-6);
+    // A degenerate cloud (e.g. a collapsed prediction) must not make voxels vanish.
+    const torch::Tensor size =
+        torch::max(hi - lo, 1e-3 * (lo.abs() + hi.abs()).mean(1, true) + 1e-6);
     b.lo = lo - cfg.margin * size;
     b.hi = hi + cfg.margin * size;
   } else {

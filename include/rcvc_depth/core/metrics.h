@@ -1,0 +1,60 @@
+// Depth evaluation exactly as Monodepth2 computes it: the seven metrics, per-image median
+// scaling for mono models, depth capped to [1e-3, 80] m, the Garg crop; and ground truth
+// projected from Velodyne scans through the KITTI calibration (as the Eigen split's).
+#pragma once
+
+#include <Eigen/Core>
+#include <array>
+#include <opencv2/core.hpp>
+#include <string>
+#include <vector>
+
+namespace rcvc_depth {
+namespace core {
+
+constexpr double kEvalMinDepth = 1e-3;
+constexpr double kEvalMaxDepth = 80.0;
+
+struct DepthMetrics {
+  double abs_rel = 0, sq_rel = 0, rmse = 0, rmse_log = 0, a1 = 0, a2 = 0, a3 = 0;
+  static const std::array<const char*, 7>& names();
+  std::array<double, 7> values() const { return {abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3}; }
+};
+
+// Monodepth2's compute_errors on matched ground-truth / prediction values.
+DepthMetrics compute_errors(const std::vector<double>& gt, const std::vector<double>& pred);
+
+struct EvalOptions {
+  bool median_scaling = true;  // mono models: scale each prediction by median(gt)/median(pred)
+  double scale = 1.0;          // fixed factor applied first (5.4 for stereo Monodepth2)
+  bool garg_crop = false;      // KITTI Eigen-split crop
+  double min_depth = kEvalMinDepth, max_depth = kEvalMaxDepth;
+};
+
+struct ImageEval {
+  DepthMetrics metrics;
+  double ratio = 1.0;  // median scaling ratio used
+  size_t pixels = 0;   // valid ground-truth pixels evaluated
+};
+
+// One image: gt (CV_32FC1 metres, 0 = none) and a predicted depth of any size (resized
+// to gt's with bilinear interpolation of the disparity, as Monodepth2 resizes disp).
+ImageEval evaluate_image(const cv::Mat& gt, const cv::Mat& pred_depth, const EvalOptions& o);
+
+// Mean of per-image metrics (Monodepth2 averages images, not pixels).
+DepthMetrics mean_metrics(const std::vector<ImageEval>& images);
+
+// KITTI object calibration (P2, R0_rect, Tr_velo_to_cam) and the sparse depth map of a
+// Velodyne scan (float32 x, y, z, reflectance) in image_2: the nearest return per pixel.
+struct VelodyneCalib {
+  Eigen::Matrix<double, 3, 4> P2;
+  Eigen::Matrix4d R0 = Eigen::Matrix4d::Identity();
+  Eigen::Matrix4d velo_to_cam = Eigen::Matrix4d::Identity();
+};
+VelodyneCalib read_kitti_object_calib(const std::string& path);
+std::vector<Eigen::Vector4f> read_velodyne(const std::string& path);
+cv::Mat velodyne_depth(const std::vector<Eigen::Vector4f>& scan, const VelodyneCalib& calib,
+                       int width, int height);
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,175 @@
+#include "rcvc_depth/core/metrics.h"
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <opencv2/imgproc.hpp>
+#include <sstream>
+#include <stdexcept>
+
+namespace rcvc_depth {
+namespace core {
+namespace {
+
+double median(std::vector<double> v) {
+  const size_t n = v.size();
+  std::nth_element(v.begin(), v.begin() + n / 2, v.end());
+  const double hi = v[n / 2];
+  if (n % 2) return hi;
+  return 0.5 * (hi + *std::max_element(v.begin(), v.begin() + n / 2));  // numpy's median
+}
+
+}  // namespace
+
+const std::array<const char*, 7>& DepthMetrics::names() {
+  static const std::array<const char*, 7> n = {"abs_rel", "sq_rel", "rmse", "rmse_log",
+                                               "a1",      "a2",     "a3"};
+  return n;
+}
+
+DepthMetrics compute_errors(const std::vector<double>& gt, const std::vector<double>& pred) {
+  if (gt.empty() || gt.size() != pred.size()) {
+    throw std::invalid_argument("compute_errors: need equally many, and some, values");
+  }
+  DepthMetrics m;
+  const double n = double(gt.size());
+  double se = 0, sle = 0;
+  for (size_t i = 0; i < gt.size(); ++i) {
+    const double g = gt[i], p = pred[i];
+    const double thresh = std::max(g / p, p / g);
+    m.a1 += thresh < 1.25;
+    m.a2 += thresh < 1.25 * 1.25;
+    m.a3 += thresh < 1.25 * 1.25 * 1.25;
+    se += (g - p) * (g - p);
+    sle += (std::log(g) - std::log(p)) * (std::log(g) - std::log(p));
+    m.abs_rel += std::abs(g - p) / g;
+    m.sq_rel += (g - p) * (g - p) / g;
+  }
+  m.a1 /= n;
+  m.a2 /= n;
+  m.a3 /= n;
+  m.rmse = std::sqrt(se / n);
+  m.rmse_log = std::sqrt(sle / n);
+  m.abs_rel /= n;
+  m.sq_rel /= n;
+  return m;
+}
+
+ImageEval evaluate_image(const cv::Mat& gt, const cv::Mat& pred_depth, const EvalOptions& o) {
+  CV_Assert(gt.type() == CV_32FC1 && pred_depth.type() == CV_32FC1);
+  const int H = gt.rows, W = gt.cols;
+  cv::Mat pred = pred_depth;
+  if (pred.size() != gt.size()) {  // Monodepth2 resizes the disparity, then inverts
+    cv::Mat disp = 1.0 / pred_depth, big;
+    cv::resize(disp, big, gt.size(), 0, 0, cv::INTER_LINEAR);
+    pred = 1.0 / big;
+  }
+  int v0 = 0, v1 = H, u0 = 0, u1 = W;
+  if (o.garg_crop) {  // Garg et al.'s crop, as Monodepth2's evaluate_depth
+    v0 = int(0.40810811 * H);
+    v1 = int(0.99189189 * H);
+    u0 = int(0.03594771 * W);
+    u1 = int(0.96405229 * W);
+  }
+  std::vector<double> g, p;
+  for (int v = v0; v < v1; ++v) {
+    const float* gr = gt.ptr<float>(v);
+    const float* pr = pred.ptr<float>(v);
+    for (int u = u0; u < u1; ++u) {
+      if (gr[u] > o.min_depth && gr[u] < o.max_depth) {
+        g.push_back(gr[u]);
+        p.push_back(double(pr[u]) * o.scale);
+      }
+    }
+  }
+  ImageEval r;
+  r.pixels = g.size();
+  if (g.empty()) return r;
+  if (o.median_scaling) {
+    r.ratio = median(g) / median(p);
+    for (double& x : p) x *= r.ratio;
+  }
+  for (double& x : p) x = std::clamp(x, o.min_depth, o.max_depth);
+  r.metrics = compute_errors(g, p);
+  return r;
+}
+
+DepthMetrics mean_metrics(const std::vector<ImageEval>& images) {
+  DepthMetrics m;
+  size_t n = 0;
+  for (const auto& im : images) {
+    if (!im.pixels) continue;
+    m.abs_rel += im.metrics.abs_rel;
+    m.sq_rel += im.metrics.sq_rel;
+    m.rmse += im.metrics.rmse;
+    m.rmse_log += im.metrics.rmse_log;
+    m.a1 += im.metrics.a1;
+    m.a2 += im.metrics.a2;
+    m.a3 += im.metrics.a3;
+    ++n;
+  }
+  if (n) {
+    for (double* x : {&m.abs_rel, &m.sq_rel, &m.rmse, &m.rmse_log, &m.a1, &m.a2, &m.a3}) *x /= n;
+  }
+  return m;
+}
+
+VelodyneCalib read_kitti_object_calib(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw std::runtime_error(path + ": cannot open calibration");
+  VelodyneCalib c;
+  bool p2 = false, r0 = false, tr = false;
+  std::string line;
+  while (std::getline(in, line)) {
+    const auto colon = line.find(':');
+    if (colon == std::string::npos) continue;
+    const std::string key = line.substr(0, colon);
+    std::istringstream is(line.substr(colon + 1));
+    std::vector<double> v;
+    double x;
+    while (is >> x) v.push_back(x);
+    if (key == "P2" && v.size() == 12) {
+      for (int k = 0; k < 12; ++k) c.P2(k / 4, k % 4) = v[k];
+      p2 = true;
+    } else if (key == "R0_rect" && v.size() == 9) {
+      for (int k = 0; k < 9; ++k) c.R0(k / 3, k % 3) = v[k];
+      r0 = true;
+    } else if (key == "Tr_velo_to_cam" && v.size() == 12) {
+      for (int k = 0; k < 12; ++k) c.velo_to_cam(k / 4, k % 4) = v[k];
+      tr = true;
+    }
+  }
+  if (!p2 || !r0 || !tr) throw std::runtime_error(path + ": needs P2, R0_rect and Tr_velo_to_cam");
+  return c;
+}
+
+std::vector<Eigen::Vector4f> read_velodyne(const std::string& path) {
+  std::ifstream in(path, std::ios::binary | std::ios::ate);
+  if (!in) throw std::runtime_error(path + ": cannot open Velodyne scan");
+  const std::streamsize bytes = in.tellg();
+  if (bytes % 16 != 0) throw std::runtime_error(path + ": size is not a multiple of 16 bytes");
+  std::vector<Eigen::Vector4f> pts(bytes / 16);
+  in.seekg(0);
+  in.read(reinterpret_cast<char*>(pts.data()), bytes);
+  return pts;
+}
+
+cv::Mat velodyne_depth(const std::vector<Eigen::Vector4f>& scan, const VelodyneCalib& c, int width,
+                       int height) {
+  const Eigen::Matrix<double, 3, 4> P = c.P2 * c.R0 * c.velo_to_cam;
+  cv::Mat depth(height, width, CV_32FC1, cv::Scalar(0));
+  for (const auto& s : scan) {
+    if (s.x() < 0) continue;  // behind the sensor (x points forward)
+    const Eigen::Vector3d q = P * Eigen::Vector4d(s.x(), s.y(), s.z(), 1.0);
+    if (q.z() <= 0) continue;
+    // Monodepth2's generate_depth_map: round, then shift by one to zero-based pixels.
+    const int u = int(std::lround(q.x() / q.z())) - 1, v = int(std::lround(q.y() / q.z())) - 1;
+    if (u < 0 || v < 0 || u >= width || v >= height) continue;
+    float& d = depth.at<float>(v, u);
+    if (d == 0 || q.z() < d) d = float(q.z());  // the nearest return wins
+  }
+  return depth;
+}
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,257 @@
+// rcvc_eval: the field's seven depth metrics over a split, as Monodepth2 computes them,
+// for all frames and for the motion / static subsets. Markdown table on stdout, JSON file.
+#include <malloc.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <sstream>
+#include <string>
+
+#include "rcvc_depth/core/dataset.h"
+#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/metrics.h"
+#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/threads.h"
+
+using namespace rcvc_depth::core;
+namespace fs = std::filesystem;
+
+namespace {
+
+void usage() {
+  std::printf(
+      "usage: rcvc_eval (--model FILE.rcvc | --constant) --data ROOT [options]\n"
+      "  --model FILE       checkpoint to evaluate\n"
+      "  --constant         score a constant-depth predictor instead (a floor to beat)\n"
+      "  --data ROOT        dataset root in KITTI raw layout\n"
+      "  --split FILE       split list, relative to ROOT or absolute\n"
+      "                     (default splits/synthetic/test_files.txt)\n"
+      "  --gt png|velodyne  ground truth: proj_depth/groundtruth PNGs (ours, KITTI depth) or\n"
+      "                     Velodyne scans projected through the raw calibration (default png)\n"
+      "  --median-scaling auto|on|off   auto: on unless the model card says metric (default auto)\n"
+      "  --scale S          fixed factor on predictions before scaling (default 1)\n"
+      "  --crop auto|garg|none          auto: Garg crop for KITTI-size (>= 1000 px wide) ground "
+      "truth\n"
+      "  --json FILE        write the results as JSON (default: none)\n"
+      "  --save-images DIR  write colour depth next to each input image\n"
+      "  --threads N        torch threads (default all cores)\n");
+}
+
+std::string frame_file(int frame, const char* ext) {
+  char name[32];
+  std::snprintf(name, sizeof(name), "%010d.%s", frame, ext);
+  return name;
+}
+
+// Raw KITTI: calib_velo_to_cam.txt (R, T) and calib_cam_to_cam.txt (R_rect_00, P_rect_02).
+VelodyneCalib raw_calib(const std::string& date_dir) {
+  VelodyneCalib c;
+  auto values = [](const std::string& file, const std::string& key) {
+    std::ifstream in(file);
+    if (!in) throw std::runtime_error(file + ": cannot open");
+    std::string line;
+    while (std::getline(in, line)) {
+      if (line.rfind(key + ":", 0) == 0) {
+        std::istringstream is(line.substr(key.size() + 1));
+        std::vector<double> v;
+        double x;
+        while (is >> x) v.push_back(x);
+        return v;
+      }
+    }
+    throw std::runtime_error(file + ": no " + key);
+  };
+  const auto R = values(date_dir + "/calib_velo_to_cam.txt", "R");
+  const auto T = values(date_dir + "/calib_velo_to_cam.txt", "T");
+  const auto R0 = values(date_dir + "/calib_cam_to_cam.txt", "R_rect_00");
+  const auto P = values(date_dir + "/calib_cam_to_cam.txt", "P_rect_02");
+  for (int k = 0; k < 9; ++k) {
+    c.velo_to_cam(k / 3, k % 3) = R.at(k);
+    c.R0(k / 3, k % 3) = R0.at(k);
+  }
+  for (int k = 0; k < 3; ++k) c.velo_to_cam(k, 3) = T.at(k);
+  for (int k = 0; k < 12; ++k) c.P2(k / 4, k % 4) = P.at(k);
+  return c;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  mallopt(M_MMAP_THRESHOLD, 1 << 30);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  // Idle OpenMP threads should sleep, not spin: on a shared 2-core machine spinning
+  // threads made each step up to 10x slower. OpenMP reads the variable when it loads,
+  // so set it and start again (an explicit setting wins).
+  if (!std::getenv("OMP_WAIT_POLICY")) {
+    setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
+    execv("/proc/self/exe", argv);
+  }
+  std::string model_path, root, split = "splits/synthetic/test_files.txt", gt_kind = "png";
+  std::string median = "auto", crop = "auto", json_path, save_dir;
+  double scale = 1.0;
+  int threads = 0;
+  bool constant = false;
+  try {
+    for (int i = 1; i < argc; ++i) {
+      const std::string a = argv[i];
+      auto next = [&]() -> std::string {
+        if (i + 1 >= argc) throw std::invalid_argument(a + " needs a value");
+        return argv[++i];
+      };
+      if (a == "--help" || a == "-h") {
+        usage();
+        return 0;
+      } else if (a == "--model") {
+        model_path = next();
+      } else if (a == "--constant") {
+        constant = true;
+      } else if (a == "--data") {
+        root = next();
+      } else if (a == "--split") {
+        split = next();
+      } else if (a == "--gt") {
+        gt_kind = next();
+      } else if (a == "--median-scaling") {
+        median = next();
+      } else if (a == "--scale") {
+        scale = std::stod(next());
+      } else if (a == "--crop") {
+        crop = next();
+      } else if (a == "--json") {
+        json_path = next();
+      } else if (a == "--save-images") {
+        save_dir = next();
+      } else if (a == "--threads") {
+        threads = std::stoi(next());
+      } else {
+        throw std::invalid_argument("unknown argument " + a);
+      }
+    }
+    if (root.empty() || (model_path.empty() && !constant)) {
+      throw std::invalid_argument("need --data and --model (or --constant)");
+    }
+    if (gt_kind != "png" && gt_kind != "velodyne") throw std::invalid_argument("--gt png|velodyne");
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "rcvc_eval: %s\n", e.what());
+    usage();
+    return 2;
+  }
+  try {
+    configure_threads(threads);
+    const std::string split_file = fs::path(split).is_absolute() ? split : root + "/" + split;
+    const std::vector<SplitEntry> entries = read_split(split_file);
+    std::unique_ptr<DepthModel> model;
+    EvalOptions opt;
+    opt.scale = scale;
+    opt.median_scaling = true;
+    if (!constant) {
+      model = std::make_unique<DepthModel>(DepthModel::load(model_path));
+      if (median == "auto") opt.median_scaling = !model->card().metric;
+    }
+    if (median == "on") opt.median_scaling = true;
+    if (median == "off") opt.median_scaling = false;
+    if (!save_dir.empty()) fs::create_directories(save_dir);
+
+    std::map<std::string, std::vector<ImageEval>> groups;
+    std::vector<double> ratios;
+    for (size_t k = 0; k < entries.size(); ++k) {
+      const SplitEntry& e = entries[k];
+      const std::string drive = root + "/" + e.folder;
+      const std::string cam = e.side == 'r' ? "image_03" : "image_02";
+      cv::Mat gt;
+      if (gt_kind == "png") {
+        const std::string p =
+            drive + "/proj_depth/groundtruth/" + cam + "/" + frame_file(e.frame, "png");
+        const cv::Mat png = cv::imread(p, cv::IMREAD_UNCHANGED);
+        if (png.empty() || png.type() != CV_16UC1)
+          throw std::runtime_error(p + ": missing or not a 16-bit depth PNG");
+        gt = synth::kitti_png_to_depth(png);
+      }
+      const std::string img_path = drive + "/" + cam + "/data/" + frame_file(e.frame, "png");
+      const cv::Mat image = cv::imread(img_path, cv::IMREAD_COLOR);
+      if (image.empty()) throw std::runtime_error(img_path + ": cannot read image");
+      if (gt_kind == "velodyne") {
+        const std::string date = e.folder.substr(0, e.folder.find('/'));
+        gt = velodyne_depth(
+            read_velodyne(drive + "/velodyne_points/data/" + frame_file(e.frame, "bin")),
+            raw_calib(root + "/" + date), image.cols, image.rows);
+      }
+      if (crop == "garg" || (crop == "auto" && gt.cols >= 1000)) opt.garg_crop = true;
+      cv::Mat pred;
+      if (constant) {
+        pred = cv::Mat(gt.size(), CV_32FC1, cv::Scalar(1.0f));
+      } else {
+        const DepthOutput out = model->infer(image, ColorOrder::kBGR);
+        const torch::Tensor d = out.depth[0][0].contiguous().cpu();
+        pred = cv::Mat(int(d.size(0)), int(d.size(1)), CV_32FC1, d.data_ptr<float>()).clone();
+      }
+      const ImageEval r = evaluate_image(gt, pred, opt);
+      groups["all"].push_back(r);
+      if (!e.tag.empty()) groups[e.tag].push_back(r);
+      ratios.push_back(r.ratio);
+      if (!save_dir.empty() && !constant) {
+        cv::Mat big;
+        cv::resize(pred, big, image.size(), 0, 0, cv::INTER_LINEAR);
+        cv::Mat inv = 1.0 / big, norm, colour;
+        double lo, hi;
+        cv::minMaxLoc(inv, &lo, &hi);
+        inv.convertTo(norm, CV_8U, 255.0 / std::max(hi - lo, 1e-9),
+                      -255.0 * lo / std::max(hi - lo, 1e-9));
+        cv::applyColorMap(norm, colour, cv::COLORMAP_MAGMA);
+        cv::Mat both;
+        cv::vconcat(image, colour, both);
+        synth::write_png_atomic(save_dir + "/" + std::to_string(k) + ".png", both);
+      }
+      std::fprintf(stderr, "\r%zu/%zu", k + 1, entries.size());
+    }
+    std::fprintf(stderr, "\n");
+    const std::string what = constant ? std::string("constant depth") : model_path;
+    std::printf("rcvc_eval: %s on %s (%zu frames), median scaling %s, crop %s\n\n", what.c_str(),
+                split_file.c_str(), entries.size(), opt.median_scaling ? "on" : "off",
+                opt.garg_crop ? "garg" : "none");
+    std::printf("| subset | frames | abs_rel | sq_rel | rmse | rmse_log | a1 | a2 | a3 |\n");
+    std::printf("|---|---|---|---|---|---|---|---|---|\n");
+    std::ostringstream json;
+    json << "{\n  \"model\": \"" << what << "\",\n  \"split\": \"" << split_file << "\",\n"
+         << "  \"median_scaling\": " << (opt.median_scaling ? "true" : "false")
+         << ",\n  \"subsets\": {";
+    bool first = true;
+    for (const char* name : {"all", "motion", "static"}) {
+      if (!groups.count(name)) continue;
+      const DepthMetrics m = mean_metrics(groups[name]);
+      std::printf("| %s | %zu | %.4f | %.4f | %.3f | %.4f | %.3f | %.3f | %.3f |\n", name,
+                  groups[name].size(), m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, m.a1, m.a2, m.a3);
+      json << (first ? "" : ",") << "\n    \"" << name
+           << "\": {\"frames\": " << groups[name].size();
+      const auto v = m.values();
+      for (size_t i = 0; i < v.size(); ++i)
+        json << ", \"" << DepthMetrics::names()[i] << "\": " << v[i];
+      json << "}";
+      first = false;
+    }
+    json << "\n  }\n}\n";
+    if (opt.median_scaling && !ratios.empty()) {
+      std::vector<double> r = ratios;
+      std::sort(r.begin(), r.end());
+      std::printf("\nmedian scaling ratio: median %.3f, spread (std/mean) %.3f\n", r[r.size() / 2],
+                  [&] {
+                    double m = 0, s = 0;
+                    for (double x : r) m += x;
+                    m /= r.size();
+                    for (double x : r) s += (x - m) * (x - m);
+                    return std::sqrt(s / r.size()) / m;
+                  }());
+    }
+    if (!json_path.empty()) synth::write_text_atomic(json_path, json.str());
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "rcvc_eval: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}

@@ -1,0 +1,100 @@
+// rcvc_eval's metrics against hand-computed values, median scaling and the Garg crop;
+// Velodyne ground truth on the real KITTI object frames.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <opencv2/imgcodecs.hpp>
+
+#include "rcvc_depth/core/metrics.h"
+
+using namespace rcvc_depth::core;
+
+TEST(Metrics, SevenMetricsMatchHandComputedValues) {
+  const std::vector<double> gt = {10.0, 20.0, 5.0, 40.0};
+  const std::vector<double> pred = {12.0, 18.0, 5.0, 60.0};
+  const DepthMetrics m = compute_errors(gt, pred);
+  // abs_rel = mean(|g-p|/g) = (0.2 + 0.1 + 0 + 0.5) / 4
+  EXPECT_NEAR(m.abs_rel, 0.8 / 4, 1e-12);
+  // sq_rel = mean((g-p)^2/g) = (0.4 + 0.2 + 0 + 10) / 4
+  EXPECT_NEAR(m.sq_rel, 10.6 / 4, 1e-12);
+  EXPECT_NEAR(m.rmse, std::sqrt((4.0 + 4.0 + 0.0 + 400.0) / 4), 1e-12);
+  const double l = std::pow(std::log(10.0 / 12), 2) + std::pow(std::log(20.0 / 18), 2) +
+                   std::pow(std::log(40.0 / 60), 2);
+  EXPECT_NEAR(m.rmse_log, std::sqrt(l / 4), 1e-12);
+  // thresholds: 1.2, 1.111, 1, 1.5 -> a1 = 3/4 (1.5 > 1.25), a2 = 4/4 (1.5 < 1.5625)
+  EXPECT_NEAR(m.a1, 0.75, 1e-12);
+  EXPECT_NEAR(m.a2, 1.0, 1e-12);
+  EXPECT_NEAR(m.a3, 1.0, 1e-12);
+}
+
+TEST(Metrics, MedianScalingCapAndCropFollowMonodepth2) {
+  // 4 x 4 ground truth; a prediction that is exactly half of it everywhere.
+  cv::Mat gt(4, 4, CV_32FC1), pred(4, 4, CV_32FC1);
+  for (int i = 0; i < 16; ++i) {
+    gt.at<float>(i / 4, i % 4) = 2.0f + i;
+    pred.at<float>(i / 4, i % 4) = (2.0f + i) / 2;
+  }
+  gt.at<float>(0, 0) = 0.0f;   // no value: ignored
+  gt.at<float>(0, 1) = 90.0f;  // beyond 80 m: ignored
+  EvalOptions o;
+  ImageEval r = evaluate_image(gt, pred, o);
+  EXPECT_EQ(r.pixels, 14u);
+  EXPECT_NEAR(r.ratio, 2.0, 1e-6);
+  EXPECT_NEAR(r.metrics.abs_rel, 0.0, 1e-6);
+  EXPECT_NEAR(r.metrics.a1, 1.0, 1e-12);
+  // Without median scaling the factor 2 shows: abs_rel = 0.5 exactly.
+  o.median_scaling = false;
+  r = evaluate_image(gt, pred, o);
+  EXPECT_NEAR(r.metrics.abs_rel, 0.5, 1e-6);
+  // A fixed scale (stereo models: 5.4) is applied before; here 2 fixes it.
+  o.scale = 2.0;
+  EXPECT_NEAR(evaluate_image(gt, pred, o).metrics.abs_rel, 0.0, 1e-6);
+  // Predictions are capped to [1e-3, 80]: 1000 m becomes 80 m.
+  cv::Mat far(4, 4, CV_32FC1, cv::Scalar(1000.0f)), g50(4, 4, CV_32FC1, cv::Scalar(50.0f));
+  EvalOptions raw;
+  raw.median_scaling = false;
+  EXPECT_NEAR(evaluate_image(g50, far, raw).metrics.abs_rel, 30.0 / 50.0, 1e-6);
+  // Garg crop of a 375 x 1242 image keeps rows [153, 371) and columns [44, 1197).
+  cv::Mat big(375, 1242, CV_32FC1, cv::Scalar(10.0f));
+  EvalOptions crop;
+  crop.garg_crop = true;
+  EXPECT_EQ(evaluate_image(big, big, crop).pixels, size_t(371 - 153) * (1197 - 44));
+}
+
+TEST(Metrics, VelodyneScanProjectsOntoRealKittiImages) {
+  const std::string root = std::string(RCVC_SOURCE_DIR) + "/../shared/data/real/kitti_object/";
+  for (const char* id : {"000000", "000001", "000002"}) {
+    const cv::Mat image = cv::imread(root + "image_2/" + id + ".png", cv::IMREAD_COLOR);
+    ASSERT_FALSE(image.empty());
+    const VelodyneCalib calib = read_kitti_object_calib(root + "calib/" + id + ".txt");
+    const auto scan = read_velodyne(root + "velodyne/" + id + ".bin");
+    ASSERT_GT(scan.size(), 50000u);
+    const cv::Mat depth = velodyne_depth(scan, calib, image.cols, image.rows);
+    const int n = cv::countNonZero(depth);
+    // A HDL-64 scan covers the lower part of the image with some 15-25 k points.
+    EXPECT_GT(n, 10000) << id;
+    EXPECT_LT(n, 40000) << id;
+    double lo, hi;
+    cv::minMaxLoc(depth, &lo, &hi, nullptr, nullptr, depth > 0);
+    EXPECT_GT(lo, 0.5);
+    EXPECT_LT(hi, 125.0);
+    // Each depth equals the point's camera z: check the nearest return per pixel again.
+    const Eigen::Matrix<double, 3, 4> P = calib.P2 * calib.R0 * calib.velo_to_cam;
+    int checked = 0, matched = 0;
+    for (size_t i = 0; i < scan.size(); i += 97) {
+      const auto& s = scan[i];
+      if (s.x() < 0) continue;
+      const Eigen::Vector3d q = P * Eigen::Vector4d(s.x(), s.y(), s.z(), 1.0);
+      if (q.z() <= 0) continue;
+      const int u = int(std::lround(q.x() / q.z())) - 1, v = int(std::lround(q.y() / q.z())) - 1;
+      if (u < 0 || v < 0 || u >= image.cols || v >= image.rows) continue;
+      ++checked;
+      const float d = depth.at<float>(v, u);
+      EXPECT_LE(d, q.z() + 1e-4);  // nearest return kept
+      matched += std::abs(d - q.z()) < 1e-4;
+    }
+    EXPECT_GT(checked, 100);
+    EXPECT_GT(matched, checked * 0.8) << id;  // most sampled points are their pixel's nearest
+    // Camera z of a point is its forward distance: close to the LiDAR x (offset < 0.5 m).
+  }
+}

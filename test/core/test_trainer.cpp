@@ -1,0 +1,137 @@
+// Training smoke test on a tiny synthetic dataset written in the KITTI raw layout: every
+// loss term finite, the total going down, the same seed giving the same losses, and a
+// checkpoint that resumes where it stopped.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <filesystem>
+
+#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/synth/sequence.h"
+#include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/core/trainer.h"
+
+using namespace rcvc_depth::core;
+namespace fs = std::filesystem;
+
+class TrainerTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    configure_threads(0);
+    root_ = (fs::temp_directory_path() / ("rcvc_train_" + std::to_string(::getpid()))).string();
+    synth::SequenceConfig cfg;
+    cfg.width = 128;
+    cfg.height = 64;
+    cfg.frames = 6;
+    const synth::Sequence seq(cfg);
+    synth::Renderer r(seq.camera());
+    synth::KittiDriveWriter w(root_, "2026_01_01", 1, seq.camera());
+    synth::RenderedFrame f;
+    for (int i = 0; i < seq.size(); ++i) {
+      seq.render(i, &r, &f);
+      w.add(i, seq.time(i), seq.camera_pose(i), f);
+    }
+    synth::write_splits(root_, "tiny", {w.finish()}, {});
+  }
+  static void TearDownTestSuite() { fs::remove_all(root_); }
+
+  static DatasetConfig data() {
+    DatasetConfig d;
+    d.root = root_;
+    d.split_file = root_ + "/splits/tiny/train_files.txt";
+    d.width = 96;
+    d.height = 64;
+    return d;
+  }
+  static TrainerConfig trainer_config() {
+    TrainerConfig t;
+    t.card.width = 96;
+    t.card.height = 64;
+    t.learning_rate = 1e-4;
+    t.objective.voxel.nx = 8;
+    t.objective.voxel.ny = 6;
+    t.objective.voxel.nz = 8;
+    return t;
+  }
+  static std::string root_;
+};
+std::string TrainerTest::root_;
+
+TEST_F(TrainerTest, DatasetReadsSnippetsIntrinsicsAndAugments) {
+  const KittiDataset ds(data());
+  ASSERT_EQ(ds.size(), 4u);  // frames 1..4 of 6 have both neighbours
+  const Sample s = ds.get(0);
+  EXPECT_EQ(s.images.size(), 3u);
+  EXPECT_EQ(s.images.at(-1).sizes(), (std::vector<int64_t>{3, 64, 96}));
+  // K at 96 x 64 from the normalised 0.58 / 1.92 intrinsics.
+  EXPECT_NEAR(s.K[0][0].item<double>(), 0.58 * 96, 1e-4);
+  EXPECT_NEAR(s.K[1][1].item<double>(), 1.92 * 64, 1e-4);
+  EXPECT_NEAR(s.K[0][2].item<double>(), 48.0, 1e-4);
+  // Some epoch/index draws jitter the inputs, never the loss images.
+  int jittered = 0;
+  for (int e = 0; e < 4; ++e) {
+    const Sample a = ds.get(1, e);
+    jittered += (a.inputs.at(0) - a.images.at(0)).abs().max().item<double>() > 1e-3;
+    EXPECT_LE(a.images.at(0).max().item<double>(), 1.0);
+  }
+  EXPECT_GT(jittered, 0);
+  // Deterministic: the same (epoch, index) twice gives the same tensors.
+  EXPECT_EQ((ds.get(2, 3).inputs.at(1) - ds.get(2, 3).inputs.at(1)).abs().max().item<double>(),
+            0.0);
+  DataLoader loader(ds, 2, 2, 0);
+  const TrainBatch b = loader.get(0, 1);
+  EXPECT_EQ(b.images.at(0).sizes(), (std::vector<int64_t>{2, 3, 64, 96}));
+  // Each epoch's order is a permutation of all samples.
+  auto order = loader.epoch_order(3);
+  std::sort(order.begin(), order.end());
+  EXPECT_EQ(order, (std::vector<size_t>{0, 1, 2, 3}));
+}
+
+TEST_F(TrainerTest, LossesStayFiniteAndTheTotalDecreases) {
+  const KittiDataset ds(data());
+  DataLoader loader(ds, 2, 1, 0, false);
+  const TrainBatch batch = loader.get(0, 0);
+  Trainer trainer(trainer_config());
+  std::vector<double> totals;
+  for (int i = 0; i < 12; ++i) {
+    const LossTerms L = trainer.step(batch, 0);
+    for (const auto& t : {L.total, L.photometric, L.smoothness, L.re, L.df, L.vda}) {
+      ASSERT_TRUE(std::isfinite(t.item<double>())) << "step " << i;
+    }
+    EXPECT_GT(L.vda.item<double>() + L.df.item<double>(), 0.0);
+    totals.push_back(L.total.item<double>());
+  }
+  const double first = (totals[0] + totals[1] + totals[2]) / 3;
+  const double last = (totals[9] + totals[10] + totals[11]) / 3;
+  std::printf("total loss, mean of steps 1-3: %.4f, of steps 10-12: %.4f\n", first, last);
+  EXPECT_LT(last, first);
+  EXPECT_EQ(trainer.global_step(), 12);
+}
+
+TEST_F(TrainerTest, SameSeedSameLossesAndResumeContinues) {
+  const KittiDataset ds(data());
+  auto run = [&](int steps, Trainer& t, int from = 0) {
+    DataLoader loader(ds, 2, 2, 0);
+    std::vector<double> out;
+    for (int i = from; i < from + steps; ++i) {
+      const int epoch = i / 2;
+      out.push_back(t.step(loader.get(epoch, i % 2), epoch).total.item<double>());
+    }
+    return out;
+  };
+  Trainer a(trainer_config()), b(trainer_config());
+  const auto la = run(4, a), lb = run(4, b);
+  EXPECT_EQ(la, lb);  // same seed, same data order and augmentation: same losses
+
+  const std::string dir = root_ + "/ckpt";
+  a.save(dir);
+  EXPECT_TRUE(fs::exists(dir + "/checkpoint.rcvc"));
+  EXPECT_TRUE(fs::exists(dir + "/optimizer.pt"));
+  Trainer c(trainer_config());
+  ASSERT_TRUE(c.resume(dir));
+  EXPECT_EQ(c.global_step(), 4);
+  // Resumed weights and optimiser state continue exactly like the original.
+  EXPECT_EQ(run(2, a, 4), run(2, c, 4));
+  Trainer fresh(trainer_config());
+  EXPECT_FALSE(fresh.resume(root_ + "/nothing_here"));
+}
