@@ -82,6 +82,8 @@ add_executable(rcvc_train src/tools/rcvc_train.cpp)
 target_link_libraries(rcvc_train rcvc_depth_core)
 add_executable(rcvc_eval src/tools/rcvc_eval.cpp)
 target_link_libraries(rcvc_eval rcvc_depth_core)
+add_executable(rcvc_infer src/tools/rcvc_infer.cpp)
+target_link_libraries(rcvc_infer rcvc_depth_core)
 add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
 target_link_libraries(rcvc_synth rcvc_depth_ros)
 add_executable(bench_synth bench/bench_synth.cpp)
@@ -89,7 +91,7 @@ target_link_libraries(bench_synth rcvc_depth_core)
 add_executable(bench_vda bench/bench_vda.cpp)
 target_link_libraries(bench_vda rcvc_depth_core)
 
-install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train rcvc_eval
+install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train rcvc_eval rcvc_infer
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})

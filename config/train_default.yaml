@@ -12,8 +12,8 @@ learning_rate: 1e-4     # from scratch (no ImageNet weights here), Monodepth2's 
 lr_step_epochs: 4       # then 1e-5
 lr_decay: 0.1
 epochs: 40
-max_steps: 3000
-cross_view_warmup: 1500 # photometric only first: from scratch, early DFA/VDA collapse the disparity
+max_steps: 2000
+cross_view_warmup: 800 # photometric only first: from scratch, early DFA/VDA collapse the disparity
 seed: 0
 checkpoint_every: 250
 log_every: 25

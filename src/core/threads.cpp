@@ -1,14 +1,26 @@
 #include "rcvc_depth/core/threads.h"
 
 #include <ATen/Parallel.h>
+#include <malloc.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cstdlib>
 #include <thread>
 
 namespace rcvc_depth {
 namespace core {
 
 int hardware_threads() { return std::max(1u, std::thread::hardware_concurrency()); }
+
+void prepare_process(char** argv) {
+  mallopt(M_MMAP_THRESHOLD, 1 << 30);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  if (!std::getenv("OMP_WAIT_POLICY")) {
+    setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
+    execv("/proc/self/exe", argv);  // returns only on failure: then run as we are
+  }
+}
 
 int configure_threads(int requested) {
   const int n = requested > 0 ? requested : hardware_threads();

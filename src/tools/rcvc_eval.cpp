@@ -1,7 +1,5 @@
 // rcvc_eval: the field's seven depth metrics over a split, as Monodepth2 computes them,
 // for all frames and for the motion / static subsets. Markdown table on stdout, JSON file.
-#include <malloc.h>
-#include <unistd.h>
 
 #include <cstdio>
 #include <cstdlib>
@@ -83,15 +81,7 @@ VelodyneCalib raw_calib(const std::string& date_dir) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  mallopt(M_MMAP_THRESHOLD, 1 << 30);
-  mallopt(M_TRIM_THRESHOLD, 1 << 30);
-  // Idle OpenMP threads should sleep, not spin: on a shared 2-core machine spinning
-  // threads made each step up to 10x slower. OpenMP reads the variable when it loads,
-  // so set it and start again (an explicit setting wins).
-  if (!std::getenv("OMP_WAIT_POLICY")) {
-    setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
-    execv("/proc/self/exe", argv);
-  }
+  prepare_process(argv);
   std::string model_path, root, split = "splits/synthetic/test_files.txt", gt_kind = "png";
   std::string median = "auto", crop = "auto", json_path, save_dir;
   double scale = 1.0;

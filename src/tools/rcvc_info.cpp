@@ -27,6 +27,7 @@ void usage() {
 }  // namespace
 
 int main(int argc, char** argv) {
+  rcvc_depth::core::prepare_process(argv);
   std::string model_path, image_path;
   int threads = 0;
   for (int i = 1; i < argc; ++i) {

@@ -1,6 +1,5 @@
 // rcvc_train: self-supervised training of DepthNet + PoseNet + OffsetNet on a KITTI raw
 // layout folder (real KITTI or rcvc_synth output) with the paper's objective.
-#include <malloc.h>
 #include <unistd.h>
 
 #include <atomic>
@@ -194,17 +193,7 @@ std::string hms(double s) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  // Keep freed buffers in the process: LibTorch's large temporaries otherwise pay for
-  // fresh pages on every step (measured several times slower on this CPU).
-  mallopt(M_MMAP_THRESHOLD, 1 << 30);
-  mallopt(M_TRIM_THRESHOLD, 1 << 30);
-  // Idle OpenMP threads should sleep, not spin: on a shared 2-core machine spinning
-  // threads made each step up to 10x slower. OpenMP reads the variable when it loads,
-  // so set it and start again (an explicit setting wins).
-  if (!std::getenv("OMP_WAIT_POLICY")) {
-    setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
-    execv("/proc/self/exe", argv);
-  }
+  prepare_process(argv);
   Settings s;
   std::vector<Option> opts = options(s);
   try {

@@ -11,5 +11,12 @@ int configure_threads(int requested);
 // std::thread::hardware_concurrency(), at least 1.
 int hardware_threads();
 
+// For programs that run LibTorch on a small shared CPU, first thing in main():
+// keeps freed buffers in the process (fresh pages for LibTorch's large temporaries made
+// steps several times slower) and makes idle OpenMP threads sleep instead of spin
+// (OpenMP reads OMP_WAIT_POLICY when it loads, so the program re-executes itself once
+// with it set; an explicit setting wins).
+void prepare_process(char** argv);
+
 }  // namespace core
 }  // namespace rcvc_depth

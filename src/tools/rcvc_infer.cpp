@@ -1,0 +1,173 @@
+// rcvc_infer: depth for image files or folders, like Monodepth2's test_simple: a colour
+// view of inverse depth, a 16-bit depth PNG (KITTI convention, metres x 256) or .npy,
+// and optionally a PLY point cloud.
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <string>
+#include <vector>
+
+#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/threads.h"
+
+using namespace rcvc_depth::core;
+namespace fs = std::filesystem;
+
+namespace {
+
+void usage() {
+  std::printf(
+      "usage: rcvc_infer --model FILE.rcvc [options] IMAGE|FOLDER ...\n"
+      "  --out DIR      where to write (default: next to each image)\n"
+      "  --npy          also write <name>_depth.npy (float32 metres, H x W)\n"
+      "  --ply          also write <name>.ply (coloured points)\n"
+      "  --fx F --fy F --cx C --cy C   intrinsics in pixels of the input image for --ply\n"
+      "                 (default KITTI's normalised 0.58 W, 1.92 H, centre)\n"
+      "  --max-depth D  PLY points beyond D metres are left out (default 80)\n"
+      "  --threads N    torch threads (default all cores)\n"
+      "Depth is the model's: relative for mono-trained models (model card 'metric: false').\n");
+}
+
+void write_npy(const std::string& path, const cv::Mat& depth) {
+  std::string header = "{'descr': '<f4', 'fortran_order': False, 'shape': (" +
+                       std::to_string(depth.rows) + ", " + std::to_string(depth.cols) + "), }";
+  while ((10 + header.size() + 1) % 64) header += ' ';
+  header += '\n';
+  std::string bytes = "\x93NUMPY";
+  bytes += '\x01';
+  bytes += '\x00';
+  const uint16_t len = static_cast<uint16_t>(header.size());
+  bytes.append(reinterpret_cast<const char*>(&len), 2);
+  bytes += header;
+  const cv::Mat c = depth.isContinuous() ? depth : depth.clone();
+  bytes.append(reinterpret_cast<const char*>(c.data), c.total() * sizeof(float));
+  synth::write_text_atomic(path, bytes);
+}
+
+void write_ply(const std::string& path, const cv::Mat& depth, const cv::Mat& bgr, double fx,
+               double fy, double cx, double cy, double max_depth) {
+  std::string body;
+  size_t n = 0;
+  for (int v = 0; v < depth.rows; ++v) {
+    for (int u = 0; u < depth.cols; ++u) {
+      const float z = depth.at<float>(v, u);
+      if (!(z > 0) || z > max_depth) continue;
+      const float p[3] = {float((u - cx) / fx * z), float((v - cy) / fy * z), z};
+      const cv::Vec3b c = bgr.at<cv::Vec3b>(v, u);
+      const uint8_t rgb[3] = {c[2], c[1], c[0]};
+      body.append(reinterpret_cast<const char*>(p), sizeof(p));
+      body.append(reinterpret_cast<const char*>(rgb), 3);
+      ++n;
+    }
+  }
+  const std::string header =
+      "ply\nformat binary_little_endian 1.0\nelement vertex " + std::to_string(n) +
+      "\nproperty float x\nproperty float y\nproperty float z\n"
+      "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n";
+  synth::write_text_atomic(path, header + body);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  prepare_process(argv);
+  std::string model_path, out_dir;
+  std::vector<std::string> inputs;
+  bool npy = false, ply = false;
+  double fx = 0, fy = 0, cx = -1, cy = -1, max_depth = 80;
+  int threads = 0;
+  try {
+    for (int i = 1; i < argc; ++i) {
+      const std::string a = argv[i];
+      auto next = [&]() -> std::string {
+        if (i + 1 >= argc) throw std::invalid_argument(a + " needs a value");
+        return argv[++i];
+      };
+      if (a == "--help" || a == "-h") {
+        usage();
+        return 0;
+      } else if (a == "--model") {
+        model_path = next();
+      } else if (a == "--out") {
+        out_dir = next();
+      } else if (a == "--npy") {
+        npy = true;
+      } else if (a == "--ply") {
+        ply = true;
+      } else if (a == "--fx") {
+        fx = std::stod(next());
+      } else if (a == "--fy") {
+        fy = std::stod(next());
+      } else if (a == "--cx") {
+        cx = std::stod(next());
+      } else if (a == "--cy") {
+        cy = std::stod(next());
+      } else if (a == "--max-depth") {
+        max_depth = std::stod(next());
+      } else if (a == "--threads") {
+        threads = std::stoi(next());
+      } else if (a.rfind("--", 0) == 0) {
+        throw std::invalid_argument("unknown option " + a);
+      } else {
+        inputs.push_back(a);
+      }
+    }
+    if (model_path.empty() || inputs.empty())
+      throw std::invalid_argument("need --model and an input");
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "rcvc_infer: %s\n", e.what());
+    usage();
+    return 2;
+  }
+  try {
+    configure_threads(threads);
+    DepthModel model = DepthModel::load(model_path);
+    std::vector<fs::path> files;
+    for (const auto& in : inputs) {
+      if (fs::is_directory(in)) {
+        for (const auto& e : fs::directory_iterator(in)) {
+          const std::string ext = e.path().extension().string();
+          if (ext == ".png" || ext == ".jpg" || ext == ".jpeg") files.push_back(e.path());
+        }
+      } else {
+        files.push_back(in);
+      }
+    }
+    std::sort(files.begin(), files.end());
+    if (!out_dir.empty()) fs::create_directories(out_dir);
+    for (const auto& f : files) {
+      if (f.stem().string().find("_disp") != std::string::npos) continue;  // our own outputs
+      const cv::Mat bgr = cv::imread(f.string(), cv::IMREAD_COLOR);
+      if (bgr.empty()) throw std::runtime_error(f.string() + ": cannot read image");
+      const DepthOutput out = model.infer(bgr, ColorOrder::kBGR, true);
+      const torch::Tensor d = out.depth[0][0].contiguous().cpu();
+      const cv::Mat depth = cv::Mat(bgr.rows, bgr.cols, CV_32FC1, d.data_ptr<float>()).clone();
+      const fs::path base = (out_dir.empty() ? f.parent_path() : fs::path(out_dir)) / f.stem();
+      cv::Mat inv = 1.0 / depth, norm, colour;
+      double lo, hi;
+      cv::minMaxLoc(inv, &lo, &hi);
+      inv.convertTo(norm, CV_8U, 255.0 / std::max(hi - lo, 1e-9),
+                    -255.0 * lo / std::max(hi - lo, 1e-9));
+      cv::applyColorMap(norm, colour, cv::COLORMAP_MAGMA);
+      synth::write_png_atomic(base.string() + "_disp.png", colour);
+      synth::write_png_atomic(base.string() + "_depth.png", synth::depth_to_kitti_png(depth));
+      if (npy) write_npy(base.string() + "_depth.npy", depth);
+      if (ply) {
+        write_ply(base.string() + ".ply", depth, bgr, fx > 0 ? fx : 0.58 * bgr.cols,
+                  fy > 0 ? fy : 1.92 * bgr.rows, cx >= 0 ? cx : 0.5 * bgr.cols,
+                  cy >= 0 ? cy : 0.5 * bgr.rows, max_depth);
+      }
+      std::printf("%s -> %s_disp.png, _depth.png%s%s (depth %.3g..%.3g %s)\n", f.string().c_str(),
+                  base.string().c_str(), npy ? ", _depth.npy" : "", ply ? ", .ply" : "",
+                  d.min().item<double>(), d.max().item<double>(),
+                  model.card().metric ? "m" : "relative units");
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "rcvc_infer: error: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
