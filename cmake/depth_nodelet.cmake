@@ -1,1 +1,74 @@
-# The depth nodelet (issue 5): filled in by its implementation.
+# The depth nodelet (issue 5): core depth-image helpers, the nodelet plugin, depth_node,
+# the demo recorder, the benchmark, dynamic_reconfigure, tests and install rules.
+# Included from CMakeLists.txt after rcvc_depth_ros is defined.
+
+# dynamic_reconfigure wants to run before catkin_package(); it only checks a flag, and
+# everything it generates (a header in devel/include, a Python module) works after it.
+set(_rcvc_catkin_package_called ${${PROJECT_NAME}_CATKIN_PACKAGE})
+unset(${PROJECT_NAME}_CATKIN_PACKAGE)
+generate_dynamic_reconfigure_options(cfg/Depth.cfg)
+set(${PROJECT_NAME}_CATKIN_PACKAGE ${_rcvc_catkin_package_called})
+
+# rcvc_depth_cloud: depth images -> intrinsics, clouds, colours, and the camera-height
+# scale (PCL RANSAC). Core code (no ROS), a library of its own so rcvc_depth_core
+# stays free of PCL.
+add_library(rcvc_depth_cloud
+  src/core/depth_image.cpp
+  src/core/camera_height_scale.cpp
+)
+target_include_directories(rcvc_depth_cloud PUBLIC ${PCL_INCLUDE_DIRS})
+target_compile_definitions(rcvc_depth_cloud PUBLIC ${PCL_DEFINITIONS})
+target_link_libraries(rcvc_depth_cloud PUBLIC rcvc_depth_core ${PCL_LIBRARIES})
+
+# The nodelet plugin (nodelet_plugins.xml names lib/librcvc_depth_nodelet).
+add_library(rcvc_depth_nodelet SHARED
+  src/ros/image_conversions.cpp
+  src/ros/cloud_conversions.cpp
+  src/ros/depth_nodelet.cpp
+)
+target_include_directories(rcvc_depth_nodelet PUBLIC
+  ${catkin_INCLUDE_DIRS} ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
+target_link_libraries(rcvc_depth_nodelet PUBLIC rcvc_depth_cloud rcvc_depth_core ${catkin_LIBRARIES})
+add_dependencies(rcvc_depth_nodelet ${PROJECT_NAME}_gencfg ${catkin_EXPORTED_TARGETS})
+
+add_executable(depth_node src/ros/depth_node.cpp)
+target_include_directories(depth_node PRIVATE ${catkin_INCLUDE_DIRS})
+target_link_libraries(depth_node ${catkin_LIBRARIES})
+
+# The README's main command writes its outputs with this node.
+add_executable(depth_recorder src/ros/depth_recorder.cpp)
+target_link_libraries(depth_recorder rcvc_depth_nodelet)
+
+add_executable(bench_depth_nodelet bench/bench_depth_nodelet.cpp)
+target_link_libraries(bench_depth_nodelet rcvc_depth_nodelet rcvc_depth_ros)
+
+install(TARGETS rcvc_depth_cloud rcvc_depth_nodelet depth_node depth_recorder
+  ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+  RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+install(DIRECTORY launch config rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+
+if(CATKIN_ENABLE_TESTING)
+  find_package(rostest REQUIRED)
+  # RCVC_TEST_DEFS is set after this file is included: the same definitions, here.
+  set(_rcvc_depth_test_defs
+    RCVC_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
+    RCVC_DEPTH_NODE="$<TARGET_FILE:depth_node>")
+
+  # Core helpers without ROS: intrinsics, back-projection, camera-height scale
+  # (synthetic ground truth and real KITTI LiDAR depth).
+  catkin_add_gtest(test_depth_image test/ros/test_depth_image.cpp TIMEOUT 300)
+  target_link_libraries(test_depth_image rcvc_depth_cloud gtest_main)
+  target_compile_definitions(test_depth_image PRIVATE ${_rcvc_depth_test_defs})
+
+  # Message conversions without a master.
+  catkin_add_gtest(test_depth_conversions test/ros/test_depth_conversions.cpp)
+  target_link_libraries(test_depth_conversions rcvc_depth_nodelet gtest_main)
+
+  # The nodelet through a real roscore.
+  add_rostest_gtest(test_depth_nodelet test/ros/depth_nodelet.test test/ros/test_depth_nodelet.cpp)
+  target_link_libraries(test_depth_nodelet rcvc_depth_nodelet ${GTEST_LIBRARIES})
+  target_compile_definitions(test_depth_nodelet PRIVATE ${_rcvc_depth_test_defs})
+  add_dependencies(test_depth_nodelet depth_node)
+endif()

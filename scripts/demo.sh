@@ -1,18 +1,47 @@
 #!/usr/bin/env bash
-# The README's main command. Until the depth nodelet and a shipped model exist, it
-# renders a short synthetic drive (KITTI layout + rosbag), shows what the bag holds,
-# and runs the depth network on a real KITTI frame.
+# The README's main command: plays a synthetic drive's rosbag through the depth nodelet
+# (launch/play_bag.launch) and writes, to $RCVC_DEMO_DIR/depth_out/: a KITTI-format depth
+# PNG per frame, one PCD of a point cloud, and summary.txt (frames in and out, end-to-end
+# latency, depth and cloud error against the synthetic ground truth).
+# Model: models/default.rcvc when it exists, otherwise an untrained random-weight
+# ResNet-18 ("untrained:640x192"): plumbing and timing only, and the output says so.
 set -euo pipefail
 source "$(dirname "$0")/env.sh"
+set +u  # catkin's setup scripts read unset variables
+source "$RCVC_WS/devel/setup.bash"
+set -u
 bin="$RCVC_WS/devel/lib/rcvc_depth"
-demo="$RCVC_ROOT/build/demo"
+demo="${RCVC_DEMO_DIR:-$RCVC_ROOT/build/demo}"
+drive="2026_01_01/2026_01_01_drive_0001_sync"
 bag="$demo/bags/2026_01_01_drive_0001_sync.bag"
+out="$demo/depth_out"
 if [ ! -f "$bag" ]; then
   "$bin/rcvc_synth" --out "$demo" --drives 1 --test-drives 0 --frames 50 --bag
 fi
-rosbag info "$bag"
-image="$RCVC_ROOT/../shared/data/real/monodepth2_sample/test_image.jpg"
-args=()
-[ -f "$image" ] && args+=(--image "$image")
-[ -f "$RCVC_ROOT/models/default.rcvc" ] && args+=(--model "$RCVC_ROOT/models/default.rcvc")
-"$bin/rcvc_info" "${args[@]}"
+
+if [ -f "$RCVC_ROOT/models/default.rcvc" ]; then
+  model="$RCVC_ROOT/models/default.rcvc"
+  note="$model (the shipped default)"
+else
+  model="untrained:640x192"
+  note="NO TRAINED MODEL YET: untrained random-weight ResNet-18 640x192, so the depth and its errors mean nothing (plumbing and timing only)"
+fi
+echo "demo: model: $note"
+standalone=false
+if [ ! -x /usr/lib/nodelet/nodelet ]; then  # Debian's libnodeletlib-tools
+  echo "demo: no nodelet manager binary (libnodeletlib-tools): running depth_node instead"
+  standalone=true
+fi
+rm -rf "$out"
+mkdir -p "$out"
+# Full paths: build/ws/src/rcvc_depth links back here, so "roslaunch rcvc_depth x.launch"
+# would find the file twice. The launch ends when depth_recorder has written the summary;
+# its full log goes to roslaunch.log, warnings and errors are shown here.
+roslaunch -p "${RCVC_DEMO_PORT:-11311}" "$RCVC_ROOT/launch/play_bag.launch" \
+  bag:="$bag" model:="$model" model_note:="$note" \
+  rate:="${RCVC_DEMO_RATE:-0.5}" scale_mode:="${RCVC_DEMO_SCALE:-camera_height}" \
+  output_size:=input delay:=5 standalone:="$standalone" record_dir:="$out" \
+  groundtruth_dir:="$demo/$drive/proj_depth/groundtruth/image_02" > "$out/roslaunch.log" 2>&1 || true
+grep -oE "\[ (WARN|ERROR|FATAL)\].*" "$out/roslaunch.log" | sed 's/\x1b\[[0-9;]*m//g' || true
+[ -f "$out/summary.txt" ] || { echo "demo: no summary written (see $out/roslaunch.log)" >&2; exit 1; }
+cat "$out/summary.txt"

@@ -11,7 +11,7 @@ PACKAGES=(
   python3-roslaunch python3-rosmaster python3-rostest python3-rosbag
   python3-rostopic python3-rosnode python3-rosparam rosout
   # nodelets, plugins, image transport, conversions
-  libnodelet-dev libnodeletlib-dev pluginlib-dev libclass-loader-dev libbondcpp-dev
+  libnodelet-dev libnodeletlib-dev libnodeletlib-tools pluginlib-dev libclass-loader-dev libbondcpp-dev
   libimage-transport-dev libcv-bridge-dev libcamera-info-manager-dev
   libpcl-conversions-dev libpcl-dev ros-pcl-msgs libpcl-msgs-dev
   libtf2-dev libtf2-ros-dev libtf2-eigen-dev libtf2-sensor-msgs-dev

@@ -1,0 +1,278 @@
+// bench_depth_nodelet: frames per second and end-to-end latency of rcvc_depth/DepthNodelet
+// over the frames of a synthetic bag, against a bare DepthModel forward on the same
+// frames. The nodelet is loaded in this process (nodelet::Loader, intra-process
+// messages) with every output subscribed, so the difference is the nodelet's own cost:
+// conversions, depth image, camera_info, colour view and point cloud.
+//   roslaunch rcvc_depth bench.launch bag:=build/demo/bags/2026_01_01_drive_0001_sync.bag
+#include <malloc.h>
+#include <nodelet/loader.h>
+#include <ros/ros.h>
+#include <rosbag/bag.h>
+#include <rosbag/view.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+#include <sensor_msgs/PointCloud2.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstdio>
+#include <map>
+#include <mutex>
+#include <string>
+#include <vector>
+
+#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/ros/image_conversions.h"
+
+namespace core = rcvc_depth::core;
+
+namespace {
+
+struct Options {
+  std::string bag, model = "untrained:640x192";
+  int frames = 30, threads = 0;
+  double rate = 10.0;  // the bag's camera rate, for the real-time pass
+};
+
+double mean(const std::vector<double>& v) {
+  double s = 0;
+  for (double x : v) s += x;
+  return v.empty() ? 0.0 : s / v.size();
+}
+
+double percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  return v[static_cast<size_t>(p * (v.size() - 1))];
+}
+
+core::DepthModel make_model(const std::string& spec) {
+  if (spec.rfind("untrained:", 0) == 0) {
+    core::ModelCard card;
+    std::sscanf(spec.c_str() + 10, "%dx%d", &card.width, &card.height);
+    torch::manual_seed(0);  // the nodelet builds the same weights
+    core::DepthModel m(card);
+    m.eval();
+    m.fold_batch_norm();
+    return m;
+  }
+  return core::DepthModel::load(spec);
+}
+
+// Every output of one frame arrived (depth image + info, colour, cloud).
+struct Outputs {
+  std::mutex mutex;
+  ros::Time stamp;
+  int got = 0;
+  ros::WallTime done;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  mallopt(M_MMAP_THRESHOLD, 1 << 30);  // see depth_node.cpp: LibTorch is ~5x slower without
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+  ros::init(argc, argv, "bench_depth_nodelet");
+  Options o;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string { return i + 1 < argc ? argv[++i] : ""; };
+    if (a == "--bag")
+      o.bag = next();
+    else if (a == "--model")
+      o.model = next();
+    else if (a == "--frames")
+      o.frames = std::stoi(next());
+    else if (a == "--threads")
+      o.threads = std::stoi(next());
+    else if (a == "--rate")
+      o.rate = std::stod(next());
+    else {
+      std::fprintf(stderr,
+                   "usage: bench_depth_nodelet --bag FILE [--model FILE|untrained:WxH] "
+                   "[--frames N] [--threads N] [--rate HZ]\n");
+      return 2;
+    }
+  }
+  if (o.bag.empty() || !ros::master::check()) {
+    std::fprintf(stderr,
+                 "bench_depth_nodelet: needs --bag and a ROS master; run it as\n"
+                 "  roslaunch rcvc_depth bench.launch bag:=FILE\n");
+    return 2;
+  }
+
+  // Frames of the bag (image + camera_info pairs, in order).
+  std::vector<sensor_msgs::Image> images;
+  std::vector<sensor_msgs::CameraInfo> infos;
+  {
+    rosbag::Bag bag(o.bag);
+    for (const rosbag::MessageInstance& m : rosbag::View(bag)) {
+      if (auto im = m.instantiate<sensor_msgs::Image>()) images.push_back(*im);
+      if (auto ci = m.instantiate<sensor_msgs::CameraInfo>()) infos.push_back(*ci);
+      if (static_cast<int>(std::min(images.size(), infos.size())) >= o.frames) break;
+    }
+  }
+  const size_t n = std::min(images.size(), infos.size());
+  if (n == 0) {
+    std::fprintf(stderr, "bench_depth_nodelet: no image/camera_info in %s\n", o.bag.c_str());
+    return 1;
+  }
+
+  core::DepthModel model = make_model(o.model);
+  std::string bare_error;
+  // A bare forward of frame k on this thread (thread count and inference guard here).
+  auto bare = [&](size_t k) {
+    cv::Mat mat;
+    core::ColorOrder order;
+    bare_error = rcvc_depth::ros_layer::image_to_mat(images[k % n], &mat, &order);
+    if (!bare_error.empty()) return 0.0;
+    c10::InferenceMode guard;
+    const auto t0 = std::chrono::steady_clock::now();
+    model.infer(mat, order, false);
+    const auto t1 = std::chrono::steady_clock::now();
+    return std::chrono::duration<double, std::milli>(t1 - t0).count();
+  };
+  const int threads = core::configure_threads(o.threads);  // OpenMP's count is per thread
+  bare(0);
+  if (!bare_error.empty()) {
+    std::fprintf(stderr, "bench_depth_nodelet: %s\n", bare_error.c_str());
+    return 1;
+  }
+
+  // 2. The nodelet, in this process, every output subscribed.
+  ros::NodeHandle nh("bench");
+  ros::param::set("/bench/depth_nodelet/model", o.model);
+  ros::param::set("/bench/depth_nodelet/num_threads", o.threads);
+  ros::param::set("/bench/depth_nodelet/output_size", std::string("model"));
+  nodelet::Loader loader(false);
+  if (!loader.load("/bench/depth_nodelet", "rcvc_depth/DepthNodelet", nodelet::M_string(),
+                   nodelet::V_string())) {
+    std::fprintf(stderr, "bench_depth_nodelet: the nodelet did not load\n");
+    return 1;
+  }
+  Outputs out;
+  std::vector<double> rt_latency;
+  std::atomic<int> rt_received{0};
+  std::map<ros::Time, ros::WallTime> rt_sent;
+  std::mutex rt_mutex;
+  bool realtime = false;
+  auto on_output = [&](const ros::Time& stamp) {
+    std::lock_guard<std::mutex> lock(out.mutex);
+    if (realtime) return;
+    if (stamp == out.stamp && ++out.got == 3) out.done = ros::WallTime::now();
+  };
+  auto on_depth = [&](const sensor_msgs::ImageConstPtr& m) {
+    on_output(m->header.stamp);
+    std::lock_guard<std::mutex> lock(rt_mutex);
+    auto it = rt_sent.find(m->header.stamp);
+    if (realtime && it != rt_sent.end()) {
+      rt_latency.push_back((ros::WallTime::now() - it->second).toSec() * 1e3);
+      ++rt_received;
+    }
+  };
+  ros::Subscriber s1 = nh.subscribe<sensor_msgs::Image>("depth/image", 10, on_depth);
+  ros::Subscriber s2 = nh.subscribe<sensor_msgs::Image>(
+      "depth/image_color", 10,
+      [&](const sensor_msgs::ImageConstPtr& m) { on_output(m->header.stamp); });
+  ros::Subscriber s3 = nh.subscribe<sensor_msgs::PointCloud2>(
+      "depth/points", 10,
+      [&](const sensor_msgs::PointCloud2ConstPtr& m) { on_output(m->header.stamp); });
+  ros::Publisher pi = nh.advertise<sensor_msgs::Image>("image", 10);
+  ros::Publisher pc = nh.advertise<sensor_msgs::CameraInfo>("camera_info", 10);
+  ros::AsyncSpinner spinner(2);
+  spinner.start();
+  const ros::WallTime wait_until = ros::WallTime::now() + ros::WallDuration(20.0);
+  while (pi.getNumSubscribers() == 0 && ros::WallTime::now() < wait_until)
+    ros::WallDuration(0.01).sleep();
+
+  auto send = [&](size_t k, const ros::Time& stamp) {
+    sensor_msgs::ImagePtr im = boost::make_shared<sensor_msgs::Image>(images[k % n]);
+    sensor_msgs::CameraInfoPtr ci = boost::make_shared<sensor_msgs::CameraInfo>(infos[k % n]);
+    im->header.stamp = ci->header.stamp = stamp;
+    pc.publish(ci);
+    pi.publish(im);
+  };
+
+  // Closed loop, paired: frame k through a bare forward, then through the nodelet (the
+  // next frame goes out when every output of the last has arrived). Pairs share the
+  // machine's load of the moment, which here varies several-fold (a shared CPU).
+  auto through_nodelet = [&](size_t k) {
+    const ros::Time stamp = ros::Time::now();
+    {
+      std::lock_guard<std::mutex> lock(out.mutex);
+      out.stamp = stamp;
+      out.got = 0;
+    }
+    const ros::WallTime t0 = ros::WallTime::now();
+    send(k, stamp);
+    for (;;) {
+      {
+        std::lock_guard<std::mutex> lock(out.mutex);
+        if (out.got >= 3) return (out.done - t0).toSec() * 1e3;
+      }
+      if ((ros::WallTime::now() - t0).toSec() > 60.0) return -1.0;
+      ros::WallDuration(0.0005).sleep();
+    }
+  };
+  std::vector<double> bare_ms, loop_ms, overhead_ms;
+  double loop_s = 0;
+  for (size_t k = 0; k < n + 2; ++k) {
+    const double b = bare(k);
+    const ros::WallTime t0 = ros::WallTime::now();
+    const double l = through_nodelet(k);
+    if (l < 0) {
+      std::fprintf(stderr, "bench_depth_nodelet: no output for frame %zu\n", k);
+      return 1;
+    }
+    if (k < 2) continue;  // warm-up
+    loop_s += (ros::WallTime::now() - t0).toSec();
+    bare_ms.push_back(b);
+    loop_ms.push_back(l);
+    overhead_ms.push_back(l - b);
+  }
+
+  // Real time: frames at the bag's rate, whatever the nodelet keeps up with.
+  {
+    std::lock_guard<std::mutex> lock(out.mutex);
+    realtime = true;
+  }
+  ros::WallRate rate(o.rate);
+  for (size_t k = 0; k < n; ++k) {
+    const ros::Time stamp = ros::Time::now();
+    {
+      std::lock_guard<std::mutex> lock(rt_mutex);
+      rt_sent[stamp] = ros::WallTime::now();
+    }
+    send(k, stamp);
+    rate.sleep();
+  }
+  ros::WallDuration(1.5).sleep();
+
+  spinner.stop();
+  const double b50 = percentile(bare_ms, 0.5), l50 = percentile(loop_ms, 0.5);
+  const double o50 = percentile(overhead_ms, 0.5);
+  std::printf("bench_depth_nodelet: %zu frames %ux%u from %s, model %s (%dx%d), %d threads\n", n,
+              images[0].width, images[0].height, o.bag.c_str(), o.model.c_str(), model.card().width,
+              model.card().height, threads);
+  std::printf(
+      "  bare DepthModel::infer:  median %.1f ms/frame (mean %.1f, p90 %.1f) = %.2f "
+      "frames/s\n",
+      b50, mean(bare_ms), percentile(bare_ms, 0.9), 1e3 / b50);
+  std::printf(
+      "  nodelet, closed loop:    median end-to-end latency %.1f ms (mean %.1f, p90 %.1f)"
+      " = %.2f frames/s (%.2f over the whole loop), all outputs subscribed\n",
+      l50, mean(loop_ms), percentile(loop_ms, 0.9), 1e3 / l50, loop_ms.size() / loop_s);
+  std::printf(
+      "  nodelet overhead over the bare forward (paired per frame): median %.1f ms "
+      "(%.1f %% of the forward), mean %.1f ms\n",
+      o50, 100.0 * o50 / b50, mean(overhead_ms));
+  std::lock_guard<std::mutex> lock(rt_mutex);
+  std::printf(
+      "  nodelet at %.0f Hz input:     %d of %zu frames out (%.0f %% dropped by the "
+      "one-slot queue), latency %.1f ms (p90 %.1f)\n",
+      o.rate, rt_received.load(), n, 100.0 * (n - rt_received.load()) / n, mean(rt_latency),
+      percentile(rt_latency, 0.9));
+  return 0;
+}

@@ -1,0 +1,51 @@
+# Parameters of rcvc_depth/DepthNodelet (private namespace). Loaded by launch/depth.launch;
+# the nodelet refuses to start without ~model. Entries marked (dynamic) can also be
+# changed at run time with dynamic_reconfigure (rqt_reconfigure, dynparam).
+
+# --- model and inference -------------------------------------------------------------
+# model: set by the launch file's `model` arg: a .rcvc checkpoint, or
+#        "untrained:640x192" for a random-weight ResNet-18 (plumbing and timing only).
+device: cpu            # torch device: cpu, cuda, cuda:1 (falls back to cpu without CUDA)
+num_threads: 0         # LibTorch intra-op threads; 0 = hardware concurrency (see OMP_WAIT_POLICY
+                       # in launch/depth.launch: without it, shared cores make 2 threads slow)
+queue_size: 1          # subscriber queue; the worker keeps only the newest frame anyway
+image_transport: raw   # transport of the input image (raw, compressed, ... if installed)
+
+# Optional crop of the input (pixels) before resizing to the model input, e.g. to cut
+# a car hood: crop_width / crop_height 0 = no crop.
+crop_x: 0
+crop_y: 0
+crop_width: 0
+crop_height: 0
+
+# Size of depth/image, depth/camera_info and depth/points: "model" (the network's input
+# size, e.g. 640x192) or "input" (the (cropped) camera image size).
+output_size: model
+
+# --- scale ------------------------------------------------------------------------------
+# none:          the model's own units. A mono-trained model is right only up to an
+#                unknown scale (relative depth, NOT metres) unless its card says metric.
+# fixed:         depth x scale_factor (e.g. 5.4 for a stereo-trained Monodepth2 model).
+# camera_height: fit the road plane (PCL RANSAC) to the lower image part every frame,
+#                scale = camera_height / fitted height, median of the last
+#                ground_window valid fits; until the first valid fit depth stays relative
+#                (diagnostics say so).
+scale_mode: none
+scale_factor: 1.0           # (dynamic) metres per model unit, scale_mode fixed
+camera_height: 1.65         # (dynamic) optical centre above the road in metres (KITTI: 1.65)
+ground_roi_top: 0.55        # fit rows below this fraction of the image height
+ground_max_tilt_deg: 15.0   # reject planes tilted more than this from the camera's level
+ground_window: 15           # frames in the median smoothing window
+ground_min_inlier_ratio: 0.25  # share of the region's points that must lie on the plane
+
+# --- outputs ----------------------------------------------------------------------------
+min_depth: 0.1         # (dynamic) nearer points become NaN in depth/points (0 = off)
+max_depth: 80.0        # (dynamic) farther points become NaN in depth/points (0 = off)
+decimation: 1          # (dynamic) depth/points keeps every n-th pixel (still organized)
+voxel_leaf: 0.0        # (dynamic) > 0: voxel-grid downsample of depth/points (unorganized)
+publish_rgb: true      # depth/points carries packed rgb from the camera image
+target_frame: ""       # "" = camera optical frame (octomap_server, voxblox); else tf2 target
+tf_timeout: 0.1        # seconds to wait for the transform to target_frame
+color_auto: true       # (dynamic) depth/image_color range from each frame's 2..98 % depths
+color_min_depth: 1.0   # (dynamic) fixed colour range, nearest (warm) ...
+color_max_depth: 50.0  # (dynamic) ... farthest (cool)

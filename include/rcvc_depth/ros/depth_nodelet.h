@@ -1,0 +1,114 @@
+// rcvc_depth/DepthNodelet: camera image + camera_info in; depth image (32FC1 metres,
+// REP 118), its camera_info, a colour view and a PCL point cloud out. Inference runs on
+// a worker thread behind a one-slot latest-frame queue: a slow model drops frames (and
+// counts them), it never builds a backlog. Subscribes to the camera only while an
+// output has a subscriber.
+#pragma once
+
+#include <diagnostic_updater/diagnostic_updater.h>
+#include <dynamic_reconfigure/server.h>
+#include <image_transport/image_transport.h>
+#include <nodelet/nodelet.h>
+#include <ros/ros.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+#include <tf2_ros/buffer.h>
+#include <tf2_ros/transform_listener.h>
+
+#include <atomic>
+#include <condition_variable>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "rcvc_depth/DepthConfig.h"
+#include "rcvc_depth/core/camera_height_scale.h"
+#include "rcvc_depth/core/depth_model.h"
+
+namespace rcvc_depth {
+namespace ros_layer {
+
+enum class ScaleMode { kNone, kFixed, kCameraHeight };
+
+class DepthNodelet : public nodelet::Nodelet {
+ public:
+  ~DepthNodelet() override;
+
+ private:
+  struct Frame {
+    sensor_msgs::ImageConstPtr image;
+    sensor_msgs::CameraInfoConstPtr info;
+  };
+
+  void onInit() override;
+  void load_model(ros::NodeHandle& pnh);
+  void connect_cb();
+  void camera_cb(const sensor_msgs::ImageConstPtr& image,
+                 const sensor_msgs::CameraInfoConstPtr& info);
+  void reconfigure_cb(DepthConfig& config, uint32_t level);
+  void worker();
+  void process(const Frame& frame);
+  void reject(const std::string& what, const std_msgs::Header& header);
+  void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
+
+  // Subscriptions
+  std::shared_ptr<image_transport::ImageTransport> it_;
+  image_transport::CameraSubscriber sub_camera_;
+  std::mutex connect_mutex_;
+
+  // Publications
+  image_transport::CameraPublisher pub_depth_;
+  image_transport::Publisher pub_color_;
+  ros::Publisher pub_points_;
+
+  // Fixed parameters (read once in onInit)
+  std::string model_path_;
+  int num_threads_ = 0;
+  int queue_size_ = 1;
+  cv::Rect crop_;
+  bool output_input_size_ = false;
+  bool publish_rgb_ = true;
+  std::string target_frame_;
+  double tf_timeout_ = 0.1;
+  ScaleMode scale_mode_ = ScaleMode::kNone;
+
+  // Runtime parameters (dynamic_reconfigure), guarded by config_mutex_
+  std::mutex config_mutex_;
+  DepthConfig config_;
+  std::unique_ptr<dynamic_reconfigure::Server<DepthConfig>> reconfigure_server_;
+  boost::recursive_mutex reconfigure_mutex_;
+
+  // State
+  std::unique_ptr<core::DepthModel> model_;
+  std::unique_ptr<core::CameraHeightScale> height_scale_;  // worker thread only
+  std::unique_ptr<tf2_ros::Buffer> tf_buffer_;
+  std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
+  std::thread worker_;
+  std::mutex slot_mutex_;
+  std::condition_variable slot_cv_;
+  std::optional<Frame> slot_;
+  bool running_ = false;
+
+  // Statistics for diagnostics, guarded by stats_mutex_
+  std::mutex stats_mutex_;
+  struct Stats {
+    long in = 0, out = 0, dropped = 0, rejected = 0;
+    double infer_ms_sum = 0, latency_ms_sum = 0;
+  } stats_, last_stats_;
+  ros::WallTime last_diag_ = ros::WallTime(0);
+  std::string last_error_;
+  std::map<std::string, ros::WallTime> error_times_;  // per-message log throttle
+  double scale_ = 1.0;
+  bool scale_valid_ = false;
+  std::string scale_note_;
+  long fits_valid_ = 0, fits_rejected_ = 0;
+  std::atomic<int> threads_used_{0};
+  std::unique_ptr<diagnostic_updater::Updater> updater_;
+  ros::WallTimer diag_timer_;
+};
+
+}  // namespace ros_layer
+}  // namespace rcvc_depth

@@ -1,0 +1,9 @@
+<library path="lib/librcvc_depth_nodelet">
+  <class name="rcvc_depth/DepthNodelet" type="rcvc_depth::ros_layer::DepthNodelet"
+         base_class_type="nodelet::Nodelet">
+    <description>
+      Monocular depth: image + camera_info in; depth/image (32FC1 metres, REP 118),
+      depth/camera_info, depth/image_color (bgr8) and depth/points (PointCloud2) out.
+    </description>
+  </class>
+</library>

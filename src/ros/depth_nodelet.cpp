@@ -1,0 +1,404 @@
+#include "rcvc_depth/ros/depth_nodelet.h"
+
+#include <pcl/console/print.h>
+#include <tf2_eigen/tf2_eigen.h>
+
+#include <cstring>
+#include <opencv2/imgproc.hpp>
+#include <pluginlib/class_list_macros.hpp>
+
+#include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/ros/cloud_conversions.h"
+#include "rcvc_depth/ros/image_conversions.h"
+
+namespace rcvc_depth {
+namespace ros_layer {
+
+namespace {
+
+// "untrained:WxH" builds a random-weight ResNet-18 of that input size (timing, demos).
+constexpr char kUntrained[] = "untrained:";
+
+cv::Mat tensor_to_mat(const torch::Tensor& depth) {
+  const torch::Tensor d = depth.squeeze().to(torch::kCPU, torch::kFloat32).contiguous();
+  cv::Mat m(static_cast<int>(d.size(0)), static_cast<int>(d.size(1)), CV_32FC1);
+  std::memcpy(m.data, d.data_ptr<float>(), m.total() * sizeof(float));
+  return m;
+}
+
+// Pixel (j * d, i * d) of `image` at row i, column j: the grid core::backproject uses.
+cv::Mat decimate(const cv::Mat& image, int d) {
+  if (d <= 1) return image;
+  cv::Mat out(core::decimated_size(image.rows, d), core::decimated_size(image.cols, d),
+              image.type());
+  for (int i = 0; i < out.rows; ++i)
+    for (int j = 0; j < out.cols; ++j) out.at<cv::Vec3b>(i, j) = image.at<cv::Vec3b>(i * d, j * d);
+  return out;
+}
+
+}  // namespace
+
+DepthNodelet::~DepthNodelet() {
+  {
+    std::lock_guard<std::mutex> lock(slot_mutex_);
+    running_ = false;
+  }
+  slot_cv_.notify_all();
+  if (worker_.joinable()) worker_.join();
+}
+
+void DepthNodelet::onInit() {
+  ros::NodeHandle& nh = getNodeHandle();
+  ros::NodeHandle& pnh = getPrivateNodeHandle();
+  std::lock_guard<std::mutex> lock(connect_mutex_);  // connect_cb waits for the publishers
+
+  pnh.param("num_threads", num_threads_, 0);
+  pnh.param("queue_size", queue_size_, 1);
+  int cx = 0, cy = 0, cw = 0, ch = 0;
+  pnh.param("crop_x", cx, 0);
+  pnh.param("crop_y", cy, 0);
+  pnh.param("crop_width", cw, 0);
+  pnh.param("crop_height", ch, 0);
+  crop_ = (cw > 0 && ch > 0) ? cv::Rect(cx, cy, cw, ch) : cv::Rect();
+  const std::string output_size = pnh.param<std::string>("output_size", "model");
+  if (output_size != "model" && output_size != "input") {
+    NODELET_FATAL("~output_size must be 'model' or 'input', got '%s'", output_size.c_str());
+    throw std::runtime_error("rcvc_depth: bad ~output_size '" + output_size + "'");
+  }
+  output_input_size_ = output_size == "input";
+  pnh.param("publish_rgb", publish_rgb_, true);
+  pnh.param<std::string>("target_frame", target_frame_, "");
+  pnh.param("tf_timeout", tf_timeout_, 0.1);
+  const std::string mode = pnh.param<std::string>("scale_mode", "none");
+  if (mode == "none") {
+    scale_mode_ = ScaleMode::kNone;
+  } else if (mode == "fixed") {
+    scale_mode_ = ScaleMode::kFixed;
+  } else if (mode == "camera_height") {
+    scale_mode_ = ScaleMode::kCameraHeight;
+    core::GroundPlaneConfig g;
+    pnh.param("ground_roi_top", g.roi_top, g.roi_top);
+    pnh.param("ground_max_tilt_deg", g.max_tilt_deg, g.max_tilt_deg);
+    pnh.param("ground_window", g.window, g.window);
+    pnh.param("ground_min_inlier_ratio", g.min_inlier_ratio, g.min_inlier_ratio);
+    height_scale_ = std::make_unique<core::CameraHeightScale>(g);
+    // A frame without a ground plane is normal here (the fit says why, in diagnostics);
+    // PCL would print its RANSAC failures on every such frame.
+    pcl::console::setVerbosityLevel(pcl::console::L_ALWAYS);
+  } else {
+    NODELET_FATAL("~scale_mode must be none, fixed or camera_height, got '%s'", mode.c_str());
+    throw std::runtime_error("rcvc_depth: bad ~scale_mode '" + mode + "'");
+  }
+
+  load_model(pnh);
+
+  reconfigure_server_ =
+      std::make_unique<dynamic_reconfigure::Server<DepthConfig>>(reconfigure_mutex_, pnh);
+  reconfigure_server_->setCallback(boost::bind(&DepthNodelet::reconfigure_cb, this,
+                                               boost::placeholders::_1, boost::placeholders::_2));
+
+  if (!target_frame_.empty()) {
+    tf_buffer_ = std::make_unique<tf2_ros::Buffer>();
+    tf_listener_ = std::make_unique<tf2_ros::TransformListener>(*tf_buffer_, nh);
+  }
+
+  updater_ = std::make_unique<diagnostic_updater::Updater>(nh, pnh, getName());
+  updater_->setHardwareID(model_path_);
+  updater_->add("depth", this, &DepthNodelet::diagnose);
+  diag_timer_ = nh.createWallTimer(ros::WallDuration(1.0),
+                                   [this](const ros::WallTimerEvent&) { updater_->update(); });
+
+  running_ = true;
+  worker_ = std::thread(&DepthNodelet::worker, this);
+
+  it_ = std::make_shared<image_transport::ImageTransport>(nh);
+  auto cb = boost::bind(&DepthNodelet::connect_cb, this);
+  ros::SubscriberStatusCallback rcb = boost::bind(&DepthNodelet::connect_cb, this);
+  pub_depth_ = it_->advertiseCamera("depth/image", 1, cb, cb, rcb, rcb);
+  pub_color_ = it_->advertise("depth/image_color", 1, cb, cb);
+  pub_points_ = nh.advertise<sensor_msgs::PointCloud2>("depth/points", 1, rcb, rcb);
+}
+
+void DepthNodelet::load_model(ros::NodeHandle& pnh) {
+  if (!pnh.getParam("model", model_path_) || model_path_.empty()) {
+    NODELET_FATAL(
+        "parameter ~model is required: a .rcvc checkpoint (or 'untrained:640x192' for "
+        "a random-weight network, timing only)");
+    throw std::runtime_error("rcvc_depth: ~model not set");
+  }
+  const std::string device_name = pnh.param<std::string>("device", "cpu");
+  torch::Device device(torch::kCPU);
+  try {
+    device = torch::Device(device_name);
+  } catch (const std::exception& e) {
+    NODELET_FATAL("~device '%s' is not a torch device (cpu, cuda, cuda:0, ...)",
+                  device_name.c_str());
+    throw;
+  }
+  if (device.is_cuda() && !torch::cuda::is_available()) {
+    NODELET_ERROR("~device '%s' requested but CUDA is not available: running on cpu",
+                  device_name.c_str());
+    device = torch::Device(torch::kCPU);
+  }
+  try {
+    if (model_path_.rfind(kUntrained, 0) == 0) {
+      core::ModelCard card;
+      if (std::sscanf(model_path_.c_str() + std::strlen(kUntrained), "%dx%d", &card.width,
+                      &card.height) != 2)
+        throw core::CheckpointError("'" + model_path_ + "': expected untrained:WIDTHxHEIGHT");
+      torch::manual_seed(0);
+      model_ = std::make_unique<core::DepthModel>(card, device);
+      model_->eval();
+      model_->fold_batch_norm();
+      NODELET_WARN(
+          "model '%s': UNTRAINED random-weight ResNet-18 at %dx%d; its depth means "
+          "nothing (timing and plumbing only)",
+          model_path_.c_str(), card.width, card.height);
+    } else {
+      model_ = std::make_unique<core::DepthModel>(core::DepthModel::load(model_path_, device));
+      const core::ModelCard& c = model_->card();
+      NODELET_INFO("model '%s': ResNet-%d %dx%d, %s depth (scale %g), trained on: %s",
+                   model_path_.c_str(), c.num_layers, c.width, c.height,
+                   c.metric ? "metric" : "relative", c.depth_scale, c.trained_on.c_str());
+    }
+  } catch (const std::exception& e) {
+    NODELET_FATAL("cannot load model '%s': %s", model_path_.c_str(), e.what());
+    throw;
+  }
+}
+
+void DepthNodelet::connect_cb() {
+  std::lock_guard<std::mutex> lock(connect_mutex_);
+  const bool wanted = pub_depth_.getNumSubscribers() > 0 || pub_color_.getNumSubscribers() > 0 ||
+                      pub_points_.getNumSubscribers() > 0;
+  if (!wanted) {
+    sub_camera_.shutdown();
+  } else if (!sub_camera_) {
+    // Transport hints from the private handle: ~image_transport:=compressed works.
+    image_transport::TransportHints hints("raw", ros::TransportHints(), getPrivateNodeHandle());
+    sub_camera_ = it_->subscribeCamera("image", queue_size_, &DepthNodelet::camera_cb, this, hints);
+  }
+}
+
+void DepthNodelet::camera_cb(const sensor_msgs::ImageConstPtr& image,
+                             const sensor_msgs::CameraInfoConstPtr& info) {
+  bool dropped = false;
+  {
+    std::lock_guard<std::mutex> lock(slot_mutex_);
+    dropped = slot_.has_value();  // the worker is still busy: keep only the newest
+    slot_ = Frame{image, info};
+  }
+  slot_cv_.notify_one();
+  std::lock_guard<std::mutex> lock(stats_mutex_);
+  ++stats_.in;
+  if (dropped) ++stats_.dropped;
+}
+
+void DepthNodelet::reconfigure_cb(DepthConfig& config, uint32_t) {
+  std::lock_guard<std::mutex> lock(config_mutex_);
+  config_ = config;
+}
+
+void DepthNodelet::worker() {
+  threads_used_ = core::configure_threads(num_threads_);  // OpenMP's count is per thread
+  c10::InferenceMode guard;  // grad mode is thread-local: the guard lives here
+  for (;;) {
+    Frame frame;
+    {
+      std::unique_lock<std::mutex> lock(slot_mutex_);
+      slot_cv_.wait(lock, [this] { return !running_ || slot_.has_value(); });
+      if (!running_) return;
+      frame = std::move(*slot_);
+      slot_.reset();
+    }
+    try {
+      process(frame);
+    } catch (const std::exception& e) {
+      reject(std::string("inference failed: ") + e.what(), frame.image->header);
+    }
+  }
+}
+
+void DepthNodelet::reject(const std::string& what, const std_msgs::Header& header) {
+  // Throttled per distinct message: two different bad inputs in a row are both named.
+  static constexpr double kPeriod = 5.0;
+  bool log = false;
+  {
+    std::lock_guard<std::mutex> lock(stats_mutex_);
+    ++stats_.rejected;
+    last_error_ = what;
+    const ros::WallTime now = ros::WallTime::now();
+    auto it = error_times_.find(what);
+    if (it == error_times_.end() || (now - it->second).toSec() > kPeriod) {
+      if (error_times_.size() > 64) error_times_.clear();
+      error_times_[what] = now;
+      log = true;
+    }
+  }
+  if (log)
+    NODELET_ERROR("dropped frame (stamp %.3f, frame '%s'): %s", header.stamp.toSec(),
+                  header.frame_id.c_str(), what.c_str());
+}
+
+void DepthNodelet::process(const Frame& frame) {
+  const sensor_msgs::Image& msg = *frame.image;
+  cv::Mat image;
+  core::ColorOrder order;
+  std::string err = image_to_mat(msg, &image, &order);
+  if (err.empty()) err = check_camera_info(*frame.info, msg);
+  if (err.empty() && crop_.area() > 0 && (crop_ & cv::Rect(0, 0, image.cols, image.rows)) != crop_)
+    err = "crop " + std::to_string(crop_.width) + "x" + std::to_string(crop_.height) + "+" +
+          std::to_string(crop_.x) + "+" + std::to_string(crop_.y) + " does not fit the image " +
+          std::to_string(image.cols) + "x" + std::to_string(image.rows);
+  if (!err.empty()) return reject(err, msg.header);
+  if (crop_.area() > 0) image = image(crop_);
+
+  DepthConfig cfg;
+  {
+    std::lock_guard<std::mutex> lock(config_mutex_);
+    cfg = config_;
+  }
+  const ros::WallTime t0 = ros::WallTime::now();
+  cv::Mat depth = tensor_to_mat(model_->infer(image, order, output_input_size_).depth);
+  const double infer_ms = (ros::WallTime::now() - t0).toSec() * 1e3;
+
+  sensor_msgs::CameraInfo info_in = *frame.info;
+  if (info_in.width == 0 || info_in.height == 0) {  // size-less camera_info: the image's
+    info_in.width = msg.width;
+    info_in.height = msg.height;
+  }
+  const core::PinholeIntrinsics K =
+      core::crop_and_resize(intrinsics_from(info_in), crop_, depth.cols, depth.rows);
+
+  double scale = 1.0;
+  bool scale_valid = true;
+  std::string note;
+  long fits_valid = 0, fits_rejected = 0;
+  if (scale_mode_ == ScaleMode::kFixed) {
+    scale = cfg.scale_factor;
+  } else if (scale_mode_ == ScaleMode::kCameraHeight) {
+    height_scale_->set_camera_height(cfg.camera_height);
+    const core::GroundFit fit = height_scale_->update(depth, K);
+    scale = height_scale_->scale();
+    scale_valid = height_scale_->has_scale();
+    fits_valid = height_scale_->valid_fits();
+    fits_rejected = height_scale_->rejected_fits();
+    if (!fit.valid) note = fit.reason;
+  }
+  if (scale != 1.0) depth *= scale;
+  core::invalidate_out_of_range(depth, 0.0, 0.0);  // NaN for anything non-finite
+
+  const std_msgs::Header& header = msg.header;  // every output carries the input's header
+  if (pub_depth_.getNumSubscribers() > 0) {
+    auto info = boost::make_shared<sensor_msgs::CameraInfo>(
+        scaled_camera_info(info_in, depth.cols, depth.rows, crop_));
+    info->header = header;
+    pub_depth_.publish(depth_image_msg(header, depth), info);
+  }
+  if (pub_color_.getNumSubscribers() > 0) {
+    pub_color_.publish(
+        bgr8_image_msg(header, core::colorize_inverse_depth(depth, cfg.color_min_depth,
+                                                            cfg.color_max_depth, cfg.color_auto)));
+  }
+  if (pub_points_.getNumSubscribers() > 0) {
+    const int d = std::max(1, cfg.decimation);
+    const cv::Mat xyz = core::backproject(depth, K, d, cfg.min_depth, cfg.max_depth);
+    cv::Mat bgr;
+    if (publish_rgb_) {
+      cv::Mat full = to_bgr8(image, order);
+      if (full.size() != depth.size()) {
+        const bool shrink = full.cols > depth.cols || full.rows > depth.rows;
+        cv::resize(full, full, depth.size(), 0, 0, shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
+      }
+      bgr = decimate(full, d);
+    }
+    CloudOptions options;
+    options.voxel_leaf = cfg.voxel_leaf;
+    std_msgs::Header cloud_header = header;
+    bool ok = true;
+    if (!target_frame_.empty() && target_frame_ != header.frame_id) {
+      try {
+        options.transform = tf2::transformToEigen(tf_buffer_->lookupTransform(
+            target_frame_, header.frame_id, header.stamp, ros::Duration(tf_timeout_)));
+        cloud_header.frame_id = target_frame_;
+      } catch (const tf2::TransformException& e) {
+        reject("no transform '" + header.frame_id + "' -> '" + target_frame_ +
+                   "' for depth/points: " + e.what(),
+               header);
+        ok = false;
+      }
+    }
+    if (ok) pub_points_.publish(make_cloud(cloud_header, xyz, bgr, options));
+  }
+
+  const double latency_ms = (ros::Time::now() - header.stamp).toSec() * 1e3;
+  std::lock_guard<std::mutex> lock(stats_mutex_);
+  ++stats_.out;
+  stats_.infer_ms_sum += infer_ms;
+  stats_.latency_ms_sum += latency_ms;
+  scale_ = scale;
+  scale_valid_ = scale_valid;
+  scale_note_ = note;
+  fits_valid_ = fits_valid;
+  fits_rejected_ = fits_rejected;
+}
+
+void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
+  std::lock_guard<std::mutex> lock(stats_mutex_);
+  const ros::WallTime now = ros::WallTime::now();
+  const double dt = last_diag_.isZero() ? 0.0 : (now - last_diag_).toSec();
+  const Stats& s = stats_;
+  const Stats& p = last_stats_;
+  const long out = s.out - p.out;
+  auto rate = [dt](long n) { return dt > 0.0 ? n / dt : 0.0; };
+  const core::ModelCard& card = model_->card();
+  std::string mode;
+  bool metric = true;
+  switch (scale_mode_) {
+    case ScaleMode::kNone:
+      metric = card.metric;
+      mode = card.metric ? "none (model card: metric)"
+                         : "none: relative units of a mono-trained model, NOT metres";
+      break;
+    case ScaleMode::kFixed:
+      mode = "fixed";
+      break;
+    case ScaleMode::kCameraHeight:
+      metric = scale_valid_;
+      mode =
+          scale_valid_ ? "camera_height" : "camera_height: no valid ground fit yet, relative units";
+      break;
+  }
+  stat.add("input rate (Hz)", rate(s.in - p.in));
+  stat.add("output rate (Hz)", rate(out));
+  stat.add("inference (ms)", out > 0 ? (s.infer_ms_sum - p.infer_ms_sum) / out : 0.0);
+  stat.add("latency now - stamp (ms)", out > 0 ? (s.latency_ms_sum - p.latency_ms_sum) / out : 0.0);
+  stat.add("frames in", s.in);
+  stat.add("frames out", s.out);
+  stat.add("dropped frames (model busy)", s.dropped);
+  stat.add("rejected frames (bad input)", s.rejected);
+  stat.add("last error", last_error_);
+  stat.add("scale mode", mode);
+  stat.add("scale", scale_);
+  if (scale_mode_ == ScaleMode::kCameraHeight) {
+    stat.add("ground fits valid", fits_valid_);
+    stat.add("ground fits rejected", fits_rejected_);
+    stat.add("last ground fit", scale_note_.empty() ? std::string("ok") : scale_note_);
+  }
+  stat.add("model", model_path_);
+  stat.add("torch threads", threads_used_.load());
+  if (s.rejected > p.rejected)
+    stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, "rejecting frames: " + last_error_);
+  else if (!metric && scale_mode_ == ScaleMode::kCameraHeight)
+    stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, mode);
+  else
+    stat.summary(diagnostic_msgs::DiagnosticStatus::OK,
+                 metric ? "depth in metres" : "relative depth (not metres)");
+  last_stats_ = stats_;
+  last_diag_ = now;
+}
+
+}  // namespace ros_layer
+}  // namespace rcvc_depth
+
+PLUGINLIB_EXPORT_CLASS(rcvc_depth::ros_layer::DepthNodelet, nodelet::Nodelet)

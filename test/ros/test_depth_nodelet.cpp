@@ -1,0 +1,539 @@
+// rostest: depth_node processes (rcvc_depth/DepthNodelet through nodelet::Loader) fed
+// with images + camera_info through a real roscore. Checks headers, camera_info
+// scaling, the organized cloud and its re-projection, decimation and max_depth, lazy
+// subscription, bad inputs (named error, next good frame still served), frame dropping,
+// diagnostics and the fatal error for a missing model.
+#include <diagnostic_msgs/DiagnosticArray.h>
+#include <dynamic_reconfigure/Reconfigure.h>
+#include <geometry_msgs/TransformStamped.h>
+#include <gtest/gtest.h>
+#include <pcl/point_cloud.h>
+#include <pcl/point_types.h>
+#include <pcl_conversions/pcl_conversions.h>
+#include <ros/ros.h>
+#include <rosgraph_msgs/Log.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+#include <sensor_msgs/PointCloud2.h>
+#include <sensor_msgs/image_encodings.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <tf2_ros/static_transform_broadcaster.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <map>
+#include <opencv2/core.hpp>
+#include <sstream>
+#include <vector>
+
+#include "rcvc_depth/core/depth_model.h"
+
+namespace fs = std::filesystem;
+namespace enc = sensor_msgs::image_encodings;
+
+namespace {
+
+constexpr uint32_t kW = 640, kH = 192;  // camera; the model is 320 x 96
+const std::string kFrame = "cam_optical";
+
+bool spin_until(const std::function<bool()>& done, double seconds) {
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
+  while (ros::ok() && !done() && ros::WallTime::now() < end) {
+    ros::spinOnce();
+    ros::WallDuration(0.005).sleep();
+  }
+  ros::spinOnce();
+  return done();
+}
+
+pid_t spawn(const std::vector<std::string>& args, const std::string& log) {
+  const pid_t pid = fork();
+  if (pid == 0) {
+    const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    dup2(fd, 1);
+    dup2(fd, 2);
+    std::vector<char*> argv;
+    argv.push_back(const_cast<char*>(RCVC_DEPTH_NODE));
+    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    execv(RCVC_DEPTH_NODE, argv.data());
+    _exit(127);
+  }
+  return pid;
+}
+
+// Exit status of `pid` once it ends (-1 after `seconds`).
+int wait_exit(pid_t pid, double seconds) {
+  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
+  int status = 0;
+  while (ros::WallTime::now() < end) {
+    if (waitpid(pid, &status, WNOHANG) == pid) return WIFEXITED(status) ? WEXITSTATUS(status) : -2;
+    ros::WallDuration(0.05).sleep();
+  }
+  return -1;
+}
+
+void stop(pid_t pid) {
+  if (pid <= 0) return;
+  kill(pid, SIGINT);
+  if (wait_exit(pid, 10.0) == -1) {
+    kill(pid, SIGKILL);
+    waitpid(pid, nullptr, 0);
+  }
+}
+
+std::string read_file(const std::string& path) {
+  std::ifstream in(path);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+sensor_msgs::ImagePtr make_image(const ros::Time& stamp, const std::string& encoding = enc::RGB8,
+                                 uint32_t w = kW, uint32_t h = kH) {
+  auto m = boost::make_shared<sensor_msgs::Image>();
+  m->header.stamp = stamp;
+  m->header.frame_id = kFrame;
+  m->encoding = encoding;
+  m->width = w;
+  m->height = h;
+  const int bpp = enc::isColor(encoding) || enc::isMono(encoding)
+                      ? enc::numChannels(encoding) * enc::bitDepth(encoding) / 8
+                      : 1;
+  m->step = w * bpp;
+  m->data.resize(static_cast<size_t>(m->step) * h);
+  cv::Mat noise(1, static_cast<int>(m->data.size()), CV_8UC1, m->data.data());
+  cv::RNG rng(7);
+  rng.fill(noise, cv::RNG::UNIFORM, 0, 256);  // texture, so depth varies over the image
+  return m;
+}
+
+sensor_msgs::CameraInfoPtr make_info(const ros::Time& stamp, uint32_t w = kW, uint32_t h = kH) {
+  auto c = boost::make_shared<sensor_msgs::CameraInfo>();
+  c->header.stamp = stamp;
+  c->header.frame_id = kFrame;
+  c->width = w;
+  c->height = h;
+  c->distortion_model = "plumb_bob";
+  c->D.assign(5, 0.0);
+  c->K = {0.58 * w, 0, 0.5 * w - 0.5, 0, 1.92 * h, 0.5 * h - 0.5, 0, 0, 1};
+  c->R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  c->P = {0.58 * w, 0, 0.5 * w - 0.5, 0, 0, 1.92 * h, 0.5 * h - 0.5, 0, 0, 0, 1, 0};
+  return c;
+}
+
+// The latest message of each type on one topic, by stamp.
+template <typename M>
+struct Latest {
+  std::map<ros::Time, boost::shared_ptr<const M>> by_stamp;
+  ros::Subscriber sub;
+  void listen(ros::NodeHandle& nh, const std::string& topic) {
+    sub = nh.subscribe<M>(
+        topic, 50, [this](const boost::shared_ptr<const M>& m) { by_stamp[m->header.stamp] = m; });
+  }
+  boost::shared_ptr<const M> at(const ros::Time& t) const {
+    auto it = by_stamp.find(t);
+    return it == by_stamp.end() ? nullptr : it->second;
+  }
+};
+
+ros::Time next_stamp() {
+  static int n = 0;
+  return ros::Time(1700000000 + (++n), 250000000);
+}
+
+}  // namespace
+
+class DepthNodeletTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    tmp_ = (fs::temp_directory_path() / ("rcvc_nodelet_" + std::to_string(getpid()))).string();
+    fs::create_directories(tmp_);
+    model_ = tmp_ + "/random_320x96.rcvc";
+    rcvc_depth::core::ModelCard card;
+    card.width = 320;
+    card.height = 96;
+    torch::manual_seed(1);
+    rcvc_depth::core::DepthModel(card).save(model_);
+    nh_ = new ros::NodeHandle;
+    // Node a: model-size output. Node b: crop (a hood), input-size output, fixed scale 2,
+    // cloud in a tf target frame.
+    pid_a_ = spawn({"__name:=rcvc_depth", "__ns:=/a", "image:=cam/image_raw", "_model:=" + model_,
+                    "_num_threads:=1", "_output_size:=model"},
+                   tmp_ + "/a.log");
+    pid_b_ =
+        spawn({"__name:=rcvc_depth", "__ns:=/b", "image:=cam/image_raw", "_model:=" + model_,
+               "_num_threads:=1", "_output_size:=input", "_crop_width:=640", "_crop_height:=160",
+               "_scale_mode:=fixed", "_scale_factor:=2.0", "_target_frame:=b_base"},
+              tmp_ + "/b.log");
+    for (const char* ns : {"a", "b"}) {
+      pub_image_[ns] =
+          nh_->advertise<sensor_msgs::Image>(std::string("/") + ns + "/cam/image_raw", 20);
+      pub_info_[ns] =
+          nh_->advertise<sensor_msgs::CameraInfo>(std::string("/") + ns + "/cam/camera_info", 20);
+    }
+    up_ = spin_until(
+        [] {
+          ros::master::V_TopicInfo topics;
+          ros::master::getTopics(topics);
+          int n = 0;
+          for (const auto& t : topics)
+            n += t.name == "/a/depth/points" || t.name == "/b/depth/points";
+          return n == 2;
+        },
+        90.0);
+  }
+
+  static void TearDownTestSuite() {
+    stop(pid_a_);
+    stop(pid_b_);
+    delete nh_;
+    fs::remove_all(tmp_);
+  }
+
+  void SetUp() override {
+    ASSERT_TRUE(up_) << "depth_node did not come up:\n"
+                     << read_file(tmp_ + "/a.log") << read_file(tmp_ + "/b.log");
+  }
+
+  // Waits until node `ns` subscribes to the camera, then publishes info + image.
+  static void publish(const std::string& ns, const sensor_msgs::ImagePtr& image,
+                      const sensor_msgs::CameraInfoPtr& info) {
+    ASSERT_TRUE(spin_until(
+        [&] {
+          return pub_image_[ns].getNumSubscribers() > 0 && pub_info_[ns].getNumSubscribers() > 0;
+        },
+        20.0))
+        << "node " << ns << " never subscribed to the camera";
+    pub_info_[ns].publish(info);
+    pub_image_[ns].publish(image);
+  }
+
+  static bool reconfigure(const std::string& ns, const std::map<std::string, double>& doubles,
+                          const std::map<std::string, int>& ints) {
+    dynamic_reconfigure::Reconfigure srv;
+    for (const auto& [k, v] : doubles) {
+      dynamic_reconfigure::DoubleParameter p;
+      p.name = k;
+      p.value = v;
+      srv.request.config.doubles.push_back(p);
+    }
+    for (const auto& [k, v] : ints) {
+      dynamic_reconfigure::IntParameter p;
+      p.name = k;
+      p.value = v;
+      srv.request.config.ints.push_back(p);
+    }
+    return ros::service::call("/" + ns + "/rcvc_depth/set_parameters", srv);
+  }
+
+  static std::string tmp_, model_;
+  static pid_t pid_a_, pid_b_;
+  static bool up_;
+  static ros::NodeHandle* nh_;
+  static std::map<std::string, ros::Publisher> pub_image_, pub_info_;
+};
+
+std::string DepthNodeletTest::tmp_, DepthNodeletTest::model_;
+pid_t DepthNodeletTest::pid_a_ = -1, DepthNodeletTest::pid_b_ = -1;
+bool DepthNodeletTest::up_ = false;
+ros::NodeHandle* DepthNodeletTest::nh_ = nullptr;
+std::map<std::string, ros::Publisher> DepthNodeletTest::pub_image_, DepthNodeletTest::pub_info_;
+
+TEST_F(DepthNodeletTest, SubscribesToTheCameraOnlyWhileAnOutputHasSubscribers) {
+  auto& image = pub_image_["a"];
+  auto& info = pub_info_["a"];
+  EXPECT_TRUE(spin_until([&] { return image.getNumSubscribers() == 0; }, 5.0));
+  for (const std::string topic : {"/a/depth/image", "/a/depth/points", "/a/depth/image_color"}) {
+    ros::Subscriber s =
+        topic == "/a/depth/points"
+            ? nh_->subscribe<sensor_msgs::PointCloud2>(
+                  topic, 1,
+                  boost::function<void(const sensor_msgs::PointCloud2ConstPtr&)>(
+                      [](const auto&) {}))
+            : nh_->subscribe<sensor_msgs::Image>(
+                  topic, 1,
+                  boost::function<void(const sensor_msgs::ImageConstPtr&)>([](const auto&) {}));
+    EXPECT_TRUE(spin_until(
+        [&] { return image.getNumSubscribers() == 1 && info.getNumSubscribers() == 1; }, 10.0))
+        << topic;
+    s.shutdown();
+    EXPECT_TRUE(spin_until(
+        [&] { return image.getNumSubscribers() == 0 && info.getNumSubscribers() == 0; }, 10.0))
+        << "still subscribed to the camera after the last " << topic << " subscriber left";
+  }
+}
+
+TEST_F(DepthNodeletTest, OutputsCarryTheInputHeaderAndCameraInfoMatchesTheirSize) {
+  Latest<sensor_msgs::Image> depth, color;
+  Latest<sensor_msgs::CameraInfo> info;
+  Latest<sensor_msgs::PointCloud2> points;
+  depth.listen(*nh_, "/a/depth/image");
+  color.listen(*nh_, "/a/depth/image_color");
+  info.listen(*nh_, "/a/depth/camera_info");
+  points.listen(*nh_, "/a/depth/points");
+  ASSERT_TRUE(reconfigure("a", {{"min_depth", 0.0}, {"max_depth", 0.0}}, {{"decimation", 1}}));
+  const ros::Time t = next_stamp();
+  const auto in_info = make_info(t);
+  publish("a", make_image(t), in_info);
+  ASSERT_TRUE(
+      spin_until([&] { return depth.at(t) && color.at(t) && info.at(t) && points.at(t); }, 60.0));
+  const auto d = depth.at(t);
+  EXPECT_EQ(d->header.frame_id, kFrame);
+  EXPECT_EQ(d->encoding, enc::TYPE_32FC1);
+  EXPECT_EQ(d->width, 320u);
+  EXPECT_EQ(d->height, 96u);
+  EXPECT_EQ(color.at(t)->header.frame_id, kFrame);
+  EXPECT_EQ(color.at(t)->encoding, enc::BGR8);
+  const auto ci = info.at(t);
+  EXPECT_EQ(ci->header.frame_id, kFrame);
+  EXPECT_EQ(ci->width, 320u);
+  EXPECT_EQ(ci->height, 96u);
+  // Half size: f halves; pixel centres map as (c + 0.5) / 2 - 0.5 (cv::resize).
+  EXPECT_DOUBLE_EQ(ci->K[0], in_info->K[0] / 2);
+  EXPECT_DOUBLE_EQ(ci->K[4], in_info->K[4] / 2);
+  EXPECT_DOUBLE_EQ(ci->K[2], (in_info->K[2] + 0.5) / 2 - 0.5);
+  EXPECT_DOUBLE_EQ(ci->K[5], (in_info->K[5] + 0.5) / 2 - 0.5);
+  EXPECT_DOUBLE_EQ(ci->P[0], ci->K[0]);
+  EXPECT_DOUBLE_EQ(ci->P[6], ci->K[5]);
+  const auto pc = points.at(t);
+  EXPECT_EQ(pc->header.frame_id, kFrame);
+  EXPECT_EQ(pc->height, 96u);
+  EXPECT_EQ(pc->width, 320u);
+  EXPECT_FALSE(pc->is_dense);
+
+  // Every point re-projected through depth/camera_info lands on its own pixel.
+  pcl::PointCloud<pcl::PointXYZRGB> cloud;
+  pcl::fromROSMsg(*pc, cloud);
+  double worst = 0;
+  int finite = 0;
+  const float* z = reinterpret_cast<const float*>(d->data.data());
+  for (uint32_t v = 0; v < cloud.height; ++v)
+    for (uint32_t u = 0; u < cloud.width; ++u) {
+      const auto& p = cloud.at(u, v);
+      ASSERT_TRUE(std::isfinite(p.z));
+      EXPECT_FLOAT_EQ(p.z, z[v * 320 + u]);
+      ++finite;
+      worst = std::max({worst, std::abs(ci->P[0] * p.x / p.z + ci->P[2] - u),
+                        std::abs(ci->P[5] * p.y / p.z + ci->P[6] - v)});
+    }
+  std::printf("re-projection of %d cloud points through depth/camera_info: worst %.2e px\n", finite,
+              worst);
+  EXPECT_LE(worst, 0.01);
+}
+
+TEST_F(DepthNodeletTest, DecimationAndMaxDepthActOnTheCloudAndNeverClamp) {
+  Latest<sensor_msgs::Image> depth;
+  Latest<sensor_msgs::PointCloud2> points;
+  depth.listen(*nh_, "/a/depth/image");
+  points.listen(*nh_, "/a/depth/points");
+  ASSERT_TRUE(reconfigure("a", {{"min_depth", 0.0}, {"max_depth", 0.0}}, {{"decimation", 1}}));
+  const ros::Time t0 = next_stamp();
+  publish("a", make_image(t0), make_info(t0));
+  ASSERT_TRUE(spin_until([&] { return depth.at(t0) != nullptr; }, 60.0));
+  std::vector<float> z(reinterpret_cast<const float*>(depth.at(t0)->data.data()),
+                       reinterpret_cast<const float*>(depth.at(t0)->data.data()) + 320 * 96);
+  std::vector<float> sorted = z;
+  std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+  const double max_depth = sorted[sorted.size() / 2];  // half the points beyond
+
+  ASSERT_TRUE(
+      reconfigure("a", {{"min_depth", 0.0}, {"max_depth", max_depth}}, {{"decimation", 4}}));
+  const ros::Time t1 = next_stamp();
+  publish("a", make_image(t1), make_info(t1));  // same pixels: same depth
+  ASSERT_TRUE(spin_until([&] { return points.at(t1) && depth.at(t1); }, 60.0));
+  const auto pc = points.at(t1);
+  ASSERT_EQ(pc->width, 80u);
+  ASSERT_EQ(pc->height, 24u);
+  EXPECT_FALSE(pc->is_dense);
+  pcl::PointCloud<pcl::PointXYZ> cloud;
+  pcl::fromROSMsg(*pc, cloud);
+  const float* z1 = reinterpret_cast<const float*>(depth.at(t1)->data.data());
+  int nan = 0, kept = 0;
+  for (int i = 0; i < 24; ++i)
+    for (int j = 0; j < 80; ++j) {
+      const float want = z1[(4 * i) * 320 + 4 * j];
+      const auto& p = cloud.at(j, i);
+      if (want > max_depth) {
+        EXPECT_TRUE(std::isnan(p.z)) << "beyond max_depth at " << i << "," << j;
+        ++nan;
+      } else {
+        EXPECT_FLOAT_EQ(p.z, want);  // never clamped
+        ++kept;
+      }
+    }
+  EXPECT_GT(nan, 100);
+  EXPECT_GT(kept, 100);
+  ASSERT_TRUE(reconfigure("a", {{"min_depth", 0.0}, {"max_depth", 0.0}}, {{"decimation", 1}}));
+}
+
+TEST_F(DepthNodeletTest, CropInputSizeFixedScaleAndTargetFrame) {
+  tf2_ros::StaticTransformBroadcaster broadcaster;
+  geometry_msgs::TransformStamped tf;
+  tf.header.frame_id = "b_base";
+  tf.child_frame_id = kFrame;
+  tf.transform.translation.z = 1.5;
+  tf.transform.rotation.w = 1.0;
+  broadcaster.sendTransform(tf);
+  Latest<sensor_msgs::Image> depth;
+  Latest<sensor_msgs::CameraInfo> info;
+  Latest<sensor_msgs::PointCloud2> points;
+  depth.listen(*nh_, "/b/depth/image");
+  info.listen(*nh_, "/b/depth/camera_info");
+  points.listen(*nh_, "/b/depth/points");
+  bool got = false;
+  ros::Time t;
+  for (int attempt = 0; attempt < 5 && !got; ++attempt) {  // the first may beat the tf
+    t = next_stamp();
+    const auto in_info = make_info(t);
+    publish("b", make_image(t), in_info);
+    got = spin_until([&] { return depth.at(t) && info.at(t) && points.at(t); }, 20.0);
+  }
+  ASSERT_TRUE(got);
+  const auto d = depth.at(t);
+  EXPECT_EQ(d->width, 640u);  // the crop's size
+  EXPECT_EQ(d->height, 160u);
+  const auto ci = info.at(t);
+  const auto in = make_info(t);
+  EXPECT_EQ(ci->width, 640u);
+  EXPECT_EQ(ci->height, 160u);
+  EXPECT_DOUBLE_EQ(ci->K[0], in->K[0]);
+  EXPECT_DOUBLE_EQ(ci->K[2], in->K[2]);
+  EXPECT_DOUBLE_EQ(ci->K[5], in->K[5]);  // the crop starts at row 0
+  std::vector<float> z(reinterpret_cast<const float*>(d->data.data()),
+                       reinterpret_cast<const float*>(d->data.data()) + 640 * 160);
+  std::nth_element(z.begin(), z.begin() + z.size() / 2, z.end());
+  // The untrained net's depth sits near 0.2 model units; scale 2 doubles it.
+  EXPECT_GT(z[z.size() / 2], 0.3);
+  const auto pc = points.at(t);
+  EXPECT_EQ(pc->header.frame_id, "b_base");
+  EXPECT_EQ(pc->header.stamp, t);
+  pcl::PointCloud<pcl::PointXYZ> cloud;
+  pcl::fromROSMsg(*pc, cloud);
+  const float* zz = reinterpret_cast<const float*>(d->data.data());
+  EXPECT_NEAR(cloud.at(10, 20).z, zz[20 * 640 + 10] + 1.5f, 1e-4);
+}
+
+TEST_F(DepthNodeletTest, BadInputIsNamedAndTheNextGoodFrameIsServed) {
+  std::vector<std::string> errors;
+  ros::Subscriber log =
+      nh_->subscribe<rosgraph_msgs::Log>("/rosout", 100, [&](const rosgraph_msgs::LogConstPtr& m) {
+        if (m->name == "/a/rcvc_depth" && m->level >= rosgraph_msgs::Log::ERROR)
+          errors.push_back(m->msg);
+      });
+  Latest<sensor_msgs::Image> depth;
+  depth.listen(*nh_, "/a/depth/image");
+  ASSERT_TRUE(spin_until([&] { return log.getNumPublishers() > 0; }, 10.0));
+
+  struct Bad {
+    std::string what;  // expected in the error message
+    std::function<void(sensor_msgs::Image&, sensor_msgs::CameraInfo&)> spoil;
+  };
+  const std::vector<Bad> bad = {
+      {"unsupported encoding 'bayer_rggb8'",
+       [](auto& im, auto&) {
+         im.encoding = "bayer_rggb8";
+         im.step = im.width;
+         im.data.resize(im.step * im.height);
+       }},
+      {"image 320x96 does not match camera_info 640x192",
+       [](auto& im, auto&) { im = *make_image(im.header.stamp, enc::RGB8, 320, 96); }},
+      {"camera_info K has fx = 0",
+       [](auto&, auto& ci) {
+         ci.K.fill(0.0);
+         ci.P.fill(0.0);
+       }},
+      {"step 100 is shorter than width x pixel size = 1920",
+       [](auto& im, auto&) { im.step = 100; }},
+      {"empty image",
+       [](auto& im, auto&) {
+         im.width = im.height = im.step = 0;
+         im.data.clear();
+       }},
+  };
+  for (const Bad& b : bad) {
+    const ros::Time t = next_stamp();
+    auto im = make_image(t);
+    auto ci = make_info(t);
+    b.spoil(*im, *ci);
+    errors.clear();
+    publish("a", im, ci);
+    EXPECT_TRUE(spin_until(
+        [&] {
+          for (const auto& e : errors)
+            if (e.find(b.what) != std::string::npos) return true;
+          return false;
+        },
+        30.0))
+        << "no error naming '" << b.what << "'";
+    EXPECT_EQ(depth.at(t), nullptr) << b.what << ": a bad frame was published";
+    const ros::Time good = next_stamp();
+    publish("a", make_image(good), make_info(good));
+    EXPECT_TRUE(spin_until([&] { return depth.at(good) != nullptr; }, 60.0))
+        << "no depth for the good frame after " << b.what;
+  }
+  // Other supported encodings: gray and 16-bit.
+  for (const std::string& e : {enc::MONO8, enc::BGRA16, enc::RGB16, enc::BGRA8}) {
+    const ros::Time t = next_stamp();
+    publish("a", make_image(t, e), make_info(t));
+    EXPECT_TRUE(spin_until([&] { return depth.at(t) != nullptr; }, 60.0)) << e;
+  }
+}
+
+TEST_F(DepthNodeletTest, SlowModelDropsOldFramesServesTheNewestAndCountsDrops) {
+  Latest<sensor_msgs::Image> depth;
+  depth.listen(*nh_, "/a/depth/image");
+  std::map<std::string, std::string> diag;
+  ros::Subscriber ds = nh_->subscribe<diagnostic_msgs::DiagnosticArray>(
+      "/diagnostics", 10, [&](const diagnostic_msgs::DiagnosticArrayConstPtr& m) {
+        for (const auto& s : m->status)
+          if (s.name.rfind("a/rcvc_depth: ", 0) == 0) {  // "<node name less the />: <task>"
+            diag.clear();
+            for (const auto& kv : s.values) diag[kv.key] = kv.value;
+          }
+      });
+  std::vector<ros::Time> sent;
+  for (int i = 0; i < 15; ++i) {
+    const ros::Time t = next_stamp();
+    sent.push_back(t);
+    publish("a", make_image(t), make_info(t));
+    ros::WallDuration(0.003).sleep();
+  }
+  ASSERT_TRUE(spin_until([&] { return depth.at(sent.back()) != nullptr; }, 60.0))
+      << "the newest frame was not served";
+  int served = 0;
+  for (const auto& t : sent) served += depth.at(t) != nullptr;
+  std::printf("15 frames in 45 ms: %d served, %d dropped\n", served, 15 - served);
+  EXPECT_LT(served, 15);
+  diag.clear();
+  ASSERT_TRUE(spin_until([&] { return diag.count("dropped frames (model busy)") > 0; }, 10.0));
+  EXPECT_GT(std::stol(diag["dropped frames (model busy)"]), 0);
+  EXPECT_NE(diag["scale mode"].find("relative"), std::string::npos) << diag["scale mode"];
+  EXPECT_GT(std::stod(diag["inference (ms)"]) + std::stod(diag["frames out"]), 0.0);
+  for (const char* key : {"input rate (Hz)", "output rate (Hz)", "latency now - stamp (ms)",
+                          "scale", "rejected frames (bad input)"})
+    EXPECT_EQ(diag.count(key), 1u) << key;
+}
+
+TEST_F(DepthNodeletTest, MissingModelIsAFatalErrorNamingThePath) {
+  const std::string missing = tmp_ + "/no_such_model.rcvc";
+  const std::string log = tmp_ + "/missing.log";
+  const pid_t pid = spawn({"__name:=missing_model", "_model:=" + missing}, log);
+  const int rc = wait_exit(pid, 60.0);
+  if (rc == -1) stop(pid);
+  EXPECT_EQ(rc, 1);
+  const std::string text = read_file(log);
+  EXPECT_NE(text.find("cannot load model '" + missing + "'"), std::string::npos) << text;
+  EXPECT_NE(text.find("FATAL"), std::string::npos) << text;
+}
+
+int main(int argc, char** argv) {
+  testing::InitGoogleTest(&argc, argv);
+  ros::init(argc, argv, "test_depth_nodelet");
+  return RUN_ALL_TESTS();
+}
