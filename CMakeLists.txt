@@ -69,10 +69,7 @@ target_link_libraries(rcvc_depth_ros PUBLIC rcvc_depth_core ${catkin_LIBRARIES})
 add_dependencies(rcvc_depth_ros ${catkin_EXPORTED_TARGETS})
 
 # The depth nodelet, its tests and benchmark (ROS layer).
-option(RCVC_WITH_NODELET "build the depth nodelet" ON)
-if(RCVC_WITH_NODELET)
-  include(cmake/depth_nodelet.cmake)
-endif()
+include(cmake/depth_nodelet.cmake)
 
 # ---------------------------------------------------------------------------
 # Command-line tools and benchmarks.
@@ -81,9 +78,9 @@ target_link_libraries(rcvc_info rcvc_depth_core)
 add_executable(rcvc_train src/tools/rcvc_train.cpp)
 target_link_libraries(rcvc_train rcvc_depth_core)
 add_executable(rcvc_eval src/tools/rcvc_eval.cpp)
-target_link_libraries(rcvc_eval rcvc_depth_core)
+target_link_libraries(rcvc_eval rcvc_depth_cloud)
 add_executable(rcvc_infer src/tools/rcvc_infer.cpp)
-target_link_libraries(rcvc_infer rcvc_depth_core)
+target_link_libraries(rcvc_infer rcvc_depth_cloud)
 add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
 target_link_libraries(rcvc_synth rcvc_depth_ros)
 add_executable(bench_synth bench/bench_synth.cpp)

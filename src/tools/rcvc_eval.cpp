@@ -12,6 +12,7 @@
 #include <string>
 
 #include "rcvc_depth/core/dataset.h"
+#include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/metrics.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
@@ -188,12 +189,7 @@ int main(int argc, char** argv) {
       if (!save_dir.empty() && !constant) {
         cv::Mat big;
         cv::resize(pred, big, image.size(), 0, 0, cv::INTER_LINEAR);
-        cv::Mat inv = 1.0 / big, norm, colour;
-        double lo, hi;
-        cv::minMaxLoc(inv, &lo, &hi);
-        inv.convertTo(norm, CV_8U, 255.0 / std::max(hi - lo, 1e-9),
-                      -255.0 * lo / std::max(hi - lo, 1e-9));
-        cv::applyColorMap(norm, colour, cv::COLORMAP_MAGMA);
+        const cv::Mat colour = colorize_inverse_depth(big, 0, 0, true);  // the nodelet's view
         cv::Mat both;
         cv::vconcat(image, colour, both);
         synth::write_png_atomic(save_dir + "/" + std::to_string(k) + ".png", both);

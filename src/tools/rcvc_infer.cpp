@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
 #include "rcvc_depth/core/threads.h"
@@ -146,12 +147,7 @@ int main(int argc, char** argv) {
       const torch::Tensor d = out.depth[0][0].contiguous().cpu();
       const cv::Mat depth = cv::Mat(bgr.rows, bgr.cols, CV_32FC1, d.data_ptr<float>()).clone();
       const fs::path base = (out_dir.empty() ? f.parent_path() : fs::path(out_dir)) / f.stem();
-      cv::Mat inv = 1.0 / depth, norm, colour;
-      double lo, hi;
-      cv::minMaxLoc(inv, &lo, &hi);
-      inv.convertTo(norm, CV_8U, 255.0 / std::max(hi - lo, 1e-9),
-                    -255.0 * lo / std::max(hi - lo, 1e-9));
-      cv::applyColorMap(norm, colour, cv::COLORMAP_MAGMA);
+      const cv::Mat colour = colorize_inverse_depth(depth, 0, 0, true);  // the nodelet's view
       synth::write_png_atomic(base.string() + "_disp.png", colour);
       synth::write_png_atomic(base.string() + "_depth.png", synth::depth_to_kitti_png(depth));
       if (npy) write_npy(base.string() + "_depth.npy", depth);
