@@ -1,6 +1,7 @@
-# The shipped default model: ResNet-18 DepthNet, DFA + VDA, trained on rcvc_synth data
-# (render it with: rcvc_synth --out build/data/synth --drives 14 --test-drives 2 --frames 200 --seed 1).
-# Sized so the 2-core CPU gets through it in well under two hours; resumable with --resume.
+# The shipped default model: ResNet-18 DepthNet, DFA + VDA, trained on rcvc_synth data.
+# Run the whole recipe with scripts/train_default.sh (renders the data when missing,
+# resumable: rerun it after an interruption). Its step-600 checkpoint is the common
+# start of the ablation (scripts/ablation.sh).
 data: build/data/synth
 split: splits/synthetic/train_files.txt
 out: build/train/default
@@ -9,12 +10,14 @@ height: 96
 num_layers: 18
 batch_size: 4
 learning_rate: 1e-4     # from scratch (no ImageNet weights here), Monodepth2's rate
-lr_step_epochs: 4       # then 1e-5
+lr_step_epochs: 4       # then 1e-5 (epoch 4 starts after the last step here)
 lr_decay: 0.1
 epochs: 40
-max_steps: 2000
-cross_view_warmup: 800 # photometric only first: from scratch, early DFA/VDA collapse the disparity
+max_steps: 1600
+# Steps before L_DF and L_VDA join; OffsetNet learns L_RE meanwhile. From scratch, the
+# cross-view terms on an untrained DepthNet pull it to a constant disparity.
+cross_view_warmup: 600
 seed: 0
-checkpoint_every: 250
+checkpoint_every: 100
 log_every: 25
 trained_on: rcvc_synth seed 1, 12 drives x 200 frames (2376 snippets), trained at 320x96

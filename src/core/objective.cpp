@@ -41,7 +41,7 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
 
   // DepthNet on the target (and on the sources when a cross-view term needs them).
   const DepthDecoderOutput out = depth.forward(input(0));
-  const bool need_source_depth = cfg.use_dfa || cfg.use_vda || cfg.use_pc;
+  const bool need_source_depth = (cfg.use_dfa && cfg.use_df) || cfg.use_vda || cfg.use_pc;
   std::map<int, DepthDecoderOutput> src_out;
   if (need_source_depth) {
     for (int f : sources) src_out.emplace(f, depth.forward(input(f)));
@@ -85,8 +85,12 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
     const int64_t level = (*offset)->options().depth_feature_level;
     torch::Tensor re = zero, df = zero;
     for (int f : sources) {
+      if (!cfg.use_df) {
+        re = re + (*offset)->reconstruction_loss(target, images.at(f));
+        continue;
+      }
       const DfaTerms t = (*offset)->dfa_loss(target, images.at(f), out.features.at(level),
-                                             src_out.at(f).features.at(level));
+                                             src_out.at(f).features.at(level), cfg.normalise_df);
       re = re + t.re;
       df = df + t.df;
     }

@@ -48,7 +48,10 @@ LossTerms Trainer::step(const TrainBatch& batch, int epoch) {
   optimizer_->zero_grad();
   ObjectiveConfig objective = config_.objective;
   if (step_ < config_.cross_view_warmup) {
-    objective.use_dfa = objective.use_vda = objective.use_pc = false;
+    // OffsetNet still learns L_RE (it does not touch DepthNet), so its offsets are
+    // trained by the time L_DF uses them.
+    objective.use_df = false;
+    objective.use_vda = objective.use_pc = false;
   }
   LossTerms L =
       compute_objective(*depth_, pose_, objective.use_dfa ? &offset_ : nullptr, b, objective);

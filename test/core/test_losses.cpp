@@ -24,6 +24,7 @@ VoxelGridConfig metric_grid(int64_t nx, int64_t ny, int64_t nz) {
   c.ny = ny;
   c.nz = nz;
   c.adaptive = false;
+  c.smoothing = 1e-6;  // these clouds have a handful of points: keep the KL near exact
   c.metric_min = {0.0, 0.0, 0.0};
   c.metric_max = {double(nx), double(ny), double(nz)};
   return c;
@@ -125,11 +126,40 @@ TEST(VdaLoss, IsKlOfFrameTAgainstTheWarpedSource) {
   torch::Tensor s =
       torch::tensor({{0.5f, 1.5f, 2.5f, 3.5f}, {0.5f, 0.5f, 0.5f, 0.5f}, {0.5f, 0.5f, 0.5f, 0.5f}})
           .unsqueeze(0);
-  const double eps = g.eps;
-  const double expected = 2 * 0.5 * (std::log(0.5 + eps) - std::log(0.25 + eps));
+  // rho~ = (C + a) / (n + a N), a = smoothing * 4 / 4: rho~_t = (2 + a, 2 + a, a, a) /
+  // (4 + 4a), rho~_s uniform.
+  const double a = g.smoothing, n = 4 + 4 * a;
+  const double hi = (2 + a) / n, lo = a / n;
+  const double expected = 2 * hi * std::log(hi / 0.25) + 2 * lo * std::log(lo / 0.25);
   EXPECT_NEAR(vda_loss(t, s, g).item<double>(), expected, 1e-6);  // KL(rho_t || rho_s) = log 2
   // The other direction is a different number (KL is not symmetric).
   EXPECT_GT(std::abs(vda_loss(s, t, g).item<double>() - expected), 1.0);
+}
+
+TEST(VdaLoss, SmoothedKlIsADivergenceWithBoundedEmptyCellTerms) {
+  // Counts of 2 clouds over 6 cells; the source misses cell 0, which holds 10 of frame
+  // t's 20 points. rho~ = (C + a) / (n + 6a), a = smoothing * 20 / 6.
+  torch::Tensor ct = torch::tensor({{10.f, 4.f, 3.f, 2.f, 1.f, 0.f}});
+  torch::Tensor cs = torch::tensor({{0.f, 8.f, 6.f, 3.f, 2.f, 1.f}});
+  for (double smoothing : {0.5, 5.0}) {
+    const double a = smoothing * 20.0 / 6.0;
+    double expected = 0;
+    for (int j = 0; j < 6; ++j) {
+      const double pt = (ct[0][j].item<double>() + a) / (20 + 6 * a);
+      const double ps = (cs[0][j].item<double>() + a) / (20 + 6 * a);
+      expected += pt * std::log(pt / ps);
+    }
+    EXPECT_NEAR(kl_from_counts(ct, cs, smoothing).item<double>(), expected, 1e-6);
+    EXPECT_NEAR(kl_from_counts(ct, ct, smoothing).item<double>(), 0.0, 1e-7);
+    // Any other source distribution scores higher than the right one (a divergence).
+    for (int trial = 0; trial < 20; ++trial) {
+      torch::Tensor other = torch::randint(0, 10, {1, 6}).to(torch::kFloat32);
+      EXPECT_GE(kl_from_counts(ct, other, smoothing).item<double>(), -1e-7);
+    }
+  }
+  // More smoothing: the empty source cell weighs less.
+  EXPECT_LT(kl_from_counts(ct, cs, 5.0).item<double>(), kl_from_counts(ct, cs, 0.5).item<double>());
+  EXPECT_THROW(kl_from_counts(ct, cs, 0.0), c10::Error);
 }
 
 TEST(VdaLoss, PointsOutsideTheGridAreDroppedFromBothCounts) {
@@ -169,7 +199,8 @@ TEST(VdaLoss, FastEqualsReferenceExactlyAndGradientsWithin1e5) {
 }
 
 TEST(VdaLoss, GradientDescentOnPointPositionsLowersIt) {
-  const VoxelGridConfig g = metric_grid(8, 6, 10);
+  VoxelGridConfig g = metric_grid(8, 6, 10);
+  g.smoothing = 0.2;  // about one point a voxel here (6 points per voxel on average)
   torch::Tensor pt = cell_centres(3000, g, 9);
   // The source cloud: a third of the points pushed 0.7 cells along x, into the next
   // voxel (the straight-through gradient reaches one neighbouring cell per axis).
@@ -186,6 +217,6 @@ TEST(VdaLoss, GradientDescentOnPointPositionsLowersIt) {
   }
   const double after = vda_loss(pt, ps, g).item<double>();
   std::printf("VDA under gradient descent on the points: %.4f -> %.4f\n", before, after);
-  EXPECT_GT(before, 0.05);
+  EXPECT_GT(before, 0.01);
   EXPECT_LT(after, 0.4 * before);
 }

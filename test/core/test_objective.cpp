@@ -114,3 +114,29 @@ TEST_F(Objective, AblationSwitchesAndExternalPoses) {
   EXPECT_EQ((L.poses.at(1) - poses.at(1)).abs().max().item<double>(), 0.0);
   EXPECT_THROW(compute_objective(depth, pose, nullptr, batch_, ObjectiveConfig{}), c10::Error);
 }
+
+TEST_F(Objective, WarmUpTrainsOffsetNetOnReconstructionOnly) {
+  torch::manual_seed(2);
+  DepthModel depth(small_card());
+  PoseNet pose(18);
+  OffsetNet offset;
+  ObjectiveConfig cfg;
+  cfg.use_df = false;  // the trainer's warm-up: L_RE only, no L_DF, no VDA
+  cfg.use_vda = false;
+  const LossTerms L = compute_objective(depth, pose, &offset, batch_, cfg);
+  EXPECT_GT(L.re.item<double>(), 0.0);
+  EXPECT_EQ(L.df.item<double>(), 0.0);
+  EXPECT_NEAR(L.total.item<double>(),
+              L.photometric.item<double>() + 0.01 * L.smoothness.item<double>() +
+                  0.05 * L.re.item<double>(),
+              1e-6);
+  // The DFA part reaches OffsetNet and nothing else: the gradient of 0.05 L_RE alone.
+  const torch::Tensor g_depth =
+      torch::autograd::grad({L.dfa}, depth.decoder()->parameters(), {}, true, false, true)[0];
+  EXPECT_FALSE(g_depth.defined() && g_depth.abs().max().item<double>() > 0);
+  double offset_grad = 0;
+  for (const auto& g : torch::autograd::grad({L.dfa}, offset->parameters(), {}, true, false, true)) {
+    if (g.defined()) offset_grad += g.abs().sum().item<double>();
+  }
+  EXPECT_GT(offset_grad, 0.0);
+}

@@ -69,3 +69,31 @@ TEST(OffsetNet, TrainingOnTwoRealFramesLowersReconstructionLoss) {
   EXPECT_GT(first / last, 5.0);
   EXPECT_GT(offset, 1e-3);
 }
+
+TEST(OffsetNet, NormalisedDepthFeatureLossIgnoresTheFeaturesScale) {
+  torch::manual_seed(3);
+  OffsetNet net;
+  torch::Tensor a = torch::rand({1, 3, 64, 96}), b = torch::rand({1, 3, 64, 96});
+  torch::Tensor fa = torch::randn({1, 64, 16, 24}), fb = torch::randn({1, 64, 16, 24});
+  auto df = [&](double s, bool normalise = true) {
+    return net->dfa_loss(a, b, s * fa, s * fb, normalise).df.item<double>();
+  };
+  // With f_dc's bias, shrinking every depth feature drives the plain L_DF to |bias|^2 ...
+  const double plain_small = df(1e-4, false);
+  const torch::Tensor bias = net->named_parameters()["dcn.bias"];
+  EXPECT_NEAR(plain_small, bias.pow(2).mean().item<double>(), 1e-3 * plain_small);
+  EXPECT_LT(plain_small, 0.05 * df(1, false));
+  // ... and the normalised one to (mean b^2) / (mean b^2 / 2) = 2: no way down there.
+  EXPECT_NEAR(df(1e-4), 2.0, 1e-3);
+  EXPECT_GT(df(1), 0.1);
+  EXPECT_LE(df(1), 4.0);  // mean (x - y)^2 <= 2 (mean x^2 + mean y^2)
+  // Without the bias, f_dc is linear and the normalised L_DF is exactly scale-free,
+  // while the paper's plain squared error falls with the square of the scale.
+  {
+    torch::NoGradGuard no_grad;
+    bias.zero_();
+  }
+  EXPECT_NEAR(df(10), df(1), 1e-5 * df(1));
+  EXPECT_NEAR(df(0.01), df(1), 1e-3 * df(1));  // the 1e-8 guard of the denominator
+  EXPECT_NEAR(df(0.1, false), 0.01 * df(1, false), 1e-5 * df(1, false));
+}

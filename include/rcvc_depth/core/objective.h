@@ -27,6 +27,11 @@ struct ObjectiveConfig {
   bool use_vda = true;
   bool use_pc = false;  // point-cloud alignment instead of VDA (ablation)
   bool automask = true;
+  // L_DF on scale-free features (see DfaTerms::df); false: the paper's plain squared error.
+  bool normalise_df = true;
+  // With use_dfa, false trains OffsetNet on L_RE alone (no L_DF, DepthNet untouched): the
+  // trainer's warm-up, so the offsets mean something when L_DF joins.
+  bool use_df = true;
   VoxelGridConfig voxel;
 };
 

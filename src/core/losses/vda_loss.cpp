@@ -150,10 +150,14 @@ torch::Tensor voxel_counts_reference(const torch::Tensor& coords, const VoxelGri
 }
 
 torch::Tensor kl_from_counts(const torch::Tensor& counts_t, const torch::Tensor& counts_s,
-                             double eps) {
-  const torch::Tensor rho_t = counts_t / counts_t.sum(1, true).clamp_min(1);
-  const torch::Tensor rho_s = counts_s / counts_s.sum(1, true).clamp_min(1);
-  return (rho_t * (torch::log(rho_t + eps) - torch::log(rho_s + eps))).sum(1);
+                             double smoothing) {
+  TORCH_CHECK(smoothing > 0, "VDA: smoothing must be > 0, got ", smoothing);
+  const double cells = double(counts_t.size(1));
+  // a per batch element, from frame t's in-grid count (no gradient through a).
+  const torch::Tensor a = (smoothing * counts_t.sum(1, true) / cells).clamp_min(1e-12).detach();
+  const torch::Tensor rho_t = (counts_t + a) / (counts_t.sum(1, true) + a * cells);
+  const torch::Tensor rho_s = (counts_s + a) / (counts_s.sum(1, true) + a * cells);
+  return (rho_t * (torch::log(rho_t) - torch::log(rho_s))).sum(1);
 }
 
 torch::Tensor vda_loss(const torch::Tensor& points_t, const torch::Tensor& points_s,
@@ -161,7 +165,7 @@ torch::Tensor vda_loss(const torch::Tensor& points_t, const torch::Tensor& point
   const VoxelBounds b = voxel_bounds(points_t, cfg);
   const torch::Tensor ct = voxel_counts(voxel_coordinates(points_t, b, cfg), cfg);
   const torch::Tensor cs = voxel_counts(voxel_coordinates(points_s, b, cfg), cfg);
-  return kl_from_counts(ct, cs, cfg.eps).mean();
+  return kl_from_counts(ct, cs, cfg.smoothing).mean();
 }
 
 torch::Tensor vda_loss_reference(const torch::Tensor& points_t, const torch::Tensor& points_s,
@@ -169,7 +173,7 @@ torch::Tensor vda_loss_reference(const torch::Tensor& points_t, const torch::Ten
   const VoxelBounds b = voxel_bounds(points_t, cfg);
   const torch::Tensor ct = voxel_counts_reference(voxel_coordinates(points_t, b, cfg), cfg);
   const torch::Tensor cs = voxel_counts_reference(voxel_coordinates(points_s, b, cfg), cfg);
-  return kl_from_counts(ct, cs, cfg.eps).mean();
+  return kl_from_counts(ct, cs, cfg.smoothing).mean();
 }
 
 torch::Tensor point_cloud_loss(const torch::Tensor& points_t, const torch::Tensor& points_s) {

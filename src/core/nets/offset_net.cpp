@@ -59,11 +59,15 @@ torch::Tensor OffsetNetImpl::reconstruction_loss(const torch::Tensor& image_ref,
 
 DfaTerms OffsetNetImpl::dfa_loss(const torch::Tensor& image_ref, const torch::Tensor& image_src,
                                  const torch::Tensor& depth_feature_ref,
-                                 const torch::Tensor& depth_feature_src) {
+                                 const torch::Tensor& depth_feature_src, bool normalise) {
   const AlignmentOutput a = align(extract(image_src), extract(image_ref));
   DfaTerms t;
   t.re = (a.reconstructed - image_ref).pow(2).mean();
-  t.df = (depth_feature_ref - deform(depth_feature_src, a.offset)).pow(2).mean();
+  const torch::Tensor aligned = deform(depth_feature_src, a.offset);
+  t.df = (depth_feature_ref - aligned).pow(2).mean();
+  if (normalise) {
+    t.df = t.df / (0.5 * (depth_feature_ref.pow(2).mean() + aligned.pow(2).mean()) + 1e-8);
+  }
   t.dfa = t.re + t.df;
   return t;
 }

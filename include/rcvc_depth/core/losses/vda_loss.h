@@ -30,7 +30,18 @@ struct VoxelGridConfig {
   double margin = 0.05;  // adaptive box grown by this share of its size on each side
   std::array<double, 3> metric_min{-20.0, -3.0, 0.5};
   std::array<double, 3> metric_max{20.0, 3.0, 80.0};
-  double eps = 1e-6;  // keeps the KL finite where a source cell is empty
+  // Additive smoothing: every cell of both clouds gets a = smoothing * n_t / N points
+  // (`smoothing` in units of frame t's mean points per voxel, so the same value means the
+  // same at any resolution) before normalising, rho~ = (C + a) / (n + a N), and
+  // L_VDA = KL(rho~_t || rho~_s).
+  // It keeps the KL finite where a source cell is empty, keeps it a true divergence
+  // (>= 0, zero only for equal densities), and bounds how loud an empty cell is. With a
+  // bare 1e-6 inside the logs, the KL of two sparse clouds (320x96 points over 40x24x40
+  // cells: ~0.8 points a cell) was mostly empty-cell terms log(rho_t / 1e-6), and their
+  // gradient outweighed L_ph's 200-1000x at the paper's gamma: Adam followed VDA alone
+  // and DepthNet collapsed to a constant. smoothing = 5 brings the weighted VDA gradient
+  // to L_ph's order (measured in docs/training.md).
+  double smoothing = 5.0;
   int64_t cells() const { return nx * ny * nz; }
 };
 
@@ -53,9 +64,10 @@ torch::Tensor voxel_counts(const torch::Tensor& coords, const VoxelGridConfig& c
 // an [n, cells] table, with the same STE: for small clouds and tests only.
 torch::Tensor voxel_counts_reference(const torch::Tensor& coords, const VoxelGridConfig& cfg);
 
-// KL(rho_t || rho_s) per batch element from counts, rho = C / sum(C).
+// KL(rho~_t || rho~_s) per batch element from counts [B, cells], rho~ = (C + a) /
+// (sum(C) + a cells), a = smoothing * sum(C_t) / cells (smoothing > 0).
 torch::Tensor kl_from_counts(const torch::Tensor& counts_t, const torch::Tensor& counts_s,
-                             double eps);
+                             double smoothing);
 
 // L_VDA = KL(rho_t || rho_{t+m->t}), averaged over the batch. points_t: the cloud of
 // frame t; points_s: the cloud of frame t+m transformed into frame t.

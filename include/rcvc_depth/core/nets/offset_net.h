@@ -33,7 +33,13 @@ struct AlignmentOutput {
 
 struct DfaTerms {
   torch::Tensor re;   // L_RE = mean ||I_t - Re(F^)||^2
-  torch::Tensor df;   // L_DF = mean ||F^D_t - f_dc(F^D_{t+m}, Theta)||^2
+  // L_DF = mean ||F^D_t - f_dc(F^D_{t+m}, Theta)||^2, divided (when normalised) by the
+  // mean energy of the two sides, (mean F^D_t^2 + mean f_dc(.)^2) / 2, which makes it
+  // blind to the features' scale: unnormalised, shrinking every depth feature towards zero
+  // is the cheapest way down (L_DF was ~50x L_ph when DFA joined), and that is the road to
+  // a constant disparity. Normalised it lies in [0, 4], 0 for aligned features, 2 for
+  // uncorrelated ones and for features shrunk to nothing (f_dc's bias remains).
+  torch::Tensor df;
   torch::Tensor dfa;  // L_RE + L_DF
 };
 
@@ -52,7 +58,8 @@ class OffsetNetImpl : public torch::nn::Module {
   torch::Tensor reconstruction_loss(const torch::Tensor& image_ref, const torch::Tensor& image_src);
   // L_DFA for one source frame: the images and the depth features of both frames.
   DfaTerms dfa_loss(const torch::Tensor& image_ref, const torch::Tensor& image_src,
-                    const torch::Tensor& depth_feature_ref, const torch::Tensor& depth_feature_src);
+                    const torch::Tensor& depth_feature_ref, const torch::Tensor& depth_feature_src,
+                    bool normalise = true);
 
   const OffsetNetOptions& options() const { return options_; }
 
