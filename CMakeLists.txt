@@ -44,6 +44,7 @@ add_library(rcvc_depth_core
   src/core/objective.cpp
   src/core/dataset.cpp
   src/core/trainer.cpp
+  src/core/distributed.cpp
   src/core/metrics.cpp
   src/core/synth/noise.cpp
   src/core/synth/scene.cpp
@@ -57,6 +58,18 @@ target_include_directories(rcvc_depth_core PUBLIC
   ${EIGEN3_INCLUDE_DIR}
 )
 target_link_libraries(rcvc_depth_core PUBLIC ${TORCH_LIBRARIES} ${OpenCV_LIBS})
+# c10d (distributed training): Gloo always (Debian's LibTorch links libgloo; its headers
+# come from libgloo-dev); NCCL too when this LibTorch has CUDA and ships ProcessGroupNCCL.
+find_library(RCVC_GLOO_LIBRARY gloo REQUIRED)
+target_link_libraries(rcvc_depth_core PRIVATE ${RCVC_GLOO_LIBRARY})
+set(rcvc_c10d_defs USE_C10D_GLOO)
+find_library(RCVC_NCCL_LIBRARY nccl)
+if(TORCH_CUDA_LIBRARIES AND RCVC_NCCL_LIBRARY)
+  list(APPEND rcvc_c10d_defs USE_C10D_NCCL RCVC_WITH_NCCL)
+  target_link_libraries(rcvc_depth_core PRIVATE ${RCVC_NCCL_LIBRARY})
+endif()
+set_source_files_properties(src/core/distributed.cpp PROPERTIES
+  COMPILE_DEFINITIONS "${rcvc_c10d_defs}")
 target_compile_options(rcvc_depth_core PUBLIC ${TORCH_CXX_FLAGS})
 
 # ---------------------------------------------------------------------------
@@ -136,6 +149,12 @@ if(CATKIN_ENABLE_TESTING)
 
   catkin_add_gtest(test_core_trainer test/core/test_trainer.cpp TIMEOUT 600)
   target_link_libraries(test_core_trainer rcvc_depth_core gtest_main)
+
+  catkin_add_gtest(test_core_distributed test/core/test_distributed.cpp TIMEOUT 900)
+  target_link_libraries(test_core_distributed rcvc_depth_core gtest_main)
+  target_compile_definitions(test_core_distributed PRIVATE ${RCVC_TEST_DEFS}
+    RCVC_TRAIN_BIN="$<TARGET_FILE:rcvc_train>" RCVC_SYNTH_BIN="$<TARGET_FILE:rcvc_synth>")
+  add_dependencies(test_core_distributed rcvc_train rcvc_synth)
 
   catkin_add_gtest(test_core_synth test/core/test_synth.cpp TIMEOUT 300)
   target_link_libraries(test_core_synth rcvc_depth_core gtest_main)

@@ -20,6 +20,8 @@ PACKAGES=(
   python3-dynamic-reconfigure libdepth-image-proc-dev
   # core library: LibTorch, OpenCV, Eigen
   libtorch-dev libopencv-dev libeigen3-dev
+  # distributed training (c10d ProcessGroupGloo needs the gloo headers)
+  libgloo-dev
   # tests: gtest/gmock, the Python reference side (torch, torchvision, numpy)
   googletest libgtest-dev libgmock-dev python3-torch python3-torchvision python3-numpy
 )

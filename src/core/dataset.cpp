@@ -168,15 +168,28 @@ Sample KittiDataset::get(size_t index, int epoch) const {
 }
 
 DataLoader::DataLoader(const KittiDataset& dataset, int batch_size, int workers, uint64_t seed,
-                       bool shuffle)
+                       bool shuffle, int rank, int world_size)
     : dataset_(dataset),
       batch_size_(batch_size),
       workers_(std::max(1, workers)),
       seed_(seed),
-      shuffle_(shuffle) {
-  if (batch_size < 1 || dataset.size() < size_t(batch_size)) {
+      shuffle_(shuffle),
+      rank_(size_t(std::max(0, rank))),
+      world_(size_t(std::max(1, world_size))) {
+  if (world_size < 1 || rank < 0 || rank >= world_size) {
+    throw std::invalid_argument("DataLoader: need 0 <= rank < world size");
+  }
+  if (batch_size < 1 || dataset.size() < size_t(batch_size) * world_) {
     throw std::invalid_argument("DataLoader: the split has fewer samples than one batch");
   }
+}
+
+std::vector<size_t> DataLoader::batch_indices(int epoch, size_t b) const {
+  const std::vector<size_t> order = epoch_order(epoch);
+  std::vector<size_t> out;
+  const size_t first = (b * world_ + rank_) * size_t(batch_size_);
+  for (int i = 0; i < batch_size_; ++i) out.push_back(order.at(first + size_t(i)));
+  return out;
 }
 
 std::vector<size_t> DataLoader::epoch_order(int epoch) const {
@@ -190,11 +203,9 @@ std::vector<size_t> DataLoader::epoch_order(int epoch) const {
 }
 
 TrainBatch DataLoader::load(int epoch, size_t b) const {
-  const std::vector<size_t> order = epoch_order(epoch);
   std::vector<Sample> samples;
   TrainBatch batch;
-  for (int i = 0; i < batch_size_; ++i) {
-    const size_t idx = order.at(b * batch_size_ + i);
+  for (const size_t idx : batch_indices(epoch, b)) {
     samples.push_back(dataset_.get(idx, epoch));
     batch.indices.push_back(idx);
   }

@@ -32,7 +32,21 @@ double Trainer::learning_rate(int epoch) const {
                                                                 : 0);
 }
 
-LossTerms Trainer::step(const TrainBatch& batch, int epoch) {
+std::vector<torch::Tensor> Trainer::parameters() const {
+  return optimizer_->param_groups().front().params();
+}
+
+std::vector<torch::Tensor> Trainer::buffers() {
+  std::vector<torch::Tensor> out;
+  for (auto* m : std::vector<torch::nn::Module*>{depth_->encoder().get(), depth_->decoder().get(),
+                                                 pose_.get(), offset_.get()}) {
+    for (auto& b : m->buffers()) out.push_back(b);
+  }
+  return out;
+}
+
+LossTerms Trainer::step(const TrainBatch& batch, int epoch,
+                        const std::function<void()>& after_backward) {
   epoch_ = epoch;
   const double lr = learning_rate(epoch);
   for (auto& group : optimizer_->param_groups()) {
@@ -56,6 +70,7 @@ LossTerms Trainer::step(const TrainBatch& batch, int epoch) {
   LossTerms L =
       compute_objective(*depth_, pose_, objective.use_dfa ? &offset_ : nullptr, b, objective);
   L.total.backward();
+  if (after_backward) after_backward();
   optimizer_->step();
   ++step_;
   for (auto* t : {&L.total, &L.photometric, &L.smoothness, &L.re, &L.df, &L.dfa, &L.vda, &L.pc}) {

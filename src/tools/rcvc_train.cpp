@@ -1,5 +1,7 @@
 // rcvc_train: self-supervised training of DepthNet + PoseNet + OffsetNet on a KITTI raw
 // layout folder (real KITTI or rcvc_synth output) with the paper's objective.
+// Data-parallel over processes and machines with --world-size/--rank/--master (or
+// WORLD_SIZE, RANK, MASTER_ADDR, MASTER_PORT): see core/distributed.h.
 #include <unistd.h>
 
 #include <atomic>
@@ -15,6 +17,7 @@
 #include <string>
 #include <vector>
 
+#include "rcvc_depth/core/distributed.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/core/trainer.h"
@@ -35,6 +38,11 @@ struct Settings {
   int log_every = 50;
   bool resume = false;
   TrainerConfig trainer;
+  DistributedConfig dist = distributed_from_env({});
+  std::string master;      // HOST:PORT, overrides MASTER_ADDR / MASTER_PORT
+  double dist_timeout = 60;  // seconds
+  double bucket_mb = 25;
+  std::string step_trace;  // per-rank trace of every step (tests)
 };
 
 struct Option {
@@ -99,6 +107,17 @@ std::vector<Option> options(Settings& s) {
       {"trained-on", "text for the model card", str(&s.trained_on), ""},
       {"resume", "continue from <out>/checkpoint.rcvc", flag(&s.resume, true), "false", true},
       {"export", "after training, write the depth model (fp16) here", str(&s.export_path), ""},
+      {"world-size", "processes training together (env WORLD_SIZE)", num(&s.dist.world_size),
+       std::to_string(s.dist.world_size)},
+      {"rank", "this process's rank, 0 .. world-size - 1 (env RANK)", num(&s.dist.rank),
+       std::to_string(s.dist.rank)},
+      {"master", "HOST:PORT of rank 0's rendezvous (env MASTER_ADDR, MASTER_PORT)",
+       str(&s.master), s.dist.master_addr + ":" + std::to_string(s.dist.master_port)},
+      {"dist-timeout", "seconds a rank waits for the others before failing",
+       num(&s.dist_timeout), "60"},
+      {"bucket-mb", "gradient all-reduce bucket size, MiB", num(&s.bucket_mb), "25"},
+      {"step-trace", "write, per rank, each step's loss, weights hash and samples here",
+       str(&s.step_trace), ""},
   };
 }
 
@@ -226,6 +245,12 @@ int main(int argc, char** argv) {
       }
     }
     if (s.data.empty()) throw std::invalid_argument("--data is required");
+    if (!s.master.empty()) parse_master(s.master, &s.dist);
+    s.dist.timeout = std::chrono::milliseconds(static_cast<int64_t>(s.dist_timeout * 1000));
+    s.dist.bucket_bytes = static_cast<int64_t>(s.bucket_mb * (1 << 20));
+    if (s.dist.world_size < 1 || s.dist.rank < 0 || s.dist.rank >= s.dist.world_size) {
+      throw std::invalid_argument("need 0 <= --rank < --world-size");
+    }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "rcvc_train: %s (see --help)\n", e.what());
     return 2;
@@ -244,21 +269,54 @@ int main(int argc, char** argv) {
     dc.height = card.height;
     dc.seed = s.trainer.seed;
     const KittiDataset dataset(dc);
-    DataLoader loader(dataset, s.batch_size, s.workers, s.trainer.seed);
+    // Ranks join first: a bad address or a missing peer fails before any work.
+    std::unique_ptr<Distributed> dist;
+    if (s.dist.world_size > 1) dist = std::make_unique<Distributed>(s.dist, s.trainer.device);
+    const int rank = dist ? dist->rank() : 0, world = dist ? dist->world_size() : 1;
+    const bool lead = rank == 0;  // logs, plots and writes checkpoints
+    if (!lead) std::setvbuf(stdout, nullptr, _IOLBF, 0);
+    DataLoader loader(dataset, s.batch_size, s.workers, s.trainer.seed, true, rank, world);
     Trainer trainer(s.trainer);
-    fs::create_directories(s.out);
-    if (s.resume && trainer.resume(s.out)) {
+    if (lead) fs::create_directories(s.out);
+    const bool resumed = s.resume && trainer.resume(s.out);
+    if (resumed && lead) {
       std::printf("rcvc_train: resumed from %s/checkpoint.rcvc at step %ld\n", s.out.c_str(),
                   static_cast<long>(trainer.global_step()));
+    }
+    if (dist) {
+      // Every rank resumes from the same files (one machine, or --out on shared storage);
+      // a rank that could not would silently train from another step.
+      const double lead_step = dist->average({lead ? double(trainer.global_step()) * world : 0})[0];
+      if (lead_step != double(trainer.global_step())) {
+        throw std::runtime_error("rank " + std::to_string(rank) + " is at step " +
+                                 std::to_string(trainer.global_step()) + ", rank 0 at " +
+                                 std::to_string(int64_t(lead_step)) + ": every rank needs " +
+                                 s.out + "/checkpoint.rcvc to resume (shared storage)");
+      }
+      dist->broadcast(trainer.parameters());  // all start from rank 0's weights
+      dist->broadcast(trainer.buffers());
+      std::printf("rcvc_train: rank %d of %d joined (%s), %zu gradient tensors\n", rank, world,
+                  dist->backend().c_str(), trainer.parameters().size());
+    }
+    std::ofstream trace;
+    if (!s.step_trace.empty()) trace.open(s.step_trace, std::ios::trunc);
+    const std::vector<torch::Tensor> params = trainer.parameters();
+    const std::vector<torch::Tensor> buffers = trainer.buffers();
+    std::function<void()> average;
+    if (dist) {
+      average = [&]() {
+        dist->average_gradients(params);
+        dist->broadcast(buffers);  // batch-norm statistics follow rank 0 (as DDP does)
+      };
     }
     const int64_t per_epoch = static_cast<int64_t>(loader.batches_per_epoch());
     int64_t total = per_epoch * s.epochs;
     if (s.max_steps > 0) total = std::min(total, s.max_steps);
     std::printf(
-        "rcvc_train: %zu snippets, %ld steps/epoch, %ld steps, %dx%d, batch %d, %d threads, "
-        "DFA %s, VDA %s, PC %s\n",
+        "rcvc_train: %zu snippets, %ld steps/epoch, %ld steps, %dx%d, batch %d x %d ranks, %d "
+        "threads, DFA %s, VDA %s, PC %s\n",
         dataset.size(), static_cast<long>(per_epoch), static_cast<long>(total), card.width,
-        card.height, s.batch_size, threads, s.trainer.objective.use_dfa ? "on" : "off",
+        card.height, s.batch_size, world, threads, s.trainer.objective.use_dfa ? "on" : "off",
         s.trainer.objective.use_vda ? "on" : "off", s.trainer.objective.use_pc ? "on" : "off");
 
     const std::vector<std::string> names = {"step", "total", "photometric", "smoothness",
@@ -281,8 +339,9 @@ int main(int argc, char** argv) {
         if (r.size() == names.size() && r[0] <= trainer.global_step()) history.push_back(r);
       }
     }
-    std::ofstream log(csv, trainer.global_step() > 0 ? std::ios::app : std::ios::trunc);
-    if (trainer.global_step() == 0) {
+    std::ofstream log;
+    if (lead) log.open(csv, trainer.global_step() > 0 ? std::ios::app : std::ios::trunc);
+    if (lead && trainer.global_step() == 0) {
       log << "step,epoch,lr,total,photometric,smoothness,re,df,vda,pc,dfa,seconds\n";
     }
     std::signal(SIGINT, on_sigint);
@@ -290,20 +349,35 @@ int main(int argc, char** argv) {
     const auto t0 = std::chrono::steady_clock::now();
     const int64_t start = trainer.global_step();
     auto checkpoint = [&]() {
+      if (!lead) return;
       trainer.save(s.out);
       plot(history, names, s.out + "/losses.png");
     };
-    while (trainer.global_step() < total && !g_stop) {
+    bool stop = false;
+    while (trainer.global_step() < total && !stop) {
       const int64_t step = trainer.global_step();
       const int epoch = static_cast<int>(step / per_epoch);
       const TrainBatch batch = loader.get(epoch, static_cast<size_t>(step % per_epoch));
-      const LossTerms L = trainer.step(batch, epoch);
+      const LossTerms L = trainer.step(batch, epoch, average);
       const double el =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      const double v[] = {L.total.item<double>(),      L.photometric.item<double>(),
-                          L.smoothness.item<double>(), L.re.item<double>(),
-                          L.df.item<double>(),         L.vda.item<double>(),
-                          L.pc.item<double>()};
+      std::vector<double> v = {L.total.item<double>(),      L.photometric.item<double>(),
+                               L.smoothness.item<double>(), L.re.item<double>(),
+                               L.df.item<double>(),         L.vda.item<double>(),
+                               L.pc.item<double>(),         L.dfa.item<double>(),
+                               g_stop ? 1.0 : 0.0};
+      const double local_total = v[0];
+      // The logged losses are the mean over the ranks (= the global batch's); a SIGINT on
+      // any rank stops them all after this same step.
+      if (dist) v = dist->average(v);
+      stop = v[8] > 0;
+      if (trace.is_open()) {
+        trace << step + 1 << ' ' << rank << ' ' << local_total << ' ' << v[0] << ' '
+              << tensors_hash(params) << ' ' << tensors_hash(buffers);
+        for (size_t i : batch.indices) trace << ' ' << i;
+        trace << '\n';
+        trace.flush();
+      }
       for (double x : v) {
         if (!std::isfinite(x))
           throw std::runtime_error("a loss became non-finite at step " + std::to_string(step));
@@ -312,13 +386,17 @@ int main(int argc, char** argv) {
       std::snprintf(line, sizeof(line),
                     "%ld,%d,%.3g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.2f\n",
                     static_cast<long>(step + 1), epoch, trainer.learning_rate(epoch), v[0], v[1],
-                    v[2], v[3], v[4], v[5], v[6], L.dfa.item<double>(), el);
-      log << line;
-      log.flush();
+                    v[2], v[3], v[4], v[5], v[6], v[7], el);
+      if (lead) {
+        log << line;
+        log.flush();
+      }
       history.push_back({double(step + 1), v[0], v[1], v[2], v[3], v[4], v[5], v[6]});
       const double rate = (trainer.global_step() - start) / std::max(el, 1e-9);
       const double eta = (total - trainer.global_step()) / std::max(rate, 1e-9);
-      if (tty) {
+      if (!lead) {
+        // Other ranks stay quiet.
+      } else if (tty) {
         const int width = 30, done = int(width * double(trainer.global_step()) / total);
         std::printf("\r[%s%s] %ld/%ld ep %d loss %.4f %.2f it/s ETA %s ",
                     std::string(done, '#').c_str(), std::string(width - done, '-').c_str(),
@@ -335,15 +413,19 @@ int main(int argc, char** argv) {
       if (trainer.global_step() % s.checkpoint_every == 0) checkpoint();
     }
     checkpoint();
-    if (g_stop)
+    if (!lead) return 0;
+    if (stop)
       std::printf("\nrcvc_train: interrupted; checkpoint saved at step %ld\n",
                   static_cast<long>(trainer.global_step()));
-    if (!s.export_path.empty() && !g_stop) {
+    if (!s.export_path.empty() && !stop) {
       trainer.depth().save(s.export_path, true);
       std::printf("\nrcvc_train: exported %s\n", s.export_path.c_str());
     }
     std::printf("\nrcvc_train: done at step %ld; %s/checkpoint.rcvc, log.csv, losses.png\n",
                 static_cast<long>(trainer.global_step()), s.out.c_str());
+  } catch (const DistributedError& e) {
+    std::fprintf(stderr, "\nrcvc_train: distributed training stopped: %s\n", e.what());
+    return 3;
   } catch (const std::exception& e) {
     std::fprintf(stderr, "\nrcvc_train: error: %s\n", e.what());
     return 1;

@@ -72,15 +72,22 @@ struct TrainBatch {
 
 // Shuffles per epoch from the seed and loads batches on `workers` threads, a few
 // batches ahead. Drops the last incomplete batch.
+// Distributed sampling (rank, world_size): the epoch's order is the same on every rank
+// (shared seed); global batch g is order[g B W, (g + 1) B W) and rank r loads its r-th
+// slice of B, so the ranks see disjoint samples whose union is what one process with
+// batch B W would see.
 class DataLoader {
  public:
   DataLoader(const KittiDataset& dataset, int batch_size, int workers, uint64_t seed,
-             bool shuffle = true);
-  size_t batches_per_epoch() const { return dataset_.size() / batch_size_; }
+             bool shuffle = true, int rank = 0, int world_size = 1);
+  // Batches of this rank per epoch (= global batches).
+  size_t batches_per_epoch() const { return dataset_.size() / (size_t(batch_size_) * world_); }
   // The order of sample indices of an epoch.
   std::vector<size_t> epoch_order(int epoch) const;
-  // Batch `b` of epoch `epoch` (prefetches the following ones).
+  // This rank's part of global batch `b` of epoch `epoch` (prefetches the following ones).
   TrainBatch get(int epoch, size_t b);
+  // Dataset indices of this rank's part of global batch `b`.
+  std::vector<size_t> batch_indices(int epoch, size_t b) const;
 
  private:
   TrainBatch load(int epoch, size_t b) const;
@@ -88,6 +95,7 @@ class DataLoader {
   int batch_size_, workers_;
   uint64_t seed_;
   bool shuffle_;
+  size_t rank_, world_;
   std::map<std::pair<int, size_t>, std::shared_future<TrainBatch>> pending_;
 };
 

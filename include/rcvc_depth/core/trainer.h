@@ -6,6 +6,7 @@
 
 #include <torch/torch.h>
 
+#include <functional>
 #include <memory>
 #include <string>
 
@@ -33,8 +34,16 @@ class Trainer {
  public:
   explicit Trainer(const TrainerConfig& config);
 
-  // One optimiser step on a batch; returns the loss terms (detached).
-  LossTerms step(const TrainBatch& batch, int epoch);
+  // One optimiser step on a batch; returns the loss terms (detached). `after_backward`
+  // (optional) runs between backward and the optimiser step: data-parallel training
+  // averages the gradients there.
+  LossTerms step(const TrainBatch& batch, int epoch,
+                 const std::function<void()>& after_backward = {});
+
+  // Every trained parameter (the optimiser's order) and every buffer (batch-norm
+  // statistics) of the three networks.
+  std::vector<torch::Tensor> parameters() const;
+  std::vector<torch::Tensor> buffers();
 
   // <dir>/checkpoint.rcvc (all networks, card with step and epoch) and
   // <dir>/optimizer.pt, each written to a temporary file and renamed.

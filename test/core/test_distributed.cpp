@@ -1,0 +1,302 @@
+// Data-parallel training on c10d/Gloo over loopback: the distributed sampler, bucketed
+// gradient averaging, 2 rcvc_train ranks against one process with the same global batch
+// (identical weights on every rank after every step, the same loss curve, disjoint
+// samples), and a rank killed mid-run making the other exit with a message in time.
+#include <gtest/gtest.h>
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+#include <set>
+#include <sstream>
+#include <thread>
+
+#include "rcvc_depth/core/dataset.h"
+#include "rcvc_depth/core/distributed.h"
+
+using namespace rcvc_depth::core;
+namespace fs = std::filesystem;
+
+namespace {
+
+int test_port(int k) { return 20000 + int(::getpid() % 20000) + k * 7; }
+
+// Runs a program with its output to `log`; returns the pid.
+pid_t spawn(const std::vector<std::string>& args, const std::string& log) {
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    ::dup2(fd, 1);
+    ::dup2(fd, 2);
+    std::vector<char*> argv;
+    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    ::setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
+    ::execv(argv[0], argv.data());
+    ::_exit(127);
+  }
+  return pid;
+}
+
+// Waits up to `seconds`; returns the exit status, or -1 on timeout (the process is killed).
+int wait_for(pid_t pid, double seconds) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  while (std::chrono::steady_clock::now() < end) {
+    int status = 0;
+    if (::waitpid(pid, &status, WNOHANG) == pid) {
+      return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ::kill(pid, SIGKILL);
+  ::waitpid(pid, nullptr, 0);
+  return -1;
+}
+
+std::string slurp(const std::string& path) {
+  std::ifstream in(path);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+struct TraceLine {
+  int step = 0, rank = 0;
+  double local_loss = 0, mean_loss = 0;
+  uint64_t params = 0, buffers = 0;
+  std::vector<size_t> samples;
+};
+
+std::vector<TraceLine> read_trace(const std::string& path) {
+  std::vector<TraceLine> out;
+  std::ifstream in(path);
+  std::string line;
+  while (std::getline(in, line)) {
+    std::istringstream is(line);
+    TraceLine t;
+    is >> t.step >> t.rank >> t.local_loss >> t.mean_loss >> t.params >> t.buffers;
+    size_t s;
+    while (is >> s) t.samples.push_back(s);
+    out.push_back(t);
+  }
+  return out;
+}
+
+class DistributedTraining : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    root_ = new std::string(fs::temp_directory_path() /
+                            ("rcvc_dist_" + std::to_string(::getpid())));
+    fs::remove_all(*root_);
+    const pid_t p = spawn({RCVC_SYNTH_BIN, "--out", *root_ + "/data", "--drives", "1",
+                           "--test-drives", "0", "--frames", "14", "--width", "128", "--height",
+                           "64"},
+                          *root_ + "_synth.log");
+    ASSERT_EQ(wait_for(p, 120), 0) << slurp(*root_ + "_synth.log");
+  }
+  static void TearDownTestSuite() {
+    fs::remove_all(*root_);
+    delete root_;
+  }
+  // A tiny configuration: 96x64, 1 thread, small voxel grid.
+  static std::vector<std::string> train_args(const std::string& out, int steps, int batch) {
+    return {RCVC_TRAIN_BIN,   "--data",           *root_ + "/data", "--out",   out,
+            "--width",        "96",               "--height",       "64",      "--batch-size",
+            std::to_string(batch), "--max-steps", std::to_string(steps), "--workers", "1",
+            "--threads",      "1",                "--checkpoint-every", "1000", "--voxels-x",
+            "8",              "--voxels-y",       "6",              "--voxels-z", "8"};
+  }
+  static std::vector<std::string> rank_args(std::vector<std::string> a, int rank, int port,
+                                            const std::string& trace) {
+    for (const std::string& s : {std::string("--world-size"), std::string("2"),
+                                 std::string("--rank"), std::to_string(rank),
+                                 std::string("--master"), "127.0.0.1:" + std::to_string(port),
+                                 std::string("--dist-timeout"), std::string("20"),
+                                 std::string("--step-trace"), trace}) {
+      a.push_back(s);
+    }
+    return a;
+  }
+  static std::string* root_;
+};
+std::string* DistributedTraining::root_ = nullptr;
+
+}  // namespace
+
+TEST(DistributedConfig, MasterAndEnvironment) {
+  DistributedConfig c;
+  parse_master("10.0.0.2:29612", &c);
+  EXPECT_EQ(c.master_addr, "10.0.0.2");
+  EXPECT_EQ(c.master_port, 29612);
+  EXPECT_THROW(parse_master("10.0.0.2", &c), std::invalid_argument);
+  EXPECT_THROW(parse_master("host:port", &c), std::invalid_argument);
+  ::setenv("WORLD_SIZE", "4", 1);
+  ::setenv("RANK", "3", 1);
+  ::setenv("MASTER_ADDR", "node0", 1);
+  ::setenv("MASTER_PORT", "1234", 1);
+  const DistributedConfig e = distributed_from_env({});
+  EXPECT_EQ(e.world_size, 4);
+  EXPECT_EQ(e.rank, 3);
+  EXPECT_EQ(e.master_addr, "node0");
+  EXPECT_EQ(e.master_port, 1234);
+  for (const char* v : {"WORLD_SIZE", "RANK", "MASTER_ADDR", "MASTER_PORT"}) ::unsetenv(v);
+  EXPECT_THROW(Distributed(DistributedConfig{2, 2}), std::invalid_argument);
+}
+
+TEST(DistributedSampler, RanksTakeDisjointSlicesOfTheGlobalBatch) {
+  const std::string root = fs::temp_directory_path() / ("rcvc_sampler_" + std::to_string(::getpid()));
+  fs::create_directories(root + "/splits");
+  {
+    std::ofstream f(root + "/splits/s.txt");
+    for (int i = 1; i <= 25; ++i) f << "2026_01_01/drive " << i << " l\n";
+  }
+  DatasetConfig dc;
+  dc.root = root;
+  dc.split_file = root + "/splits/s.txt";
+  const KittiDataset ds(dc);
+  const int world = 3, batch = 2;
+  DataLoader single(ds, batch * world, 1, 7);
+  std::vector<DataLoader*> ranks;
+  for (int r = 0; r < world; ++r) ranks.push_back(new DataLoader(ds, batch, 1, 7, true, r, world));
+  EXPECT_EQ(ranks[0]->batches_per_epoch(), 25u / 6u);
+  for (int epoch = 0; epoch < 2; ++epoch) {
+    std::set<size_t> seen;
+    for (size_t b = 0; b < ranks[0]->batches_per_epoch(); ++b) {
+      std::multiset<size_t> all, expected;
+      for (DataLoader* l : ranks) {
+        for (size_t i : l->batch_indices(epoch, b)) all.insert(i);
+      }
+      for (size_t i : single.batch_indices(epoch, b)) expected.insert(i);
+      EXPECT_EQ(all, expected);  // the union is one process's batch of B * world
+      seen.insert(all.begin(), all.end());
+    }
+    EXPECT_EQ(seen.size(), 4u * 6u);  // disjoint over the epoch: no sample twice
+  }
+  // The order is reshuffled per epoch from the shared seed.
+  EXPECT_NE(ranks[0]->batch_indices(0, 0), ranks[0]->batch_indices(1, 0));
+  for (DataLoader* l : ranks) delete l;
+  fs::remove_all(root);
+}
+
+TEST(Distributed, BucketedAveragingAndBroadcastInOneProcess) {
+  // Two ranks as two threads of this process, over loopback.
+  const int port = test_port(1);
+  std::vector<std::vector<torch::Tensor>> params(2);
+  std::vector<int> buckets(2);
+  std::vector<std::string> errors(2);
+  auto run = [&](int rank) {
+    try {
+      DistributedConfig c;
+      c.world_size = 2;
+      c.rank = rank;
+      c.master_port = port;
+      c.timeout = std::chrono::milliseconds(20000);
+      c.bucket_bytes = 4000;  // 1000 floats: the tensors below make 2 buckets
+      Distributed d(c);
+      for (int64_t n : {600, 300, 900, 50}) {
+        torch::Tensor p = torch::full({n}, double(rank + 10)).requires_grad_(true);
+        p.mutable_grad() = torch::full({n}, double(1 + 2 * rank));  // 1 on rank 0, 3 on rank 1
+        params[rank].push_back(p);
+      }
+      d.average_gradients(params[rank]);
+      buckets[rank] = d.last_bucket_count();
+      d.broadcast(params[rank]);
+      EXPECT_NEAR(d.average({double(rank)})[0], 0.5, 1e-12);
+    } catch (const std::exception& e) {
+      errors[rank] = e.what();
+    }
+  };
+  std::thread t1(run, 1);
+  run(0);
+  t1.join();
+  ASSERT_EQ(errors[0], "");
+  ASSERT_EQ(errors[1], "");
+  for (int r = 0; r < 2; ++r) {
+    EXPECT_EQ(buckets[r], 2);  // packed up to 1000 floats: {600, 300}, {900, 50}
+    for (const auto& p : params[r]) {
+      EXPECT_EQ(p.grad().min().item<double>(), 2.0);
+      EXPECT_EQ(p.grad().max().item<double>(), 2.0);
+      EXPECT_EQ(p.detach().max().item<double>(), 10.0);  // rank 0's values
+    }
+  }
+}
+
+TEST_F(DistributedTraining, TwoRanksMatchOneProcessWithTheSameGlobalBatch) {
+  const std::string dir = *root_ + "/two";
+  fs::create_directories(dir);
+  const int port = test_port(2), steps = 5;
+  const pid_t r0 = spawn(rank_args(train_args(dir + "/out", steps, 1), 0, port, dir + "/t0"),
+                         dir + "/r0.log");
+  const pid_t r1 = spawn(rank_args(train_args(dir + "/out", steps, 1), 1, port, dir + "/t1"),
+                         dir + "/r1.log");
+  ASSERT_EQ(wait_for(r0, 300), 0) << slurp(dir + "/r0.log");
+  ASSERT_EQ(wait_for(r1, 60), 0) << slurp(dir + "/r1.log");
+  std::vector<std::string> one = train_args(dir + "/single", steps, 2);
+  one.push_back("--step-trace");
+  one.push_back(dir + "/ts");
+  ASSERT_EQ(wait_for(spawn(one, dir + "/s.log"), 300), 0) << slurp(dir + "/s.log");
+
+  const auto t0 = read_trace(dir + "/t0"), t1 = read_trace(dir + "/t1"),
+             ts = read_trace(dir + "/ts");
+  ASSERT_EQ(t0.size(), size_t(steps));
+  ASSERT_EQ(t1.size(), size_t(steps));
+  ASSERT_EQ(ts.size(), size_t(steps));
+  std::set<size_t> all;
+  double worst = 0;
+  for (int i = 0; i < steps; ++i) {
+    // (a) bit-identical weights and batch-norm statistics on both ranks after each step.
+    EXPECT_EQ(t0[i].params, t1[i].params) << "step " << i + 1;
+    EXPECT_EQ(t0[i].buffers, t1[i].buffers) << "step " << i + 1;
+    EXPECT_EQ(t0[i].mean_loss, t1[i].mean_loss);
+    // (c) disjoint samples whose union is the single process's batch.
+    ASSERT_EQ(t0[i].samples.size(), 1u);
+    ASSERT_EQ(t1[i].samples.size(), 1u);
+    EXPECT_NE(t0[i].samples[0], t1[i].samples[0]);
+    EXPECT_EQ((std::set<size_t>{t0[i].samples[0], t1[i].samples[0]}),
+              (std::set<size_t>(ts[i].samples.begin(), ts[i].samples.end())));
+    all.insert(t0[i].samples[0]);
+    all.insert(t1[i].samples[0]);
+    // (b) the loss curve of the global batch: equal within 1 %. Not bit-equal because
+    // batch norm normalises over each rank's own batch (1 snippet) in training mode.
+    worst = std::max(worst, std::abs(t0[i].mean_loss - ts[i].mean_loss) / ts[i].mean_loss);
+  }
+  std::printf("2 ranks vs 1 process, batch 2: largest relative loss difference %.2e\n", worst);
+  EXPECT_LT(worst, 0.01);
+  EXPECT_EQ(all.size(), size_t(2 * steps));
+  // Rank 0 alone logs: log.csv has one line per step.
+  const std::string csv = slurp(dir + "/out/log.csv");
+  EXPECT_EQ(std::count(csv.begin(), csv.end(), '\n'), steps + 1);
+}
+
+TEST_F(DistributedTraining, KillingOneRankStopsTheOtherWithAMessage) {
+  const std::string dir = *root_ + "/kill";
+  fs::create_directories(dir);
+  const int port = test_port(3);
+  const pid_t r0 =
+      spawn(rank_args(train_args(dir + "/out", 1000, 1), 0, port, dir + "/t0"), dir + "/r0.log");
+  const pid_t r1 =
+      spawn(rank_args(train_args(dir + "/out", 1000, 1), 1, port, dir + "/t1"), dir + "/r1.log");
+  // Let them train two steps, then kill rank 1 the hard way.
+  const auto start = std::chrono::steady_clock::now();
+  while (read_trace(dir + "/t1").size() < 2 &&
+         std::chrono::steady_clock::now() - start < std::chrono::seconds(240)) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ASSERT_GE(read_trace(dir + "/t1").size(), 2u) << slurp(dir + "/r1.log");
+  ::kill(r1, SIGKILL);
+  const auto killed = std::chrono::steady_clock::now();
+  ::waitpid(r1, nullptr, 0);
+  const int code = wait_for(r0, 60);
+  const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - killed).count();
+  std::printf("rank 0 exited with %d, %.1f s after rank 1 was killed\n", code, took);
+  EXPECT_EQ(code, 3) << slurp(dir + "/r0.log");
+  EXPECT_LT(took, 20.0 + 10.0);  // the configured timeout, and some slack
+  EXPECT_NE(slurp(dir + "/r0.log").find("distributed training stopped"), std::string::npos)
+      << slurp(dir + "/r0.log");
+}
