@@ -17,6 +17,10 @@ max_steps: 1600
 # Steps before L_DF and L_VDA join; OffsetNet learns L_RE meanwhile. From scratch, the
 # cross-view terms on an untrained DepthNet pull it to a constant disparity.
 cross_view_warmup: 600
+# Weights (rcvc_train defaults; the paper has beta = gamma = 0.05, see docs/training.md).
+dfa_weight: 0.05        # beta, on L_RE
+df_weight: 0.005        # on the normalised L_DF
+vda_weight: 0.005       # gamma
 seed: 0
 checkpoint_every: 100
 log_every: 25

@@ -97,7 +97,8 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
     L.re = re / double(sources.size());
     L.df = df / double(sources.size());
     L.dfa = L.re + L.df;
-    L.total = L.total + cfg.dfa_weight * L.dfa;
+    const double w_df = cfg.df_weight < 0 ? cfg.dfa_weight : cfg.df_weight;
+    L.total = L.total + cfg.dfa_weight * L.re + w_df * L.df;
   }
 
   // L_VDA (or L_pc): the cloud of frame t against the cloud of t+m moved into frame t.
@@ -110,9 +111,11 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
     for (int f : sources) {
       const torch::Tensor depth_s =
           disp_to_depth(src_out.at(f).disp.at(0), card.min_depth, card.max_depth).second;
-      // T maps t -> t+m; its inverse brings the t+m cloud into frame t.
-      const torch::Tensor P_s =
-          torch::matmul(torch::inverse(L.poses.at(f)), backproject_depth(depth_s, inv_K));
+      // T maps t -> t+m; its inverse brings the t+m cloud into frame t. The pose is held
+      // fixed here (PoseNet learns from L_ph): otherwise the cheapest way to make the two
+      // clouds agree is to predict no motion at all.
+      const torch::Tensor P_s = torch::matmul(torch::inverse(L.poses.at(f).detach()),
+                                              backproject_depth(depth_s, inv_K));
       if (cfg.use_vda) vda = vda + vda_loss(P_t, P_s, cfg.voxel);
       if (cfg.use_pc) pc = pc + point_cloud_loss(P_t, P_s);
     }

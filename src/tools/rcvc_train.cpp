@@ -37,6 +37,7 @@ struct Settings {
   int64_t max_steps = 0;
   int log_every = 50;
   bool resume = false;
+  int gradient_report = 0;  // batches; 0: train
   TrainerConfig trainer;
   DistributedConfig dist = distributed_from_env({});
   std::string master;      // HOST:PORT, overrides MASTER_ADDR / MASTER_PORT
@@ -89,8 +90,9 @@ std::vector<Option> options(Settings& s) {
       {"log-every", "steps between log lines when not on a terminal", num(&s.log_every), "50"},
       {"smoothness", "alpha, weight of L_sm", num(&o.smoothness), "0.01"},
       {"dfa-weight", "beta, weight of L_DFA", num(&o.dfa_weight), "0.05"},
-      {"vda-weight", "gamma, weight of L_VDA", num(&o.vda_weight), "0.05"},
-      {"pc-weight", "weight of L_pc with --pc-loss", num(&o.pc_weight), "0.05"},
+      {"df-weight", "weight of L_DF (-1: beta, as the paper)", num(&o.df_weight), "0.005"},
+      {"vda-weight", "gamma, weight of L_VDA (paper: 0.05)", num(&o.vda_weight), "0.005"},
+      {"pc-weight", "weight of L_pc with --pc-loss", num(&o.pc_weight), "0.005"},
       {"cross-view-warmup", "steps before L_DF/VDA/PC join (OffsetNet learns L_RE meanwhile)",
        num(&t.cross_view_warmup), "0"},
       {"no-dfa", "train without the DFA loss", flag(&o.use_dfa, false), "false", true},
@@ -106,6 +108,9 @@ std::vector<Option> options(Settings& s) {
        flag(&o.normalise_df, false), "false", true},
       {"trained-on", "text for the model card", str(&s.trained_on), ""},
       {"resume", "continue from <out>/checkpoint.rcvc", flag(&s.resume, true), "false", true},
+      {"gradient-report", "instead of training: on this many batches, print each weighted loss "
+       "term's gradient norm into DepthNet (with --resume: of the checkpoint)",
+       num(&s.gradient_report), "0"},
       {"export", "after training, write the depth model (fp16) here", str(&s.export_path), ""},
       {"world-size", "processes training together (env WORLD_SIZE)", num(&s.dist.world_size),
        std::to_string(s.dist.world_size)},
@@ -119,6 +124,45 @@ std::vector<Option> options(Settings& s) {
       {"step-trace", "write, per rank, each step's loss, weights hash and samples here",
        str(&s.step_trace), ""},
   };
+}
+
+// The L2 norm of each weighted loss term's gradient with respect to DepthNet's
+// parameters: which term steers the depth network (Adam follows the largest).
+void gradient_report(Trainer& trainer, DataLoader& loader, const ObjectiveConfig& cfg,
+                     int batches) {
+  std::vector<torch::Tensor> params;
+  for (auto& p : trainer.depth().encoder()->parameters()) params.push_back(p);
+  for (auto& p : trainer.depth().decoder()->parameters()) params.push_back(p);
+  trainer.depth().train(true);
+  trainer.pose()->train(true);
+  trainer.offset()->train(true);
+  std::printf("gradient norm into DepthNet of each weighted term (value in brackets)\n\n");
+  std::printf("| batch | L_ph | a L_sm | b L_RE | w_df L_DF | g L_VDA | w_pc L_pc | disp std |\n");
+  std::printf("|---|---|---|---|---|---|---|---|\n");
+  for (int b = 0; b < batches; ++b) {
+    const TrainBatch tb = loader.get(0, size_t(b));
+    Batch batch;
+    batch.images = tb.images;
+    batch.inputs = tb.inputs;
+    batch.K = tb.K;
+    const LossTerms L = compute_objective(trainer.depth(), trainer.pose(),
+                                          cfg.use_dfa ? &trainer.offset() : nullptr, batch, cfg);
+    auto norm = [&](const torch::Tensor& t, double w) {
+      if (!t.requires_grad()) return std::string("-");
+      double s = 0;
+      for (const auto& g : torch::autograd::grad({t * w}, params, {}, true, false, true)) {
+        if (g.defined()) s += g.pow(2).sum().item<double>();
+      }
+      char buf[64];
+      std::snprintf(buf, sizeof(buf), "%.3g (%.3g)", std::sqrt(s), t.item<double>());
+      return std::string(buf);
+    };
+    const double w_df = cfg.df_weight < 0 ? cfg.dfa_weight : cfg.df_weight;
+    std::printf("| %d | %s | %s | %s | %s | %s | %s | %.4f |\n", b, norm(L.photometric, 1).c_str(),
+                norm(L.smoothness, cfg.smoothness).c_str(), norm(L.re, cfg.dfa_weight).c_str(),
+                norm(L.df, w_df).c_str(), norm(L.vda, cfg.vda_weight).c_str(),
+                norm(L.pc, cfg.pc_weight).c_str(), L.disp.std().item<double>());
+  }
 }
 
 void usage(std::vector<Option>& opts) {
@@ -297,6 +341,10 @@ int main(int argc, char** argv) {
       dist->broadcast(trainer.buffers());
       std::printf("rcvc_train: rank %d of %d joined (%s), %zu gradient tensors\n", rank, world,
                   dist->backend().c_str(), trainer.parameters().size());
+    }
+    if (s.gradient_report > 0) {
+      gradient_report(trainer, loader, s.trainer.objective, s.gradient_report);
+      return 0;
     }
     std::ofstream trace;
     if (!s.step_trace.empty()) trace.open(s.step_trace, std::ios::trunc);

@@ -66,7 +66,8 @@ TEST_F(Objective, TotalIsTheWeightedSumOfItsTerms) {
   }
   EXPECT_NEAR(L.dfa.item<double>(), L.re.item<double>() + L.df.item<double>(), 1e-6);
   const double expected = L.photometric.item<double>() + 0.01 * L.smoothness.item<double>() +
-                          0.05 * L.dfa.item<double>() + 0.05 * L.vda.item<double>();
+                          0.05 * L.re.item<double>() + 0.005 * L.df.item<double>() +
+                          0.005 * L.vda.item<double>();
   EXPECT_NEAR(L.total.item<double>(), expected, 1e-6);
   EXPECT_EQ(L.error_map.sizes(), (std::vector<int64_t>{1, 1, 64, 128}));
   EXPECT_EQ(L.pc.item<double>(), 0.0);
@@ -109,7 +110,7 @@ TEST_F(Objective, AblationSwitchesAndExternalPoses) {
   EXPECT_GT(L.pc.item<double>(), 0.0);
   EXPECT_NEAR(L.total.item<double>(),
               L.photometric.item<double>() + 0.01 * L.smoothness.item<double>() +
-                  0.05 * L.pc.item<double>(),
+                  0.005 * L.pc.item<double>(),
               1e-6);
   EXPECT_EQ((L.poses.at(1) - poses.at(1)).abs().max().item<double>(), 0.0);
   EXPECT_THROW(compute_objective(depth, pose, nullptr, batch_, ObjectiveConfig{}), c10::Error);

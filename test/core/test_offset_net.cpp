@@ -70,30 +70,35 @@ TEST(OffsetNet, TrainingOnTwoRealFramesLowersReconstructionLoss) {
   EXPECT_GT(offset, 1e-3);
 }
 
-TEST(OffsetNet, NormalisedDepthFeatureLossIgnoresTheFeaturesScale) {
+TEST(OffsetNet, NormalisedDepthFeatureLossPricesFlatFeaturesHighest) {
   torch::manual_seed(3);
   OffsetNet net;
-  torch::Tensor a = torch::rand({1, 3, 64, 96}), b = torch::rand({1, 3, 64, 96});
-  torch::Tensor fa = torch::randn({1, 64, 16, 24}), fb = torch::randn({1, 64, 16, 24});
-  auto df = [&](double s, bool normalise = true) {
-    return net->dfa_loss(a, b, s * fa, s * fb, normalise).df.item<double>();
-  };
-  // With f_dc's bias, shrinking every depth feature drives the plain L_DF to |bias|^2 ...
-  const double plain_small = df(1e-4, false);
-  const torch::Tensor bias = net->named_parameters()["dcn.bias"];
-  EXPECT_NEAR(plain_small, bias.pow(2).mean().item<double>(), 1e-3 * plain_small);
-  EXPECT_LT(plain_small, 0.05 * df(1, false));
-  // ... and the normalised one to (mean b^2) / (mean b^2 / 2) = 2: no way down there.
-  EXPECT_NEAR(df(1e-4), 2.0, 1e-3);
-  EXPECT_GT(df(1), 0.1);
-  EXPECT_LE(df(1), 4.0);  // mean (x - y)^2 <= 2 (mean x^2 + mean y^2)
-  // Without the bias, f_dc is linear and the normalised L_DF is exactly scale-free,
-  // while the paper's plain squared error falls with the square of the scale.
+  // f_dc as the identity (centre tap = identity matrix, no bias); offsets start at zero.
   {
     torch::NoGradGuard no_grad;
-    bias.zero_();
+    auto p = net->named_parameters();
+    p["dcn.weight"].zero_();
+    for (int64_t c = 0; c < 64; ++c) p["dcn.weight"][c][c][1][1] = 1.0;
+    p["dcn.bias"].zero_();
   }
-  EXPECT_NEAR(df(10), df(1), 1e-5 * df(1));
-  EXPECT_NEAR(df(0.01), df(1), 1e-3 * df(1));  // the 1e-8 guard of the denominator
-  EXPECT_NEAR(df(0.1, false), 0.01 * df(1, false), 1e-5 * df(1, false));
+  torch::Tensor a = torch::rand({1, 3, 64, 96}), b = torch::rand({1, 3, 64, 96});
+  torch::Tensor fa = torch::randn({1, 64, 16, 24}), fb = torch::randn({1, 64, 16, 24});
+  auto df = [&](const torch::Tensor& ref, const torch::Tensor& src, bool normalise = true) {
+    return net->dfa_loss(a, b, ref, src, normalise).df.item<double>();
+  };
+  // Aligned features: 0. Uncorrelated ones: E(x - y)^2 / ((var x + var y) / 2) = 2.
+  EXPECT_LT(df(fa, fa), 1e-10);
+  EXPECT_NEAR(df(fa, fb), 2.0, 0.1);
+  // Blind to the features' scale (up to the 1e-4 guard) ...
+  EXPECT_NEAR(df(10 * fa, 10 * fb), df(fa, fb), 1e-3 * df(fa, fb));
+  EXPECT_NEAR(df(0.1 * fa, 0.1 * fb), df(fa, fb), 1e-2 * df(fa, fb));
+  // ... while the paper's plain squared error falls with the square of the scale.
+  EXPECT_NEAR(df(0.1 * fa, 0.1 * fb, false), 0.01 * df(fa, fb, false), 1e-4 * df(fa, fb, false));
+  // Flat features (no spatial structure, per-channel constants) are the cheap way down
+  // for the plain loss and the most expensive one for the normalised loss.
+  const torch::Tensor flat_a = 0.5 + 0.01 * fa, flat_b = 0.6 + 0.01 * fb;
+  std::printf("L_DF plain: structured %.4f, flat %.4f; normalised: structured %.3f, flat %.1f\n",
+              df(fa, fb, false), df(flat_a, flat_b, false), df(fa, fb), df(flat_a, flat_b));
+  EXPECT_LT(df(flat_a, flat_b, false), 0.01 * df(fa, fb, false));
+  EXPECT_GT(df(flat_a, flat_b), 10 * df(fa, fb));
 }

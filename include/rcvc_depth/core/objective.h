@@ -20,9 +20,15 @@ namespace core {
 struct ObjectiveConfig {
   std::vector<int> scales{0, 1, 2, 3};
   double smoothness = 0.01;  // alpha (per scale divided by 2^s, as Monodepth2)
-  double dfa_weight = 0.05;  // beta
-  double vda_weight = 0.05;  // gamma
-  double pc_weight = 0.05;   // weight of L_pc when it replaces L_VDA
+  double dfa_weight = 0.05;  // beta, on L_RE (and on L_DF when df_weight < 0)
+  // Weight of L_DF (normalised, ~2 for unaligned features). With beta on it, its gradient
+  // into DepthNet was 15-35x L_ph's when it joined and flattened the disparity (std
+  // halved in 60 steps); 0.005 brings it to L_ph's order (docs/training.md).
+  double df_weight = 0.005;
+  // gamma. The paper's 0.05 made VDA's gradient 2-3x L_ph's and flattened the disparity
+  // to a constant within 35 steps of joining (smoothness 1e-2 -> 1e-9); at 0.005 it held.
+  double vda_weight = 0.005;
+  double pc_weight = 0.005;  // weight of L_pc when it replaces L_VDA (the same slot)
   bool use_dfa = true;
   bool use_vda = true;
   bool use_pc = false;  // point-cloud alignment instead of VDA (ablation)

@@ -66,7 +66,9 @@ DfaTerms OffsetNetImpl::dfa_loss(const torch::Tensor& image_ref, const torch::Te
   const torch::Tensor aligned = deform(depth_feature_src, a.offset);
   t.df = (depth_feature_ref - aligned).pow(2).mean();
   if (normalise) {
-    t.df = t.df / (0.5 * (depth_feature_ref.pow(2).mean() + aligned.pow(2).mean()) + 1e-8);
+    // Per-channel spatial variance of each side: what alignment has to explain.
+    auto spatial_var = [](const torch::Tensor& f) { return f.flatten(2).var(2, false).mean(); };
+    t.df = t.df / (0.5 * (spatial_var(depth_feature_ref) + spatial_var(aligned)) + 1e-4);
   }
   t.dfa = t.re + t.df;
   return t;

@@ -34,11 +34,12 @@ struct AlignmentOutput {
 struct DfaTerms {
   torch::Tensor re;   // L_RE = mean ||I_t - Re(F^)||^2
   // L_DF = mean ||F^D_t - f_dc(F^D_{t+m}, Theta)||^2, divided (when normalised) by the
-  // mean energy of the two sides, (mean F^D_t^2 + mean f_dc(.)^2) / 2, which makes it
-  // blind to the features' scale: unnormalised, shrinking every depth feature towards zero
-  // is the cheapest way down (L_DF was ~50x L_ph when DFA joined), and that is the road to
-  // a constant disparity. Normalised it lies in [0, 4], 0 for aligned features, 2 for
-  // uncorrelated ones and for features shrunk to nothing (f_dc's bias remains).
+  // features' spatial variance, (var F^D_t + var f_dc(.)) / 2 (per channel over the image,
+  // averaged; + 1e-4). Unnormalised, its cheapest way down is features without spatial
+  // structure (shrunk or constant: then f_dc of one equals the other everywhere), and
+  // that is a constant disparity: L_DF was ~50x L_ph when DFA joined and DepthNet
+  // flattened. In units of the spatial variance, flat features are the most expensive
+  // case and only aligned structure lowers it; uncorrelated features score about 2.
   torch::Tensor df;
   torch::Tensor dfa;  // L_RE + L_DF
 };
