@@ -104,7 +104,7 @@ std::vector<Option> options(Settings& s) {
       {"voxels-z", "VDA voxels along camera z", num(&o.voxel.nz), "40"},
       {"vda-smoothing", "VDA additive smoothing, in mean points per voxel of frame t",
        num(&o.voxel.smoothing), "5"},
-      {"plain-df", "L_DF as the paper's plain squared error (not scale-normalised)",
+      {"plain-df", "L_DF as the paper's plain squared error (not variance-normalised)",
        flag(&o.normalise_df, false), "false", true},
       {"trained-on", "text for the model card", str(&s.trained_on), ""},
       {"resume", "continue from <out>/checkpoint.rcvc", flag(&s.resume, true), "false", true},
