@@ -176,11 +176,6 @@ std::vector<double> Distributed::average(const std::vector<double>& values) {
   return std::vector<double>(r.data_ptr<double>(), r.data_ptr<double>() + r.numel());
 }
 
-void Distributed::barrier() {
-  // A tiny all-reduce: a barrier that also fails fast when a peer is gone.
-  average({0.0});
-}
-
 uint64_t tensors_hash(const std::vector<torch::Tensor>& tensors) {
   uint64_t h = 1469598103934665603ull;
   for (const auto& t : tensors) {

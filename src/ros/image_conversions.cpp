@@ -133,32 +133,32 @@ sensor_msgs::CameraInfo scaled_camera_info(const sensor_msgs::CameraInfo& in, in
   return m;
 }
 
-sensor_msgs::ImagePtr depth_image_msg(const std_msgs::Header& header, const cv::Mat& depth) {
+namespace {
+
+// A continuous copy of `mat` (rows padded to nothing) as an Image of `encoding`.
+sensor_msgs::ImagePtr image_msg(const std_msgs::Header& header, const cv::Mat& mat,
+                                const std::string& encoding) {
   auto m = boost::make_shared<sensor_msgs::Image>();
   m->header = header;
-  m->encoding = enc::TYPE_32FC1;
-  m->height = depth.rows;
-  m->width = depth.cols;
+  m->encoding = encoding;
+  m->height = mat.rows;
+  m->width = mat.cols;
   m->is_bigendian = 0;
-  m->step = depth.cols * sizeof(float);
-  m->data.resize(static_cast<size_t>(m->step) * depth.rows);
-  for (int v = 0; v < depth.rows; ++v)
-    std::memcpy(&m->data[static_cast<size_t>(v) * m->step], depth.ptr(v), m->step);
+  m->step = static_cast<uint32_t>(mat.cols * mat.elemSize());
+  m->data.resize(static_cast<size_t>(m->step) * mat.rows);
+  for (int v = 0; v < mat.rows; ++v)
+    std::memcpy(&m->data[static_cast<size_t>(v) * m->step], mat.ptr(v), m->step);
   return m;
 }
 
+}  // namespace
+
+sensor_msgs::ImagePtr depth_image_msg(const std_msgs::Header& header, const cv::Mat& depth) {
+  return image_msg(header, depth, enc::TYPE_32FC1);
+}
+
 sensor_msgs::ImagePtr bgr8_image_msg(const std_msgs::Header& header, const cv::Mat& bgr) {
-  auto m = boost::make_shared<sensor_msgs::Image>();
-  m->header = header;
-  m->encoding = enc::BGR8;
-  m->height = bgr.rows;
-  m->width = bgr.cols;
-  m->is_bigendian = 0;
-  m->step = bgr.cols * 3;
-  m->data.resize(static_cast<size_t>(m->step) * bgr.rows);
-  for (int v = 0; v < bgr.rows; ++v)
-    std::memcpy(&m->data[static_cast<size_t>(v) * m->step], bgr.ptr(v), m->step);
-  return m;
+  return image_msg(header, bgr, enc::BGR8);
 }
 
 }  // namespace ros_layer

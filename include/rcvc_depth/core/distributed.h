@@ -56,7 +56,6 @@ class Distributed {
   void average_gradients(const std::vector<torch::Tensor>& params);
   // Averages values (e.g. loss terms) over the ranks.
   std::vector<double> average(const std::vector<double>& values);
-  void barrier();
 
   // Number of all-reduce calls of the last average_gradients (one per bucket).
   int last_bucket_count() const { return last_buckets_; }
