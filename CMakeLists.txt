@@ -172,3 +172,5 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_core_ros_free gtest_main)
   target_compile_definitions(test_core_ros_free PRIVATE ${RCVC_TEST_DEFS})
 endif()
+
+include(cmake/bench.cmake)
