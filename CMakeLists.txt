@@ -11,17 +11,21 @@ add_compile_options(-Wall -Wextra)
 set(RCVC_CATKIN_COMPONENTS
   roscpp rosbag sensor_msgs geometry_msgs tf2_msgs std_msgs
   nodelet pluginlib image_transport cv_bridge tf2 tf2_ros tf2_eigen tf2_sensor_msgs
-  pcl_conversions diagnostic_updater dynamic_reconfigure)
-find_package(catkin REQUIRED COMPONENTS ${RCVC_CATKIN_COMPONENTS})
+  pcl_conversions diagnostic_updater dynamic_reconfigure std_srvs)
+find_package(catkin REQUIRED COMPONENTS ${RCVC_CATKIN_COMPONENTS} message_generation)
 find_package(PCL REQUIRED COMPONENTS common filters sample_consensus segmentation io)
 find_package(Torch REQUIRED)
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(Eigen3 REQUIRED)
 
+# The adaptation nodelet's consistency message.
+add_message_files(FILES Consistency.msg)
+generate_messages(DEPENDENCIES std_msgs)
+
 catkin_package(
   INCLUDE_DIRS include
   LIBRARIES rcvc_depth_core rcvc_depth_ros
-  CATKIN_DEPENDS ${RCVC_CATKIN_COMPONENTS}
+  CATKIN_DEPENDS ${RCVC_CATKIN_COMPONENTS} message_runtime
 )
 
 # ---------------------------------------------------------------------------
@@ -44,6 +48,8 @@ add_library(rcvc_depth_core
   src/core/objective.cpp
   src/core/dataset.cpp
   src/core/trainer.cpp
+  src/core/model_registry.cpp
+  src/core/adaptation.cpp
   src/core/distributed.cpp
   src/core/metrics.cpp
   src/core/synth/noise.cpp
@@ -90,6 +96,8 @@ add_executable(rcvc_info src/tools/rcvc_info.cpp)
 target_link_libraries(rcvc_info rcvc_depth_core)
 add_executable(rcvc_train src/tools/rcvc_train.cpp)
 target_link_libraries(rcvc_train rcvc_depth_core)
+add_executable(rcvc_adapt src/tools/rcvc_adapt.cpp)
+target_link_libraries(rcvc_adapt rcvc_depth_core)
 add_executable(rcvc_eval src/tools/rcvc_eval.cpp)
 target_link_libraries(rcvc_eval rcvc_depth_cloud)
 add_executable(rcvc_infer src/tools/rcvc_infer.cpp)
@@ -100,8 +108,12 @@ add_executable(bench_synth bench/bench_synth.cpp)
 target_link_libraries(bench_synth rcvc_depth_core)
 add_executable(bench_vda bench/bench_vda.cpp)
 target_link_libraries(bench_vda rcvc_depth_core)
+add_executable(bench_adaptation bench/bench_adaptation.cpp)
+target_link_libraries(bench_adaptation rcvc_depth_core)
+target_compile_definitions(bench_adaptation PRIVATE RCVC_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
 
-install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train rcvc_eval rcvc_infer
+install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train rcvc_adapt rcvc_eval
+  rcvc_infer
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -155,6 +167,10 @@ if(CATKIN_ENABLE_TESTING)
   target_compile_definitions(test_core_distributed PRIVATE ${RCVC_TEST_DEFS}
     RCVC_TRAIN_BIN="$<TARGET_FILE:rcvc_train>" RCVC_SYNTH_BIN="$<TARGET_FILE:rcvc_synth>")
   add_dependencies(test_core_distributed rcvc_train rcvc_synth)
+
+  catkin_add_gtest(test_core_adaptation test/core/test_adaptation.cpp TIMEOUT 600)
+  target_link_libraries(test_core_adaptation rcvc_depth_core gtest_main)
+  target_compile_definitions(test_core_adaptation PRIVATE ${RCVC_TEST_DEFS})
 
   catkin_add_gtest(test_core_synth test/core/test_synth.cpp TIMEOUT 300)
   target_link_libraries(test_core_synth rcvc_depth_core gtest_main)

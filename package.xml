@@ -38,6 +38,9 @@
   <depend>libpcl-all-dev</depend>
   <depend>diagnostic_updater</depend>
   <depend>dynamic_reconfigure</depend>
+  <depend>std_srvs</depend>
+  <build_depend>message_generation</build_depend>
+  <exec_depend>message_runtime</exec_depend>
 
   <!-- tests and the Monodepth2 checkpoint importer -->
   <test_depend>rosunit</test_depend>

@@ -25,11 +25,13 @@ add_library(rcvc_depth_nodelet SHARED
   src/ros/image_conversions.cpp
   src/ros/cloud_conversions.cpp
   src/ros/depth_nodelet.cpp
+  src/ros/adaptation_nodelet.cpp
 )
 target_include_directories(rcvc_depth_nodelet PUBLIC
   ${catkin_INCLUDE_DIRS} ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
 target_link_libraries(rcvc_depth_nodelet PUBLIC rcvc_depth_cloud rcvc_depth_core ${catkin_LIBRARIES})
-add_dependencies(rcvc_depth_nodelet ${PROJECT_NAME}_gencfg ${catkin_EXPORTED_TARGETS})
+add_dependencies(rcvc_depth_nodelet ${PROJECT_NAME}_gencfg ${PROJECT_NAME}_generate_messages_cpp
+  ${catkin_EXPORTED_TARGETS})
 
 add_executable(depth_node src/ros/depth_node.cpp)
 target_include_directories(depth_node PRIVATE ${catkin_INCLUDE_DIRS})
@@ -71,4 +73,16 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_depth_nodelet rcvc_depth_nodelet ${GTEST_LIBRARIES})
   target_compile_definitions(test_depth_nodelet PRIVATE ${_rcvc_depth_test_defs})
   add_dependencies(test_depth_nodelet depth_node)
+
+  # Depth + adaptation nodelets in one manager (launch/adaptation.launch): a synthetic
+  # drive with fine-tuning and hand-off, and real KITTI frames with TF poses.
+  add_rostest_gtest(test_adaptation_nodelet test/ros/adaptation_synthetic.test
+    test/ros/test_adaptation_nodelet.cpp)
+  target_include_directories(test_adaptation_nodelet PRIVATE
+    ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
+  target_link_libraries(test_adaptation_nodelet rcvc_depth_ros ${GTEST_LIBRARIES})
+  target_compile_definitions(test_adaptation_nodelet PRIVATE ${_rcvc_depth_test_defs})
+  add_dependencies(test_adaptation_nodelet rcvc_depth_nodelet
+    ${PROJECT_NAME}_generate_messages_cpp)
+  add_rostest(test/ros/adaptation_kitti.test DEPENDENCIES test_adaptation_nodelet)
 endif()

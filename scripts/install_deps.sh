@@ -18,6 +18,9 @@ PACKAGES=(
   libtf2-geometry-msgs-dev libtf2-msgs-dev ros-tf2-msgs
   libdiagnostic-updater-dev libdynamic-reconfigure-config-init-mutex-dev
   python3-dynamic-reconfigure libdepth-image-proc-dev
+  # the package's own message (msg/Consistency.msg) and the save service (std_srvs)
+  ros-message-generation ros-message-runtime python3-genmsg python3-gencpp python3-genpy
+  ros-std-srvs libstd-srvs-dev
   # core library: LibTorch, OpenCV, Eigen
   libtorch-dev libopencv-dev libeigen3-dev
   # distributed training (c10d ProcessGroupGloo needs the gloo headers)

@@ -2,7 +2,9 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
+#include <stdexcept>
 #include <filesystem>
 
 namespace rcvc_depth {
@@ -17,11 +19,24 @@ Trainer::Trainer(const TrainerConfig& config) : config_(config) {
   offset_ = OffsetNet();
   pose_->to(config.device);
   offset_->to(config.device);
-  std::vector<torch::Tensor> params;
-  for (auto* m : std::vector<torch::nn::Module*>{depth_->encoder().get(), depth_->decoder().get(),
-                                                 pose_.get(), offset_.get()}) {
-    for (auto& p : m->parameters()) params.push_back(p);
+  static const char* kParts[] = {"encoder", "decoder", "pose", "offset"};
+  for (const std::string& part : config.train_parts) {
+    if (std::find(std::begin(kParts), std::end(kParts), part) == std::end(kParts))
+      throw std::invalid_argument("Trainer: unknown train part '" + part +
+                                  "' (encoder, decoder, pose, offset)");
   }
+  std::vector<torch::Tensor> params;
+  const std::vector<torch::nn::Module*> mods = modules();
+  for (size_t i = 0; i < mods.size(); ++i) {
+    const bool trained = config.train_parts.empty() ||
+                         std::find(config.train_parts.begin(), config.train_parts.end(),
+                                   kParts[i]) != config.train_parts.end();
+    for (auto& p : mods[i]->parameters()) {
+      p.set_requires_grad(trained);
+      if (trained) params.push_back(p);
+    }
+  }
+  if (params.empty()) throw std::invalid_argument("Trainer: nothing to train");
   optimizer_ =
       std::make_unique<torch::optim::Adam>(params, torch::optim::AdamOptions(config.learning_rate));
 }
@@ -36,29 +51,116 @@ std::vector<torch::Tensor> Trainer::parameters() const {
   return optimizer_->param_groups().front().params();
 }
 
+std::vector<torch::nn::Module*> Trainer::modules() const {
+  auto* self = const_cast<Trainer*>(this);  // the modules' handles are not const-correct
+  return {self->depth_->encoder().get(), self->depth_->decoder().get(), self->pose_.get(),
+          self->offset_.get()};
+}
+
 std::vector<torch::Tensor> Trainer::buffers() {
   std::vector<torch::Tensor> out;
-  for (auto* m : std::vector<torch::nn::Module*>{depth_->encoder().get(), depth_->decoder().get(),
-                                                 pose_.get(), offset_.get()}) {
+  for (auto* m : modules()) {
     for (auto& b : m->buffers()) out.push_back(b);
   }
   return out;
 }
 
+void Trainer::set_mode(bool training) {
+  const bool bn_train = training && !config_.freeze_batch_norm;
+  depth_->train(bn_train);
+  pose_->train(bn_train);
+  offset_->train(bn_train);
+}
+
+TrainerState Trainer::state() const {
+  torch::NoGradGuard no_grad;
+  TrainerState s;
+  s.step = step_;
+  for (auto* m : modules()) {
+    for (const auto& p : m->parameters()) s.tensors.push_back(p.detach().clone());
+    for (const auto& b : m->buffers()) s.tensors.push_back(b.detach().clone());
+  }
+  return s;
+}
+
+void Trainer::restore(const TrainerState& s) {
+  torch::NoGradGuard no_grad;
+  size_t i = 0;
+  for (auto* m : modules()) {
+    for (auto& p : m->parameters()) p.copy_(s.tensors.at(i++));
+    for (auto& b : m->buffers()) b.copy_(s.tensors.at(i++));
+  }
+  if (i != s.tensors.size()) throw std::invalid_argument("Trainer::restore: state of another model");
+  optimizer_->state().clear();
+  step_ = s.step;
+}
+
+std::vector<std::string> Trainer::load_weights(const Checkpoint& ckpt) {
+  std::vector<std::string> loaded{"encoder", "depth"};
+  load_module_state(*depth_->encoder(), ckpt, "encoder");
+  load_module_state(*depth_->decoder(), ckpt, "depth");
+  if (ckpt.has_component("pose_encoder") && ckpt.has_component("pose")) {
+    load_module_state(*pose_->encoder, ckpt, "pose_encoder");
+    load_module_state(*pose_->decoder, ckpt, "pose");
+    loaded.push_back("pose");
+  }
+  if (ckpt.has_component("offset")) {
+    load_module_state(*offset_, ckpt, "offset");
+    loaded.push_back("offset");
+  }
+  auto it = ckpt.card.extra.find("step");
+  if (it != ckpt.card.extra.end()) step_ = std::stoll(it->second);
+  return loaded;
+}
+
+Checkpoint Trainer::checkpoint() const {
+  Checkpoint ckpt;
+  ckpt.card = depth_->card();
+  ckpt.card.extra["step"] = std::to_string(step_);
+  ckpt.card.extra["epoch"] = std::to_string(epoch_);
+  ckpt.card.extra["seed"] = std::to_string(config_.seed);
+  add_module_state(ckpt, *depth_->encoder(), "encoder");
+  add_module_state(ckpt, *depth_->decoder(), "depth");
+  add_module_state(ckpt, *pose_->encoder, "pose_encoder");
+  add_module_state(ckpt, *pose_->decoder, "pose");
+  add_module_state(ckpt, *offset_, "offset");
+  return ckpt;
+}
+
+namespace {
+
+Batch to_device(const TrainBatch& batch, torch::Device device) {
+  Batch b;
+  for (const auto& kv : batch.images) b.images[kv.first] = kv.second.to(device);
+  for (const auto& kv : batch.inputs) b.inputs[kv.first] = kv.second.to(device);
+  b.K = batch.K.to(device);
+  return b;
+}
+
+}  // namespace
+
+LossTerms Trainer::evaluate(const TrainBatch& batch, const std::map<int, torch::Tensor>* poses) {
+  torch::NoGradGuard no_grad;
+  depth_->eval();
+  pose_->eval();
+  offset_->eval();
+  const Batch b = to_device(batch, config_.device);
+  ObjectiveConfig objective = config_.objective;
+  if (!objective.use_dfa) objective.use_df = false;
+  return compute_objective(*depth_, pose_, objective.use_dfa ? &offset_ : nullptr, b, objective,
+                           poses);
+}
+
 LossTerms Trainer::step(const TrainBatch& batch, int epoch,
-                        const std::function<void()>& after_backward) {
+                        const std::function<void()>& after_backward,
+                        const std::map<int, torch::Tensor>* poses) {
   epoch_ = epoch;
   const double lr = learning_rate(epoch);
   for (auto& group : optimizer_->param_groups()) {
     static_cast<torch::optim::AdamOptions&>(group.options()).lr(lr);
   }
-  depth_->train(true);
-  pose_->train(true);
-  offset_->train(true);
-  Batch b;
-  for (const auto& kv : batch.images) b.images[kv.first] = kv.second.to(config_.device);
-  for (const auto& kv : batch.inputs) b.inputs[kv.first] = kv.second.to(config_.device);
-  b.K = batch.K.to(config_.device);
+  set_mode(true);
+  const Batch b = to_device(batch, config_.device);
   optimizer_->zero_grad();
   ObjectiveConfig objective = config_.objective;
   if (step_ < config_.cross_view_warmup) {
@@ -67,8 +169,8 @@ LossTerms Trainer::step(const TrainBatch& batch, int epoch,
     objective.use_df = false;
     objective.use_vda = objective.use_pc = false;
   }
-  LossTerms L =
-      compute_objective(*depth_, pose_, objective.use_dfa ? &offset_ : nullptr, b, objective);
+  LossTerms L = compute_objective(*depth_, pose_, objective.use_dfa ? &offset_ : nullptr, b,
+                                  objective, poses);
   L.total.backward();
   if (after_backward) after_backward();
   optimizer_->step();
@@ -82,17 +184,7 @@ LossTerms Trainer::step(const TrainBatch& batch, int epoch,
 
 void Trainer::save(const std::string& dir) const {
   fs::create_directories(dir);
-  Checkpoint ckpt;
-  ckpt.card = depth_->card();
-  ckpt.card.extra["step"] = std::to_string(step_);
-  ckpt.card.extra["epoch"] = std::to_string(epoch_);
-  ckpt.card.extra["seed"] = std::to_string(config_.seed);
-  add_module_state(ckpt, *depth_->encoder(), "encoder");
-  add_module_state(ckpt, *depth_->decoder(), "depth");
-  add_module_state(ckpt, *pose_->encoder, "pose_encoder");
-  add_module_state(ckpt, *pose_->decoder, "pose");
-  add_module_state(ckpt, *offset_, "offset");
-  ckpt.save(dir + "/checkpoint.rcvc");
+  checkpoint().save(dir + "/checkpoint.rcvc");
   torch::serialize::OutputArchive archive;
   optimizer_->save(archive);
   const std::string tmp = dir + "/optimizer.pt.tmp" + std::to_string(::getpid());

@@ -7,6 +7,7 @@
 #include <opencv2/imgproc.hpp>
 #include <pluginlib/class_list_macros.hpp>
 
+#include "rcvc_depth/core/model_registry.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/cloud_conversions.h"
 #include "rcvc_depth/ros/image_conversions.h"
@@ -67,6 +68,7 @@ void DepthNodelet::onInit() {
   }
   output_input_size_ = output_size == "input";
   pnh.param("publish_rgb", publish_rgb_, true);
+  pnh.param<std::string>("model_key", model_key_, "depth");
   pnh.param<std::string>("target_frame", target_frame_, "");
   pnh.param("tf_timeout", tf_timeout_, 0.1);
   const std::string mode = pnh.param<std::string>("scale_mode", "none");
@@ -147,7 +149,7 @@ void DepthNodelet::load_model(ros::NodeHandle& pnh) {
                       &card.height) != 2)
         throw core::CheckpointError("'" + model_path_ + "': expected untrained:WIDTHxHEIGHT");
       torch::manual_seed(0);
-      model_ = std::make_unique<core::DepthModel>(card, device);
+      model_ = std::make_shared<core::DepthModel>(card, device);
       model_->eval();
       model_->fold_batch_norm();
       NODELET_WARN(
@@ -155,7 +157,7 @@ void DepthNodelet::load_model(ros::NodeHandle& pnh) {
           "nothing (timing and plumbing only)",
           model_path_.c_str(), card.width, card.height);
     } else {
-      model_ = std::make_unique<core::DepthModel>(core::DepthModel::load(model_path_, device));
+      model_ = std::make_shared<core::DepthModel>(core::DepthModel::load(model_path_, device));
       const core::ModelCard& c = model_->card();
       NODELET_INFO("model '%s': ResNet-%d %dx%d, %s depth (scale %g), trained on: %s",
                    model_path_.c_str(), c.num_layers, c.width, c.height,
@@ -165,6 +167,7 @@ void DepthNodelet::load_model(ros::NodeHandle& pnh) {
     NODELET_FATAL("cannot load model '%s': %s", model_path_.c_str(), e.what());
     throw;
   }
+  card_ = model_->card();
 }
 
 void DepthNodelet::connect_cb() {
@@ -257,6 +260,19 @@ void DepthNodelet::process(const Frame& frame) {
   {
     std::lock_guard<std::mutex> lock(config_mutex_);
     cfg = config_;
+  }
+  // Weights handed over by the adaptation nodelet: a pointer swap between two frames.
+  if (!model_key_.empty()) {
+    const core::ModelRegistry& registry = core::ModelRegistry::instance();
+    if (registry.version(model_key_) != weights_version_) {
+      core::PublishedModel p = registry.get(model_key_);
+      model_ = std::move(p.model);
+      weights_version_ = p.version;
+      std::lock_guard<std::mutex> lock(stats_mutex_);
+      weights_version_seen_ = p.version;
+      weights_note_ = p.note;
+      card_ = model_->card();
+    }
   }
   const ros::WallTime t0 = ros::WallTime::now();
   cv::Mat depth = tensor_to_mat(model_->infer(image, order, output_input_size_).depth);
@@ -351,7 +367,7 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   const Stats& p = last_stats_;
   const long out = s.out - p.out;
   auto rate = [dt](long n) { return dt > 0.0 ? n / dt : 0.0; };
-  const core::ModelCard& card = model_->card();
+  const core::ModelCard& card = card_;
   std::string mode;
   bool metric = true;
   switch (scale_mode_) {
@@ -386,6 +402,8 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
     stat.add("last ground fit", scale_note_.empty() ? std::string("ok") : scale_note_);
   }
   stat.add("model", model_path_);
+  stat.add("weights version", weights_version_seen_);
+  stat.add("weights", weights_note_);
   stat.add("torch threads", threads_used_.load());
   if (s.rejected > p.rejected)
     stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, "rejecting frames: " + last_error_);

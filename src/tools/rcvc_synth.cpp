@@ -27,6 +27,7 @@ struct Options {
   int height = 192;
   uint64_t seed = 1;
   bool exposure_drift = true;
+  std::string style = "day";
   bool bags = false;
   std::string split = "synthetic";
   std::string date = "2026_01_01";
@@ -43,6 +44,7 @@ void usage() {
       "  --width W --height H  image size (default %dx%d)\n"
       "  --seed S              scene seed; same seed, same bytes (default %llu)\n"
       "  --no-exposure-drift   constant exposure\n"
+      "  --style day|dusk      look of the towns: dusk = low warm sun, other walls (default day)\n"
       "  --bag                 also write DIR/bags/<drive>.bag (image, camera_info, tf)\n"
       "  --split NAME          split folder name under DIR/splits (default %s)\n"
       "  --date DATE           KITTI date folder (default %s)\n",
@@ -76,6 +78,10 @@ bool parse(int argc, char** argv, Options* o) {
       o->seed = std::stoull(value("--seed"));
     } else if (a == "--no-exposure-drift") {
       o->exposure_drift = false;
+    } else if (a == "--style") {
+      o->style = value("--style");
+      if (o->style != "day" && o->style != "dusk")
+        throw std::invalid_argument("--style must be day or dusk, got '" + o->style + "'");
     } else if (a == "--bag") {
       o->bags = true;
     } else if (a == "--split") {
@@ -121,6 +127,7 @@ int main(int argc, char** argv) {
       cfg.width = opt.width;
       cfg.height = opt.height;
       cfg.exposure_drift = opt.exposure_drift;
+      cfg.scene.style = opt.style == "dusk" ? synth::SceneStyle::kDusk : synth::SceneStyle::kDay;
       const synth::Sequence seq(cfg);
       synth::Renderer renderer(seq.camera());
       synth::KittiDriveWriter writer(opt.out, opt.date, drive, seq.camera());

@@ -8,7 +8,9 @@
 
 #include <functional>
 #include <memory>
+#include <map>
 #include <string>
+#include <vector>
 
 #include "rcvc_depth/core/dataset.h"
 #include "rcvc_depth/core/objective.h"
@@ -28,6 +30,20 @@ struct TrainerConfig {
   int64_t cross_view_warmup = 0;
   uint64_t seed = 0;
   torch::Device device = torch::kCPU;
+  // Which networks the optimiser updates: any of "encoder", "decoder" (DepthNet),
+  // "pose" (PoseNet), "offset" (OffsetNet); empty: all. The others are frozen
+  // (no gradient is computed for them).
+  std::vector<std::string> train_parts;
+  // Batch norm keeps its running statistics (eval mode) while training: for online
+  // adaptation, where a batch is one window and batch statistics would be noise.
+  bool freeze_batch_norm = false;
+};
+
+// A copy of every parameter and buffer of the trainer's networks (the guard's "last good
+// weights" of online adaptation).
+struct TrainerState {
+  std::vector<torch::Tensor> tensors;
+  int64_t step = 0;
 };
 
 class Trainer {
@@ -37,8 +53,25 @@ class Trainer {
   // One optimiser step on a batch; returns the loss terms (detached). `after_backward`
   // (optional) runs between backward and the optimiser step: data-parallel training
   // averages the gradients there.
+  // `poses` (optional): frame id -> T target -> source to use instead of PoseNet's.
   LossTerms step(const TrainBatch& batch, int epoch,
-                 const std::function<void()>& after_backward = {});
+                 const std::function<void()>& after_backward = {},
+                 const std::map<int, torch::Tensor>* poses = nullptr);
+
+  // The objective on a batch with the current weights, networks in eval mode, no
+  // gradient: the consistency of the model on these frames.
+  LossTerms evaluate(const TrainBatch& batch, const std::map<int, torch::Tensor>* poses = nullptr);
+
+  // Snapshot and restore of all weights; restore also clears the optimiser's moments
+  // (they belong to the trajectory being undone).
+  TrainerState state() const;
+  void restore(const TrainerState& state);
+
+  // Loads the networks a checkpoint has ("encoder" and "depth" required; "pose_encoder" +
+  // "pose" and "offset" when present) and its step. Returns the components loaded.
+  std::vector<std::string> load_weights(const Checkpoint& ckpt);
+  // A checkpoint of every network, the card with step and `note` in trained_on.
+  Checkpoint checkpoint() const;
 
   // Every trained parameter (the optimiser's order) and every buffer (batch-norm
   // statistics) of the three networks.
@@ -52,6 +85,7 @@ class Trainer {
   bool resume(const std::string& dir);
 
   int64_t global_step() const { return step_; }
+  void set_learning_rate(double lr) { config_.learning_rate = lr; }
   int epoch() const { return epoch_; }
   double learning_rate(int epoch) const;
 
@@ -66,6 +100,9 @@ class Trainer {
   PoseNet pose_{nullptr};
   OffsetNet offset_{nullptr};
   std::unique_ptr<torch::optim::Adam> optimizer_;
+  std::vector<torch::nn::Module*> modules() const;  // encoder, decoder, pose, offset
+  void set_mode(bool training);
+
   int64_t step_ = 0;
   int epoch_ = 0;
 };

@@ -82,7 +82,11 @@ class DepthNodelet : public nodelet::Nodelet {
   boost::recursive_mutex reconfigure_mutex_;
 
   // State
-  std::unique_ptr<core::DepthModel> model_;
+  // The weights in use: the ~model file's, or the newest the adaptation nodelet published
+  // under ~model_key (picked up between frames; only the worker thread touches it).
+  std::shared_ptr<core::DepthModel> model_;
+  std::string model_key_;
+  uint64_t weights_version_ = 0;  // 0: the ~model file
   std::unique_ptr<core::CameraHeightScale> height_scale_;  // worker thread only
   std::unique_ptr<tf2_ros::Buffer> tf_buffer_;
   std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
@@ -106,6 +110,9 @@ class DepthNodelet : public nodelet::Nodelet {
   std::string scale_note_;
   long fits_valid_ = 0, fits_rejected_ = 0;
   std::atomic<int> threads_used_{0};
+  uint64_t weights_version_seen_ = 0;  // for diagnostics (stats_mutex_)
+  std::string weights_note_ = "the ~model file";
+  core::ModelCard card_;  // of the weights in use, for diagnostics (stats_mutex_)
   std::unique_ptr<diagnostic_updater::Updater> updater_;
   ros::WallTimer diag_timer_;
 };

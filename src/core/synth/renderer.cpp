@@ -382,10 +382,11 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
               break;
           }
         }
-        const float lambert = 0.45f + 0.55f * std::max(0.0f, n.dot(sun));
+        const float lambert =
+            scene.ambient + (1.0f - scene.ambient) * std::max(0.0f, n.dot(sun));
         c *= lambert * shade_ground;
       }
-      c *= gain;
+      c = c.cwiseProduct(scene.light) * gain;
       rgb[u] = cv::Vec3b(cv::saturate_cast<uint8_t>(c.x() * 255.0f + 0.5f),
                          cv::saturate_cast<uint8_t>(c.y() * 255.0f + 0.5f),
                          cv::saturate_cast<uint8_t>(c.z() * 255.0f + 0.5f));

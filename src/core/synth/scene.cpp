@@ -179,7 +179,15 @@ Scene make_town(const SceneConfig& cfg) {
   Scene scene;
   scene.ground_seed = static_cast<uint32_t>(rng.next());
   scene.shadow_strength = cfg.shadow_strength;
-  const double az = rng.uniform(0, 2 * kPi), el = rng.uniform(0.5, 1.1);
+  const double az = rng.uniform(0, 2 * kPi);
+  double el = rng.uniform(0.5, 1.1);
+  const bool dusk = cfg.style == SceneStyle::kDusk;
+  if (dusk) {
+    el = 0.12 + (el - 0.5) * 0.3;  // the same draw, mapped to 7-17 degrees
+    scene.light = Eigen::Vector3f(1.05f, 0.78f, 0.52f);
+    scene.ambient = 0.3f;
+    scene.shadow_strength = std::max(cfg.shadow_strength, 0.55);
+  }
   scene.sun =
       Eigen::Vector3d(std::cos(az) * std::cos(el), std::sin(az) * std::cos(el), std::sin(el));
 
@@ -215,6 +223,10 @@ Scene make_town(const SceneConfig& cfg) {
   static const std::vector<Eigen::Vector3f> walls = {{0.78f, 0.7f, 0.55f}, {0.62f, 0.3f, 0.22f},
                                                      {0.6f, 0.6f, 0.62f},  {0.85f, 0.82f, 0.75f},
                                                      {0.45f, 0.4f, 0.35f}, {0.7f, 0.55f, 0.45f}};
+  // Dusk: bluish greys, white render and dark brick (as many colours: the same draws).
+  static const std::vector<Eigen::Vector3f> dusk_walls = {
+      {0.5f, 0.55f, 0.65f}, {0.35f, 0.2f, 0.18f}, {0.9f, 0.9f, 0.92f},
+      {0.3f, 0.35f, 0.4f},  {0.6f, 0.65f, 0.7f},  {0.25f, 0.25f, 0.3f}};
   for (int side : {-1, 1}) {
     // Buildings.
     for (double s = -20; s < total - 10;) {
@@ -228,10 +240,12 @@ Scene make_town(const SceneConfig& cfg) {
       const PathPoint p = scene.path.at(s + w / 2);
       const double d = side * (hw + road.sidewalk_width + setback + depth / 2);
       const Eigen::Vector2d c = p.position + d * p.normal();
-      const bool plain = rng.chance(cfg.low_texture_fraction);
+      const bool plain = rng.chance(dusk ? std::max(0.5, cfg.low_texture_fraction)
+                                         : cfg.low_texture_fraction);
       scene.statics.push_back(box({c.x(), c.y(), height / 2}, {w / 2, depth / 2, height / 2},
                                   p.heading, plain ? Material::kPlainWall : Material::kFacade,
-                                  colour(rng, walls, 0.08), static_cast<uint32_t>(rng.next())));
+                                  colour(rng, dusk ? dusk_walls : walls, 0.08),
+                                  static_cast<uint32_t>(rng.next())));
       s += w + (rng.chance(0.3) ? rng.uniform(2, 8) : rng.uniform(0, 1.5));
     }
     // Poles near the curb.

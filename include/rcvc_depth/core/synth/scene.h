@@ -105,13 +105,21 @@ struct Scene {
   Eigen::Vector3d sun = Eigen::Vector3d(0.4, -0.3, 0.85).normalized();  // towards the sun
   uint32_t ground_seed = 1;
   double shadow_strength = 0.35;  // darkening of ground shadow patches, 0 = none
+  Eigen::Vector3f light = Eigen::Vector3f::Ones();  // colour of the light (RGB gains)
+  float ambient = 0.45f;  // share of the radiance a surface turned away from the sun keeps
 
   // Every primitive of the scene at time t in the world frame (statics first).
   void primitives_at(double t, std::vector<Primitive>* out) const;
 };
 
+// The look of a town. kDusk: a low, warm sun (long light, orange cast, darker shade),
+// other wall colours, more plain walls and stronger shadows: the same geometry
+// generator, a different appearance (for adaptation to a new domain).
+enum class SceneStyle { kDay, kDusk };
+
 struct SceneConfig {
   uint64_t seed = 1;
+  SceneStyle style = SceneStyle::kDay;
   double length = 400.0;  // metres of road to build
   int oncoming_cars = 8;
   int same_direction_cars = 4;

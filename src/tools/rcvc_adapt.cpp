@@ -1,0 +1,217 @@
+// rcvc_adapt: online adaptation over a recorded drive, offline. Feeds the frames of a
+// KITTI-layout drive folder in order, as the adaptation nodelet sees a camera stream
+// (windows t-1, t, t+1 every `stride` frames), through the same OnlineAdapter: the
+// consistency of every window, guarded fine-tuning, and the adapted model exported.
+
+#include <algorithm>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <numeric>
+#include <opencv2/imgcodecs.hpp>
+#include <string>
+
+#include "rcvc_depth/core/adaptation.h"
+#include "rcvc_depth/core/dataset.h"
+#include "rcvc_depth/core/threads.h"
+
+using namespace rcvc_depth::core;
+namespace fs = std::filesystem;
+
+namespace {
+
+struct Options {
+  AdaptationConfig adapt;
+  std::string drive;
+  std::string calib;  // default <drive>/../calib_cam_to_cam.txt
+  int first = 0, last = -1, stride = 1, passes = 1, threads = 0;
+  bool gt_poses = false;
+  std::string export_path;
+};
+
+void usage() {
+  const AdaptationConfig d;
+  std::printf(
+      "usage: rcvc_adapt --model FILE.rcvc --drive DIR [options]\n"
+      "  --model FILE          checkpoint to start from (DepthNet; PoseNet, OffsetNet if present)\n"
+      "  --drive DIR           a drive folder of KITTI raw layout (image_02/data/*.png)\n"
+      "  --calib FILE          calib_cam_to_cam.txt (default DIR/../calib_cam_to_cam.txt)\n"
+      "  --frames A:B          frame range, B inclusive (default all)\n"
+      "  --stride N            frames between window members (default 1)\n"
+      "  --passes P            feed the frames P times, as a longer stream (default 1)\n"
+      "  --gt-poses            poses from DIR/poses.txt (camera to world) instead of PoseNet\n"
+      "  --fine-tune           take optimiser steps (otherwise consistency only)\n"
+      "  --lr X                learning rate (default %g)\n"
+      "  --train-parts LIST    comma list of encoder,decoder,pose,offset (default "
+      "encoder,decoder,pose)\n"
+      "  --steps-per-window N  (default %d)\n"
+      "  --holdout-every N     guard windows (default %d)\n"
+      "  --guard X             relative worsening that rolls back (default %g)\n"
+      "  --checkpoint-dir DIR  checkpoints (with --checkpoint-every N steps, and at the end)\n"
+      "  --checkpoint-every N  (default 0: only at the end)\n"
+      "  --export FILE         write the adapted DepthNet (fp16) here at the end\n"
+      "  --threads N           torch threads (default all cores)\n",
+      d.learning_rate, d.steps_per_window, d.holdout_every, d.guard_threshold);
+}
+
+std::vector<std::string> split_list(const std::string& s) {
+  std::vector<std::string> out;
+  size_t start = 0;
+  while (start <= s.size()) {
+    const size_t end = s.find(',', start);
+    const std::string item = s.substr(start, end == std::string::npos ? std::string::npos : end - start);
+    if (!item.empty()) out.push_back(item);
+    if (end == std::string::npos) break;
+    start = end + 1;
+  }
+  return out;
+}
+
+bool parse(int argc, char** argv, Options* o) {
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) throw std::invalid_argument(a + " needs a value");
+      return argv[++i];
+    };
+    if (a == "--help" || a == "-h") return false;
+    if (a == "--model") o->adapt.model_path = value();
+    else if (a == "--drive") o->drive = value();
+    else if (a == "--calib") o->calib = value();
+    else if (a == "--frames") {
+      const std::string v = value();
+      const size_t c = v.find(':');
+      if (c == std::string::npos) throw std::invalid_argument("--frames wants A:B");
+      o->first = std::stoi(v.substr(0, c));
+      o->last = std::stoi(v.substr(c + 1));
+    } else if (a == "--stride") o->stride = std::stoi(value());
+    else if (a == "--passes") o->passes = std::stoi(value());
+    else if (a == "--gt-poses") o->gt_poses = true;
+    else if (a == "--fine-tune") o->adapt.fine_tune = true;
+    else if (a == "--lr") o->adapt.learning_rate = std::stod(value());
+    else if (a == "--train-parts") o->adapt.train_parts = split_list(value());
+    else if (a == "--steps-per-window") o->adapt.steps_per_window = std::stoi(value());
+    else if (a == "--holdout-every") o->adapt.holdout_every = std::stoi(value());
+    else if (a == "--guard") o->adapt.guard_threshold = std::stod(value());
+    else if (a == "--checkpoint-dir") o->adapt.checkpoint_dir = value();
+    else if (a == "--checkpoint-every") o->adapt.checkpoint_every = std::stoi(value());
+    else if (a == "--export") o->export_path = value();
+    else if (a == "--threads") o->threads = std::stoi(value());
+    else {
+      std::fprintf(stderr, "rcvc_adapt: unknown argument '%s'\n", a.c_str());
+      return false;
+    }
+  }
+  if (o->adapt.model_path.empty() || o->drive.empty()) {
+    std::fprintf(stderr, "rcvc_adapt: --model and --drive are required\n");
+    return false;
+  }
+  if (o->stride < 1 || o->passes < 1) {
+    std::fprintf(stderr, "rcvc_adapt: --stride and --passes must be >= 1\n");
+    return false;
+  }
+  return true;
+}
+
+std::vector<Eigen::Isometry3d> read_poses(const std::string& file) {
+  std::ifstream in(file);
+  if (!in) throw std::runtime_error(file + ": cannot open");
+  std::vector<Eigen::Isometry3d> out;
+  for (;;) {
+    Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
+    for (int r = 0; r < 3; ++r)
+      for (int k = 0; k < 4; ++k) in >> m(r, k);
+    if (!in) break;
+    out.emplace_back(m);
+  }
+  return out;
+}
+
+double median(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  prepare_process(argv);
+  Options opt;
+  try {
+    if (!parse(argc, argv, &opt)) {
+      usage();
+      return 2;
+    }
+    configure_threads(opt.threads);
+    const fs::path images = fs::path(opt.drive) / "image_02" / "data";
+    std::vector<std::string> files;
+    for (const auto& e : fs::directory_iterator(images)) {
+      if (e.path().extension() == ".png") files.push_back(e.path().string());
+    }
+    std::sort(files.begin(), files.end());
+    const int last = opt.last < 0 ? int(files.size()) - 1 : std::min(opt.last, int(files.size()) - 1);
+    if (files.empty() || last - opt.first + 1 < 1 + 2 * opt.stride)
+      throw std::runtime_error(images.string() + ": not enough frames for one window");
+    const std::string calib =
+        opt.calib.empty() ? (fs::path(opt.drive).parent_path() / "calib_cam_to_cam.txt").string()
+                          : opt.calib;
+    const torch::Tensor Kn = read_normalised_intrinsics(calib);
+    std::vector<Eigen::Isometry3d> poses;
+    if (opt.gt_poses) poses = read_poses((fs::path(opt.drive) / "poses.txt").string());
+    opt.adapt.use_given_poses = opt.gt_poses;
+
+    OnlineAdapter adapter(opt.adapt);
+    std::printf("rcvc_adapt: %s, %dx%d, frames %d..%d stride %d x %d passes, %s, fine-tune %s\n",
+                opt.adapt.model_path.c_str(), adapter.card().width, adapter.card().height,
+                opt.first, last, opt.stride, opt.passes, opt.gt_poses ? "true poses" : "PoseNet",
+                opt.adapt.fine_tune ? "on" : "off");
+    auto load = [&](int i) {
+      const cv::Mat img = cv::imread(files.at(i), cv::IMREAD_COLOR);
+      if (img.empty()) throw std::runtime_error(files.at(i) + ": cannot read");
+      std::optional<Eigen::Isometry3d> pose;
+      if (opt.gt_poses) pose = poses.at(i);
+      return adapter.prepare(img, ColorOrder::kBGR, Kn[0][0].item<double>() * img.cols,
+                             Kn[1][1].item<double>() * img.rows, Kn[0][2].item<double>() * img.cols,
+                             Kn[1][2].item<double>() * img.rows, 0.1 * i, pose);
+    };
+    std::vector<double> totals, eval_ms, update_ms;
+    long windows = 0, updates = 0, rollbacks = 0, held = 0;
+    for (int pass = 0; pass < opt.passes; ++pass) {
+      for (int t = opt.first + opt.stride; t + opt.stride <= last; ++t) {
+        const WindowResult r = adapter.process(load(t - opt.stride), load(t), load(t + opt.stride));
+        ++windows;
+        totals.push_back(r.terms.total.item<double>());
+        eval_ms.push_back(r.eval_ms);
+        if (r.updated || r.rolled_back) update_ms.push_back(r.update_ms);
+        updates += r.updated;
+        rollbacks += r.rolled_back;
+        held += r.held_out;
+        if (r.rolled_back || windows % 20 == 0)
+          std::printf("window %ld (pass %d, frame %d): total %.5f vda %.5f step %ld%s%s\n", windows,
+                      pass, t, totals.back(), r.terms.vda.item<double>(), long(r.step),
+                      r.rolled_back ? " " : "", r.rolled_back ? r.note.c_str() : "");
+        std::fflush(stdout);
+      }
+    }
+    const size_t n = totals.size(), k = std::max<size_t>(1, n / 10);
+    const double first = std::accumulate(totals.begin(), totals.begin() + k, 0.0) / k;
+    const double final = std::accumulate(totals.end() - k, totals.end(), 0.0) / k;
+    std::printf(
+        "rcvc_adapt: %ld windows (%ld held out), %ld updates kept, %ld rolled back, step %ld; "
+        "consistency first %zu windows %.5f, last %zu %.5f; median ms: consistency %.0f, "
+        "update %.0f\n",
+        windows, held, updates, rollbacks, long(adapter.step()), k, first, k, final,
+        median(eval_ms), median(update_ms));
+    if (!opt.adapt.checkpoint_dir.empty())
+      std::printf("rcvc_adapt: checkpoint %s\n", adapter.save_checkpoint().c_str());
+    if (!opt.export_path.empty()) {
+      adapter.trainer().depth().save(opt.export_path, true);
+      std::printf("rcvc_adapt: exported %s\n", opt.export_path.c_str());
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "rcvc_adapt: %s\n", e.what());
+    return 1;
+  }
+  return 0;
+}
