@@ -49,6 +49,10 @@ void DepthModel::save(const std::string& path, bool fp16) const {
 }
 
 DepthDecoderOutput DepthModel::forward(const torch::Tensor& images) {
+  if (folded_ && fast_inference_ && !torch::GradMode::is_enabled() && !encoder_->is_training() &&
+      !decoder_->is_training()) {
+    return decoder_->forward_inference(encoder_->forward_inference(images));
+  }
   return decoder_->forward(encoder_->forward(images));
 }
 
@@ -126,8 +130,14 @@ DepthOutput DepthModel::infer(const cv::Mat& image, ColorOrder order, bool resiz
 }
 
 void DepthModel::fold_batch_norm() {
-  encoder_->fold_batch_norm();
+  encoder_->fold_batch_norm(fast_inference_);  // channels-last weights for the fast path
+  decoder_->set_inference_weights(fast_inference_);
   folded_ = true;
+}
+
+void DepthModel::set_fast_inference(bool on) {
+  fast_inference_ = on;
+  if (folded_) fold_batch_norm();
 }
 
 void DepthModel::eval() {
@@ -140,6 +150,7 @@ void DepthModel::train(bool on) {
   decoder_->train(on);
   if (on) {
     encoder_->clear_folded();
+    decoder_->set_inference_weights(false);
     folded_ = false;
   }
 }
@@ -148,7 +159,7 @@ void DepthModel::to(torch::Device device) {
   device_ = device;
   encoder_->to(device);
   decoder_->to(device);
-  if (folded_) encoder_->fold_batch_norm();  // folded weights follow the parameters
+  if (folded_) fold_batch_norm();  // folded weights follow the parameters
 }
 
 int64_t DepthModel::num_parameters() const {

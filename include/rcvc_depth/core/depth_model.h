@@ -44,6 +44,11 @@ class DepthModel {
   torch::Tensor preprocess(const cv::Mat& image, ColorOrder order) const;
 
   // Encoder + decoder forward at whatever size `images` has (a multiple of 32).
+  // Folded (eval mode) with grad mode off (c10::InferenceMode or torch::NoGradGuard), it
+  // takes the inference fast path (ResnetEncoder/DepthDecoder::forward_inference:
+  // channels-last, in-place activations, fused pad/upsample/concat; docs/speed.md):
+  // the same values up to convolution rounding (~1e-6), features[i] in channels-last
+  // layout. Otherwise (training, autograd) the plain module forward.
   DepthDecoderOutput forward(const torch::Tensor& images);
 
   // Depth from a disparity with this model's range and scale.
@@ -52,6 +57,9 @@ class DepthModel {
   // Folds batch norm into the encoder's convolutions (eval mode only). Call again
   // after changing the weights; train(true) drops the folded copy.
   void fold_batch_norm();
+  // Off: the folded forward without the fast path (the figures' "before"); refolds.
+  void set_fast_inference(bool on);
+  bool fast_inference() const { return fast_inference_; }
   void eval();
   void train(bool on = true);
   void to(torch::Device device);
@@ -68,6 +76,7 @@ class DepthModel {
   ResnetEncoder encoder_{nullptr};
   DepthDecoder decoder_{nullptr};
   bool folded_ = false;
+  bool fast_inference_ = true;
 };
 
 }  // namespace core

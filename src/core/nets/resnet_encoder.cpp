@@ -8,7 +8,7 @@ namespace core {
 
 namespace nn = torch::nn;
 
-FoldedConv fold_conv_bn(const nn::Conv2d& conv, const nn::BatchNorm2d& bn) {
+FoldedConv fold_conv_bn(const nn::Conv2d& conv, const nn::BatchNorm2d& bn, bool channels_last) {
   torch::NoGradGuard no_grad;
   const auto& bo = bn->options;
   torch::Tensor scale = bn->weight / torch::sqrt(bn->running_var + bo.eps());
@@ -19,6 +19,7 @@ FoldedConv fold_conv_bn(const nn::Conv2d& conv, const nn::BatchNorm2d& bn) {
   const auto& co = conv->options;
   f.stride = co.stride()->at(0);
   f.padding = (co.kernel_size()->at(0) - 1) / 2;  // every ResNet conv pads to keep size/stride
+  if (channels_last) f.weight = f.weight.contiguous(at::MemoryFormat::ChannelsLast);
   return f;
 }
 
@@ -72,10 +73,24 @@ torch::Tensor ResidualBlockImpl::forward(torch::Tensor x) {
   return torch::relu(out + identity);
 }
 
-void ResidualBlockImpl::fold_batch_norm() {
+torch::Tensor ResidualBlockImpl::forward_inference(const torch::Tensor& x) {
+  TORCH_CHECK(!folded_.empty(), "ResidualBlock::forward_inference needs folded batch norm");
+  const size_t n = convs_.size();
+  torch::Tensor out = x;
+  for (size_t k = 0; k < n; ++k) {
+    out = apply_folded(folded_[k], out);
+    if (k + 1 < n) out.relu_();
+  }
+  out.add_(down_conv_.is_empty() ? x : apply_folded(folded_[n], x));
+  return out.relu_();
+}
+
+void ResidualBlockImpl::fold_batch_norm(bool channels_last) {
   folded_.clear();
-  for (size_t k = 0; k < convs_.size(); ++k) folded_.push_back(fold_conv_bn(convs_[k], bns_[k]));
-  if (!down_conv_.is_empty()) folded_.push_back(fold_conv_bn(down_conv_, down_bn_));
+  for (size_t k = 0; k < convs_.size(); ++k) {
+    folded_.push_back(fold_conv_bn(convs_[k], bns_[k], channels_last));
+  }
+  if (!down_conv_.is_empty()) folded_.push_back(fold_conv_bn(down_conv_, down_bn_, channels_last));
 }
 
 void ResidualBlockImpl::clear_folded() { folded_.clear(); }
@@ -128,9 +143,23 @@ std::vector<torch::Tensor> ResNetImpl::forward(torch::Tensor x) {
   return features;
 }
 
-void ResNetImpl::fold_batch_norm() {
-  folded_stem_ = {fold_conv_bn(conv1_, bn1_)};
-  for (auto& b : blocks_) b->fold_batch_norm();
+std::vector<torch::Tensor> ResNetImpl::forward_inference(const torch::Tensor& x) {
+  TORCH_CHECK(!folded_stem_.empty(), "ResNet::forward_inference needs folded batch norm");
+  std::vector<torch::Tensor> features;
+  features.push_back(apply_folded(folded_stem_[0], x).relu_());
+  // Channels-last max pooling is a vectorised kernel (the NCHW one was ~10% of a forward).
+  torch::Tensor y = torch::max_pool2d(features.back(), 3, 2, 1);
+  size_t b = 0;  // blocks_ holds the blocks of layer1..4 in order
+  for (const auto& layer : layers_) {
+    for (size_t i = 0; i < layer->size(); ++i) y = blocks_[b++]->forward_inference(y);
+    features.push_back(y);
+  }
+  return features;
+}
+
+void ResNetImpl::fold_batch_norm(bool channels_last) {
+  folded_stem_ = {fold_conv_bn(conv1_, bn1_, channels_last)};
+  for (auto& b : blocks_) b->fold_batch_norm(channels_last);
 }
 
 void ResNetImpl::clear_folded() {
@@ -155,7 +184,16 @@ std::vector<torch::Tensor> ResnetEncoderImpl::forward(const torch::Tensor& image
   return encoder_->forward((image - 0.45) / 0.225);
 }
 
-void ResnetEncoderImpl::fold_batch_norm() { encoder_->fold_batch_norm(); }
+std::vector<torch::Tensor> ResnetEncoderImpl::forward_inference(const torch::Tensor& image) {
+  TORCH_CHECK(!torch::GradMode::is_enabled(), "ResnetEncoder::forward_inference: grad mode is on");
+  // The same normalisation as forward(), computed on a channels-last copy of the image.
+  return encoder_->forward_inference(
+      (image.contiguous(at::MemoryFormat::ChannelsLast) - 0.45) / 0.225);
+}
+
+void ResnetEncoderImpl::fold_batch_norm(bool channels_last) {
+  encoder_->fold_batch_norm(channels_last);
+}
 void ResnetEncoderImpl::clear_folded() { encoder_->clear_folded(); }
 
 }  // namespace core

@@ -15,10 +15,17 @@ class Conv3x3Impl : public torch::nn::Module {
  public:
   Conv3x3Impl(int64_t in_channels, int64_t out_channels);
   torch::Tensor forward(const torch::Tensor& x);
+  // The convolution alone, on an input already reflection-padded by 1; with the
+  // channels-last copy of the weight when there is one.
+  torch::Tensor forward_padded(const torch::Tensor& padded);
+  // On: keep a channels-last copy of the weight for forward_padded (not a parameter;
+  // take it again after changing the weights). Off: drop it.
+  void set_inference_weight(bool on);
 
  private:
   torch::nn::ReflectionPad2d pad_{nullptr};
   torch::nn::Conv2d conv_{nullptr};
+  torch::Tensor weight_cl_;
 };
 TORCH_MODULE(Conv3x3);
 
@@ -27,6 +34,10 @@ class ConvBlockImpl : public torch::nn::Module {
  public:
   ConvBlockImpl(int64_t in_channels, int64_t out_channels);
   torch::Tensor forward(const torch::Tensor& x);
+  // The convolution alone, on an input already reflection-padded by 1 (the caller
+  // applies the ELU).
+  torch::Tensor conv_padded(const torch::Tensor& padded);
+  void set_inference_weight(bool on) { conv_->set_inference_weight(on); }
 
  private:
   Conv3x3 conv_{nullptr};
@@ -49,6 +60,17 @@ class DepthDecoderImpl : public torch::nn::Module {
 
   // features: the encoder's five feature maps.
   DepthDecoderOutput forward(const std::vector<torch::Tensor>& features);
+
+  // The same outputs for inference (grad mode off; DepthModel uses it when folded):
+  // channels-last activations, and no separate reflection-pad and concat copies: each
+  // convolution's input is built once in a padded buffer (the upsampled map and the
+  // skip copied into its interior, then the one-pixel reflection border), ELUs in
+  // place. Values equal forward()'s up to the convolutions' rounding (another oneDNN
+  // kernel). features[i] come back in channels-last layout, disp[s] contiguous.
+  DepthDecoderOutput forward_inference(const std::vector<torch::Tensor>& features);
+  // Channels-last copies of the weights for forward_inference (DepthModel takes them when
+  // it folds batch norm and drops them for training); off drops them.
+  void set_inference_weights(bool on);
 
   static const std::vector<int64_t>& num_ch_dec();
   const std::vector<int>& scales() const { return scales_; }

@@ -17,7 +17,10 @@ struct FoldedConv {
   int64_t padding = 0;
 };
 
-FoldedConv fold_conv_bn(const torch::nn::Conv2d& conv, const torch::nn::BatchNorm2d& bn);
+// channels_last: the folded weight in channels-last layout, for the inference fast path
+// (oneDNN then runs the convolution on channels-last tensors without reordering them).
+FoldedConv fold_conv_bn(const torch::nn::Conv2d& conv, const torch::nn::BatchNorm2d& bn,
+                        bool channels_last = false);
 torch::Tensor apply_folded(const FoldedConv& f, const torch::Tensor& x);
 
 namespace detail {
@@ -27,7 +30,9 @@ class ResidualBlockImpl : public torch::nn::Module {
  public:
   ResidualBlockImpl(int64_t inplanes, int64_t planes, int64_t stride, bool bottleneck);
   torch::Tensor forward(torch::Tensor x);
-  void fold_batch_norm();
+  // Folded weights only, no autograd (grad mode off): ReLU and the residual sum in place.
+  torch::Tensor forward_inference(const torch::Tensor& x);
+  void fold_batch_norm(bool channels_last = false);
   void clear_folded();
 
  private:
@@ -44,8 +49,10 @@ class ResNetImpl : public torch::nn::Module {
  public:
   ResNetImpl(int num_layers, int64_t in_channels);
   std::vector<torch::Tensor> forward(torch::Tensor x);
-  void fold_batch_norm();
+  std::vector<torch::Tensor> forward_inference(const torch::Tensor& x);
+  void fold_batch_norm(bool channels_last = false);
   void clear_folded();
+  bool folded() const { return !folded_stem_.empty(); }
 
  private:
   torch::nn::Conv2d conv1_{nullptr};
@@ -71,10 +78,19 @@ class ResnetEncoderImpl : public torch::nn::Module {
   const std::vector<int64_t>& num_ch_enc() const { return num_ch_enc_; }
   int num_layers() const { return num_layers_; }
 
+  // The inference fast path (DepthModel uses it when folded, in eval mode, grad mode
+  // off): folded weights, channels-last activations, ReLU and residual sums in place.
+  // Needs folded batch norm (fold_batch_norm(true): channels-last weights, else each
+  // convolution converts its weight on every call). The features come back in channels-last layout (the
+  // same values; torch::Tensor ops treat them like any other tensor).
+  std::vector<torch::Tensor> forward_inference(const torch::Tensor& image);
+
   // Folds every batch norm into its convolution (used in eval mode only; the
-  // parameters stay untouched so the state dict is unchanged).
-  void fold_batch_norm();
+  // parameters stay untouched so the state dict is unchanged). channels_last: keep the
+  // folded weights in that layout, for forward_inference.
+  void fold_batch_norm(bool channels_last = false);
   void clear_folded();
+  bool folded() const { return encoder_->folded(); }
 
  private:
   int num_layers_;
