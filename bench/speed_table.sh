@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# The speed table of issue 8 (docs/speed.md): C++ against PyTorch on the same frames and
+# weights, all rows measured in this one run. Needs a build (scripts/build.sh) with the
+# bench_speed target; extra arguments go to bench/speed_table.py (--threads N,
+# --rounds R, --json OUT.json, --skip forward,deform,vda,train, --model M.rcvc).
+#
+#   bash bench/speed_table.sh
+#   RCVC_WS=/path/to/ws bash bench/speed_table.sh --json /tmp/speed.json
+set -euo pipefail
+source "$(dirname "$0")/../scripts/env.sh"
+bin="$RCVC_WS/devel/lib/rcvc_depth/bench_speed"
+if [[ ! -x "$bin" ]]; then
+  echo "speed_table: $bin not found; build it: RCVC_WS=$RCVC_WS bash scripts/build.sh bench_speed" >&2
+  exit 2
+fi
+# bench_speed (like every program of ours, through prepare_process) keeps freed memory in
+# the process instead of returning it to the kernel; give the PyTorch side the same glibc
+# malloc settings so that the ratios compare the forward code, not the allocator.
+export MALLOC_MMAP_THRESHOLD_=$((1 << 30)) MALLOC_TRIM_THRESHOLD_=$((1 << 30))
+exec /usr/bin/python3 "$RCVC_ROOT/bench/speed_table.py" --bench "$bin" "$@"
