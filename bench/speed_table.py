@@ -32,6 +32,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -409,6 +410,7 @@ def main():
                      "%s, peak RSS +%.0f MB" % (fmt_ms(fast_full["median_ms"]),
                                                 fast_full["grew_mb"]), "", ""))
 
+    shutil.rmtree(tmp, ignore_errors=True)
     results["loadavg_end"] = os.getloadavg()
     results["seconds"] = time.time() - t_start
 
