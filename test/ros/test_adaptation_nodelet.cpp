@@ -133,9 +133,13 @@ TEST(AdaptationNodelet, SyntheticBagThroughBothNodelets) {
   Listener L;
   ros::Publisher pub_image = L.nh.advertise<sensor_msgs::Image>("/camera/image_raw", 5);
   ros::Publisher pub_info = L.nh.advertise<sensor_msgs::CameraInfo>("/camera/camera_info", 5);
-  ASSERT_TRUE(L.wait([&] { return pub_image.getNumSubscribers() >= 2 && pub_info.getNumSubscribers() >= 2; }, 60.0))
-      << "the two nodelets never subscribed";
-  // The depth nodelet subscribes once depth/image has a subscriber (ours).
+  // Both nodelets live in the manager: one node, one connection per topic. The depth
+  // nodelet subscribes once depth/image has a subscriber (ours).
+  ASSERT_TRUE(L.wait([&] {
+    return pub_image.getNumSubscribers() >= 1 && pub_info.getNumSubscribers() >= 1 &&
+           L.s1.getNumPublishers() >= 1;
+  }, 60.0)) << "the nodelets never subscribed";
+  ros::WallDuration(1.0).sleep();
   auto publish = [&](const sensor_msgs::ImageConstPtr& im, const sensor_msgs::CameraInfoConstPtr& ci,
                      ros::Time stamp) {
     sensor_msgs::Image i = *im;
@@ -147,8 +151,13 @@ TEST(AdaptationNodelet, SyntheticBagThroughBothNodelets) {
 
   // Frame 0 twice before any hand-off: the same depth (the baseline for "changes" below).
   const ros::Time t0 = images[0]->header.stamp;
-  publish(images[0], infos[0], t0 - ros::Duration(2.0));
-  ASSERT_TRUE(L.wait([&] { return L.depth.size() == 1; }, 30.0));
+  // (Again, same stamp, until the depth nodelet's subscription is live: the adaptation
+  // nodelet restarts its window on a repeated stamp.)
+  for (int i = 0; i < 10 && L.depth.empty(); ++i) {
+    publish(images[0], infos[0], t0 - ros::Duration(2.0));
+    L.wait([&] { return !L.depth.empty(); }, 5.0);
+  }
+  ASSERT_EQ(L.depth.size(), 1u);
   publish(images[0], infos[0], t0 - ros::Duration(1.0));
   ASSERT_TRUE(L.wait([&] { return L.depth.size() == 2; }, 30.0));
   EXPECT_EQ(max_abs_diff(*L.depth[0], *L.depth[1]), 0.0);
@@ -195,11 +204,12 @@ TEST(AdaptationNodelet, SyntheticBagThroughBothNodelets) {
     EXPECT_EQ(d->data.size(), size_t(320) * 96 * 4);
     EXPECT_GT(valid_share(*d), 0.99);
   }
-  // The depth nodelet took the new weights: its version, and its depth for frame 0.
-  ASSERT_TRUE(L.wait([&] { return L.depth_weights_version >= long(version); }, 10.0))
-      << "depth nodelet reports weights version " << L.depth_weights_version;
+  // The depth nodelet takes the newest weights at its next frame: frame 0 again gives
+  // another depth, and its diagnostics the last version handed over.
   publish(images[0], infos[0], images.back()->header.stamp + ros::Duration(1.0));
   ASSERT_TRUE(L.wait([&] { return L.depth.size() == images.size() + 3; }, 30.0));
+  ASSERT_TRUE(L.wait([&] { return L.depth_weights_version >= long(version); }, 10.0))
+      << "depth nodelet reports weights version " << L.depth_weights_version;
   const double change = max_abs_diff(*L.depth[0], *L.depth.back());
   EXPECT_GT(change, 1e-5);
   std::printf("windows %zu, updates kept %d, weights version %lu, depth change %.3g\n", c.size(),
@@ -222,7 +232,10 @@ TEST(AdaptationNodelet, KittiFramesWithTfPoses) {
   ros::Publisher pub_image = L.nh.advertise<sensor_msgs::Image>("/camera/image_raw", 5);
   ros::Publisher pub_info = L.nh.advertise<sensor_msgs::CameraInfo>("/camera/camera_info", 5);
   tf2_ros::TransformBroadcaster tf;
-  ASSERT_TRUE(L.wait([&] { return pub_image.getNumSubscribers() >= 2; }, 60.0));
+  ASSERT_TRUE(L.wait([&] {
+    return pub_image.getNumSubscribers() >= 1 && L.s1.getNumPublishers() >= 1;
+  }, 60.0));
+  ros::WallDuration(2.0).sleep();  // the depth nodelet subscribes after our depth/image
   const ros::Time start = ros::Time::now();
   std::vector<ros::Time> stamps;
   for (int i = 0; i < 6; ++i) {
