@@ -8,7 +8,8 @@
 device: cpu            # torch device: cpu, cuda, cuda:1 (falls back to cpu without CUDA)
 num_threads: 0         # LibTorch intra-op threads; 0 = hardware concurrency (see OMP_WAIT_POLICY
                        # in launch/depth.launch: without it, shared cores make 2 threads slow)
-queue_size: 1          # subscriber queue; the worker keeps only the newest frame anyway
+queue_size: 5          # subscriber queue (image + camera_info are paired from it: 1 loses pairs
+                       # when the CPU is busy); the worker keeps only the newest frame anyway
 image_transport: raw   # transport of the input image (raw, compressed, ... if installed)
 
 # Optional crop of the input (pixels) before resizing to the model input, e.g. to cut

@@ -15,6 +15,7 @@
   <arg name="fine_tune" default="false"/>
   <arg name="use_tf_poses" default="false"/>
   <arg name="checkpoint_dir" default=""/>
+  <arg name="checkpoint_every" default="0"/>     <!-- kept steps between checkpoints -->
   <arg name="depth_threads" default="1"/>
   <arg name="adaptation_threads" default="1"/>
   <arg name="manager" default="depth_manager"/>
@@ -43,6 +44,7 @@
       <param name="fine_tune" value="$(arg fine_tune)"/>
       <param name="use_tf_poses" value="$(arg use_tf_poses)"/>
       <param name="checkpoint_dir" value="$(arg checkpoint_dir)"/>
+      <param name="checkpoint_every" value="$(arg checkpoint_every)"/>
       <remap from="image" to="$(arg image)"/>
     </node>
   </group>

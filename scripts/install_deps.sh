@@ -10,6 +10,8 @@ PACKAGES=(
   catkin python3-catkin-pkg python3-empy ros-core ros-core-dev
   python3-roslaunch python3-rosmaster python3-rostest python3-rosbag
   python3-rostopic python3-rosnode python3-rosparam rosout
+  # Python message modules of bench/soak_monitor.py
+  python3-sensor-msgs python3-rosgraph-msgs python3-std-msgs
   # nodelets, plugins, image transport, conversions
   libnodelet-dev libnodeletlib-dev libnodeletlib-tools pluginlib-dev libclass-loader-dev libbondcpp-dev
   libimage-transport-dev libcv-bridge-dev libcamera-info-manager-dev

@@ -1,0 +1,94 @@
+#!/usr/bin/env python3
+"""Soak-test monitor (bench/soak.sh): counts camera frames in, depth frames and
+consistency messages out, collects every WARN/ERROR/FATAL line from /rosout_agg, and
+samples the nodelet manager's resident memory (VmRSS) once a minute. After the warm-up
+it takes the start RSS; at the end it prints the summary and exits 1 when RSS grew by
+2 % or more, or when no depth came out."""
+import argparse
+import sys
+import time
+
+import rospy
+from rosgraph_msgs.msg import Log
+from sensor_msgs.msg import Image
+from rcvc_depth.msg import Consistency
+
+
+def rss_kb(pid):
+    with open("/proc/%d/status" % pid) as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--pid", type=int, required=True, help="nodelet manager process")
+    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--warmup", type=float, default=120.0, help="seconds before the start RSS")
+    args = ap.parse_args(rospy.myargv()[1:])
+    rospy.init_node("rcvc_soak_monitor")
+    counts = {"in": 0, "depth": 0, "consistency": 0, "updates": 0, "rollbacks": 0}
+    errors = []
+    last = {"version": 0, "step": 0}
+
+    def on_image(_):
+        counts["in"] += 1
+
+    def on_depth(_):
+        counts["depth"] += 1
+
+    def on_consistency(m):
+        counts["consistency"] += 1
+        counts["updates"] += int(m.updated)
+        counts["rollbacks"] += int(m.rolled_back)
+        last["version"] = m.weights_version
+        last["step"] = m.step
+
+    def on_log(m):
+        if m.level >= Log.WARN and m.name != rospy.get_name():
+            errors.append("%s %s: %s" % ({4: "WARN", 8: "ERROR", 16: "FATAL"}.get(m.level, m.level),
+                                         m.name, m.msg))
+
+    rospy.Subscriber("/camera/image_raw", Image, on_image, queue_size=50)
+    rospy.Subscriber("/camera/depth/image", Image, on_depth, queue_size=50)
+    rospy.Subscriber("/camera/adaptation/consistency", Consistency, on_consistency, queue_size=50)
+    rospy.Subscriber("/rosout_agg", Log, on_log, queue_size=100)
+
+    t0 = time.time()
+    samples = []
+    start_rss = None
+    start_counts = None
+    while not rospy.is_shutdown() and time.time() - t0 < args.warmup + 60.0 * args.minutes:
+        time.sleep(5.0)
+        now = time.time() - t0
+        if start_rss is None and now >= args.warmup:
+            start_rss, start_counts = rss_kb(args.pid), dict(counts)
+            print("soak: start (after %.0f s warm-up): RSS %.1f MiB" % (now, start_rss / 1024.0),
+                  flush=True)
+        if not samples or now - samples[-1][0] >= 60.0:
+            samples.append((now, rss_kb(args.pid)))
+            print("soak: t=%5.0f s RSS %.1f MiB in %d depth %d windows %d" %
+                  (now, samples[-1][1] / 1024.0, counts["in"], counts["depth"],
+                   counts["consistency"]), flush=True)
+    end_rss = rss_kb(args.pid)
+    growth = 100.0 * (end_rss - start_rss) / start_rss
+    n = {k: counts[k] - start_counts[k] for k in counts}
+    span = time.time() - t0 - args.warmup
+    print("soak: %.1f min after warm-up: RSS start %.1f MiB, end %.1f MiB, growth %+.2f %%" %
+          (span / 60.0, start_rss / 1024.0, end_rss / 1024.0, growth))
+    print("soak: frames in %d (%.2f Hz), depth out %d (%.2f Hz), consistency windows %d, "
+          "fine-tuning updates kept %d, rolled back %d; weights version %d, step %d" %
+          (n["in"], n["in"] / span, n["depth"], n["depth"] / span, n["consistency"],
+           n["updates"], n["rollbacks"], last["version"], last["step"]))
+    print("soak: %d warning/error lines%s" % (len(errors), ":" if errors else ""))
+    for e in errors[:20]:
+        print("  " + e)
+    ok = growth < 2.0 and n["depth"] > 0 and n["consistency"] > 0
+    print("soak: %s" % ("PASS" if ok else "FAIL"))
+    sys.exit(0 if ok else 1)
+
+
+if __name__ == "__main__":
+    main()
