@@ -5,6 +5,7 @@ samples the nodelet manager's resident memory (VmRSS) once a minute. After the w
 it takes the start RSS; at the end it prints the summary and exits 1 when RSS grew by
 2 % or more, or when no depth came out."""
 import argparse
+import os
 import sys
 import time
 
@@ -22,11 +23,18 @@ def rss_kb(pid):
     return 0
 
 
+def checkpoint_written(d):
+    return not d or (os.path.isdir(d) and any(f.endswith(".rcvc") for f in os.listdir(d)))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--pid", type=int, required=True, help="nodelet manager process")
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--warmup", type=float, default=120.0, help="seconds before the start RSS")
+    ap.add_argument("--checkpoint-dir", default="",
+                    help="also wait for the first checkpoint here before the start RSS (the "
+                    "first write's buffers stay in the process: steady state begins after it)")
     args = ap.parse_args(rospy.myargv()[1:])
     rospy.init_node("rcvc_soak_monitor")
     counts = {"in": 0, "depth": 0, "consistency": 0, "updates": 0, "rollbacks": 0}
@@ -60,11 +68,14 @@ def main():
     samples = []
     start_rss = None
     start_counts = None
-    while not rospy.is_shutdown() and time.time() - t0 < args.warmup + 60.0 * args.minutes:
+    t_start = None
+    while not rospy.is_shutdown() and (start_rss is None or
+                                       time.time() - t_start < 60.0 * args.minutes):
         time.sleep(5.0)
         now = time.time() - t0
-        if start_rss is None and now >= args.warmup:
-            start_rss, start_counts = rss_kb(args.pid), dict(counts)
+        if (start_rss is None and now >= args.warmup and
+                (checkpoint_written(args.checkpoint_dir) or now > 600.0)):
+            start_rss, start_counts, t_start = rss_kb(args.pid), dict(counts), time.time()
             print("soak: start (after %.0f s warm-up): RSS %.1f MiB" % (now, start_rss / 1024.0),
                   flush=True)
         if not samples or now - samples[-1][0] >= 60.0:
@@ -75,7 +86,7 @@ def main():
     end_rss = rss_kb(args.pid)
     growth = 100.0 * (end_rss - start_rss) / start_rss
     n = {k: counts[k] - start_counts[k] for k in counts}
-    span = time.time() - t0 - args.warmup
+    span = time.time() - t_start
     print("soak: %.1f min after warm-up: RSS start %.1f MiB, end %.1f MiB, growth %+.2f %%" %
           (span / 60.0, start_rss / 1024.0, end_rss / 1024.0, growth))
     print("soak: frames in %d (%.2f Hz), depth out %d (%.2f Hz), consistency windows %d, "

@@ -162,6 +162,43 @@ def fmt_ms(ms):
     return "%.1f ms" % ms if ms < 1000 else "%.2f s" % (ms / 1000)
 
 
+def _number(text, key):
+    """The first number after ``key`` in ``text``."""
+    i = text.index(key) + len(key)
+    j = i
+    while j < len(text) and not (text[j].isdigit() or text[j] == "-"):
+        j += 1
+    k = j
+    while k < len(text) and (text[k].isdigit() or text[k] in ".-e"):
+        k += 1
+    return float(text[j:k])
+
+
+def nodelet_overhead(bindir, tmp, model, threads):
+    """``bench_depth_nodelet`` (launch/bench.launch, its own roscore) on a synthetic bag."""
+    subprocess.run([os.path.join(bindir, "rcvc_synth"), "--out", tmp, "--drives", "1",
+                    "--test-drives", "0", "--frames", "30", "--bag"], check=True,
+                   capture_output=True)
+    bag = os.path.join(tmp, "bags", "2026_01_01_drive_0001_sync.bag")
+    out = subprocess.run(["roslaunch", "-p", "11511", os.path.join(ROOT, "launch", "bench.launch"),
+                          "bag:=" + bag, "model:=" + model, "frames:=30",
+                          "threads:=%d" % threads], capture_output=True, text=True,
+                         timeout=900).stdout
+    return OrderedDict(bare_ms=_number(out, "bare DepthModel::infer:  median"),
+                       loop_ms=_number(out, "median end-to-end latency"),
+                       overhead_ms=_number(out, "(paired per frame): median"),
+                       overhead_pct=_number(out.split("(paired per frame): median")[1], "ms ("))
+
+
+def adaptation_step(bindir, model, threads):
+    out = subprocess.run([os.path.join(bindir, "bench_adaptation"), "--model", model,
+                          "--threads", str(threads)], capture_output=True, text=True,
+                         check=True).stdout
+    size = out.split(" at ")[1].split(",")[0]
+    return OrderedDict(size=size, consistency_ms=_number(out, "consistency (objective, no grad):"),
+                       window_ms=_number(out, "one adaptation window (sum):"))
+
+
 def vda_run(binary, threads, variant, n, reps, timeout=None):
     """One ``bench_speed vda`` process; None when it ran past ``timeout`` seconds."""
     try:
@@ -220,7 +257,7 @@ def main():
     ap.add_argument("--vda-max-gib", type=float, default=12.0,
                     help="... and the next run's predicted peak under this")
     ap.add_argument("--skip", default="", help="comma list of rows to skip: "
-                    "forward,roofline,deform,vda,train")
+                    "forward,roofline,deform,vda,train,nodelet,adaptation")
     ap.add_argument("--json", help="write every measurement here")
     a = ap.parse_args()
     skip = set(s for s in a.skip.split(",") if s)
@@ -409,6 +446,23 @@ def main():
         rows.append(("vda", "VDA fwd+bwd, fast, n=%d (640x192)" % fast_full["n"],
                      "%s, peak RSS +%.0f MB" % (fmt_ms(fast_full["median_ms"]),
                                                 fast_full["grew_mb"]), "", ""))
+
+    # -- 5. the nodelet path and one adaptation window (programs of their own) ---------
+    bindir = os.path.dirname(a.bench)
+    if "nodelet" not in skip:
+        nres = nodelet_overhead(bindir, tmp, a.model, a.threads)
+        results["nodelet"] = nres
+        rows.append(("nodelet", "depth nodelet, Image in -> depth + camera_info + colour + "
+                     "cloud out, 640x192 camera, vs bare `DepthModel::infer` (same frames)",
+                     "%.1f ms (bare %.1f ms)" % (nres["loop_ms"], nres["bare_ms"]), "",
+                     "overhead %.1f ms = %.1f %% of the forward (paired median)"
+                     % (nres["overhead_ms"], nres["overhead_pct"])))
+    if "adaptation" not in skip:
+        ares = adaptation_step(bindir, a.model, a.threads)
+        results["adaptation"] = ares
+        rows.append(("adaptation", "one adaptation window at %s (consistency + 1 fine-tuning "
+                     "step + guard)" % ares["size"], fmt_ms(ares["window_ms"]), "",
+                     "consistency alone %s" % fmt_ms(ares["consistency_ms"])))
 
     shutil.rmtree(tmp, ignore_errors=True)
     results["loadavg_end"] = os.getloadavg()

@@ -8,6 +8,9 @@
 #   RCVC_WS=/path/to/ws bash bench/speed_table.sh --json /tmp/speed.json
 set -euo pipefail
 source "$(dirname "$0")/../scripts/env.sh"
+set +u  # catkin's setup scripts read unset variables (roslaunch for the nodelet row)
+source "$RCVC_WS/devel/setup.bash"
+set -u
 bin="$RCVC_WS/devel/lib/rcvc_depth/bench_speed"
 if [[ ! -x "$bin" ]]; then
   echo "speed_table: $bin not found; build it: RCVC_WS=$RCVC_WS bash scripts/build.sh bench_speed" >&2

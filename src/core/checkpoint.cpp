@@ -20,7 +20,8 @@ constexpr char kEndMagic[8] = {'R', 'C', 'V', 'C', 'E', 'N', 'D', '!'};
 constexpr uint32_t kVersion = 1;
 
 // CRC-32 with zlib's reflected polynomial 0xEDB88320 (Python: zlib.crc32).
-uint32_t crc32(const char* data, size_t n) {
+// `crc` continues a running checksum (0 to start).
+uint32_t crc32(const char* data, size_t n, uint32_t crc = 0) {
   static const auto table = [] {
     std::array<uint32_t, 256> t{};
     for (uint32_t i = 0; i < 256; ++i) {
@@ -30,7 +31,7 @@ uint32_t crc32(const char* data, size_t n) {
     }
     return t;
   }();
-  uint32_t c = 0xFFFFFFFFu;
+  uint32_t c = crc ^ 0xFFFFFFFFu;
   for (size_t i = 0; i < n; ++i)
     c = table[(c ^ static_cast<unsigned char>(data[i])) & 0xFF] ^ (c >> 8);
   return c ^ 0xFFFFFFFFu;
@@ -207,44 +208,56 @@ void ModelCard::validate(const std::string& file) const {
 
 void Checkpoint::save(const std::string& target, bool fp16) const {
   card.validate(target);
-  std::string buf(kMagic, sizeof(kMagic));
-  put<uint32_t>(buf, kVersion);
+  // Streamed to the temporary file tensor by tensor (no second copy of the weights in
+  // memory), checksummed on the way, fsynced, then renamed over the target.
+  const std::string tmp = target + ".tmp." + std::to_string(::getpid());
+  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+  if (fd < 0) throw CheckpointError(target + ": cannot write: " + std::strerror(errno));
+  uint32_t crc = 0;
+  auto fail = [&](const std::string& what) {
+    const std::string err = std::strerror(errno);
+    ::close(fd);
+    ::unlink(tmp.c_str());
+    throw CheckpointError(target + ": " + what + ": " + err);
+  };
+  auto write_all = [&](const char* data, size_t n, bool checksum) {
+    if (checksum) crc = crc32(data, n, crc);
+    size_t off = 0;
+    while (off < n) {
+      const ssize_t w = ::write(fd, data + off, n - off);
+      if (w < 0) fail("write failed");
+      off += static_cast<size_t>(w);
+    }
+  };
+  std::string head(kMagic, sizeof(kMagic));
+  put<uint32_t>(head, kVersion);
   const std::string text = card.to_text();
-  put<uint32_t>(buf, static_cast<uint32_t>(text.size()));
-  buf += text;
-  put<uint32_t>(buf, static_cast<uint32_t>(tensors.size()));
+  put<uint32_t>(head, static_cast<uint32_t>(text.size()));
+  head += text;
+  put<uint32_t>(head, static_cast<uint32_t>(tensors.size()));
+  write_all(head.data(), head.size(), true);
   for (const auto& [name, tensor] : tensors) {
     torch::Tensor t = tensor.detach().to(torch::kCPU);
     if (fp16 && t.is_floating_point()) t = t.to(torch::kFloat16);
     if (t.scalar_type() == torch::kFloat64) t = t.to(torch::kFloat32);
     t = t.contiguous();
-    put<uint32_t>(buf, static_cast<uint32_t>(name.size()));
-    buf += name;
-    put<uint8_t>(buf, dtype_code(t.scalar_type(), name));
-    put<uint8_t>(buf, static_cast<uint8_t>(t.dim()));
-    for (int64_t d : t.sizes()) put<int64_t>(buf, d);
+    std::string h;
+    put<uint32_t>(h, static_cast<uint32_t>(name.size()));
+    h += name;
+    put<uint8_t>(h, dtype_code(t.scalar_type(), name));
+    put<uint8_t>(h, static_cast<uint8_t>(t.dim()));
+    for (int64_t d : t.sizes()) put<int64_t>(h, d);
     const uint64_t nbytes = t.numel() * t.element_size();
-    put<uint64_t>(buf, nbytes);
-    buf.append(static_cast<const char*>(t.data_ptr()), nbytes);
+    put<uint64_t>(h, nbytes);
+    write_all(h.data(), h.size(), true);
+    write_all(static_cast<const char*>(t.data_ptr()), nbytes, true);
   }
-  put<uint32_t>(buf, crc32(buf.data(), buf.size()));
-  buf.append(kEndMagic, sizeof(kEndMagic));
-
-  const std::string tmp = target + ".tmp." + std::to_string(::getpid());
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-  if (fd < 0) throw CheckpointError(target + ": cannot write: " + std::strerror(errno));
-  size_t off = 0;
-  while (off < buf.size()) {
-    const ssize_t n = ::write(fd, buf.data() + off, buf.size() - off);
-    if (n < 0) {
-      const std::string err = std::strerror(errno);
-      ::close(fd);
-      ::unlink(tmp.c_str());
-      throw CheckpointError(target + ": write failed: " + err);
-    }
-    off += static_cast<size_t>(n);
-  }
-  if (::fsync(fd) != 0 || ::close(fd) != 0 || ::rename(tmp.c_str(), target.c_str()) != 0) {
+  std::string tail;
+  put<uint32_t>(tail, crc);
+  tail.append(kEndMagic, sizeof(kEndMagic));
+  write_all(tail.data(), tail.size(), false);
+  if (::fsync(fd) != 0) fail("could not finish writing");
+  if (::close(fd) != 0 || ::rename(tmp.c_str(), target.c_str()) != 0) {
     const std::string err = std::strerror(errno);
     ::unlink(tmp.c_str());
     throw CheckpointError(target + ": could not finish writing: " + err);

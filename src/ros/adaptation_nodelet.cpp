@@ -363,11 +363,12 @@ void AdaptationNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& st
                  "consistency worse than " + std::to_string(warn_threshold_) + " for " +
                      std::to_string(s.bad_windows_in_row) +
                      " windows: depth not to be trusted now");
-  else if (s.rejected > 0 && !last_error_.empty())
+  else if (s.rejected > rejected_at_last_diag_)
     stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, "rejecting frames: " + last_error_);
   else
     stat.summary(diagnostic_msgs::DiagnosticStatus::OK,
                  s.windows > 0 ? "consistent" : "waiting for three frames");
+  rejected_at_last_diag_ = s.rejected;
 }
 
 }  // namespace ros_layer

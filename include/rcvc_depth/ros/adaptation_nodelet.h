@@ -106,6 +106,7 @@ class AdaptationNodelet : public nodelet::Nodelet {
   std::string last_error_, last_note_, last_checkpoint_, pose_source_;
   std::map<std::string, ros::WallTime> error_times_;
   long saved_at_step_ = 0;
+  long rejected_at_last_diag_ = 0;  // WARN only while frames are being rejected
 };
 
 }  // namespace ros_layer
