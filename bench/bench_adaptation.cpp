@@ -7,20 +7,12 @@
 #include <cstdio>
 #include <string>
 
+#include "bench_util.h"
 #include "rcvc_depth/core/adaptation.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
-
-namespace {
-
-double median(std::vector<double> v) {
-  std::sort(v.begin(), v.end());
-  return v[v.size() / 2];
-}
-
-}  // namespace
 
 int main(int argc, char** argv) {
   prepare_process(argv);
@@ -28,9 +20,12 @@ int main(int argc, char** argv) {
   int threads = 0, repeats = 7;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string a = argv[i];
-    if (a == "--model") model = argv[i + 1];
-    else if (a == "--threads") threads = std::stoi(argv[i + 1]);
-    else if (a == "--repeats") repeats = std::stoi(argv[i + 1]);
+    if (a == "--model")
+      model = argv[i + 1];
+    else if (a == "--threads")
+      threads = std::stoi(argv[i + 1]);
+    else if (a == "--repeats")
+      repeats = std::stoi(argv[i + 1]);
   }
   threads = configure_threads(threads);
   AdaptationConfig cfg;
@@ -67,6 +62,7 @@ int main(int argc, char** argv) {
       "  fine-tuning (1 step + guard evaluation):   median %.0f ms\n"
       "  one adaptation window (sum):               median %.0f ms\n",
       model.c_str(), a.card().width, a.card().height, threads, consistency.size(),
-      median(consistency), median(update), median(consistency) + median(update));
+      rcvc_bench::median(consistency), rcvc_bench::median(update),
+      rcvc_bench::median(consistency) + rcvc_bench::median(update));
   return 0;
 }

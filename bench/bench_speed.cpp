@@ -31,6 +31,7 @@
 #include <string>
 #include <vector>
 
+#include "bench_util.h"
 #include "rcvc_depth/core/checkpoint.h"
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/losses/vda_loss.h"
@@ -43,20 +44,6 @@ using namespace rcvc_depth::core;
 namespace {
 
 using Clock = std::chrono::steady_clock;
-
-long vm_hwm_kb() {  // peak resident set size so far
-  std::ifstream in("/proc/self/status");
-  std::string key;
-  long value = 0;
-  while (in >> key) {
-    if (key == "VmHWM:") {
-      in >> value;
-      return value;
-    }
-    in.ignore(1 << 12, '\n');
-  }
-  return value;
-}
 
 long minor_faults() {
   rusage r{};
@@ -293,7 +280,7 @@ int vda(const std::string& variant, int64_t n, int reps) {
   const VoxelGridConfig cfg;
   const bool ref = variant == "reference";
   if (!ref && variant != "fast") throw std::runtime_error("vda fast|reference");
-  const long before = vm_hwm_kb();
+  const long before = rcvc_bench::vm_hwm_kb();
   double loss = 0;
   const auto ms = time_ms(
       reps,
@@ -306,7 +293,7 @@ int vda(const std::string& variant, int64_t n, int reps) {
       },
       1);
   reply("\"ms\": " + json_list(ms) + ", \"hwm_before_kb\": " + std::to_string(before) +
-        ", \"hwm_kb\": " + std::to_string(vm_hwm_kb()) + ", \"cells\": " +
+        ", \"hwm_kb\": " + std::to_string(rcvc_bench::vm_hwm_kb()) + ", \"cells\": " +
         std::to_string(cfg.cells()) + ", \"loss\": " + std::to_string(loss));
   return 0;
 }

@@ -7,26 +7,9 @@
 #include <fstream>
 #include <string>
 
+#include "bench_util.h"
 #include "rcvc_depth/core/losses/vda_loss.h"
 #include "rcvc_depth/core/threads.h"
-
-namespace {
-
-long vm_hwm_kb() {  // peak resident set size so far
-  std::ifstream in("/proc/self/status");
-  std::string key;
-  long value = 0;
-  while (in >> key) {
-    if (key == "VmHWM:") {
-      in >> value;
-      return value;
-    }
-    in.ignore(1 << 12, '\n');
-  }
-  return value;
-}
-
-}  // namespace
 
 int main() {
   using namespace rcvc_depth::core;
@@ -39,7 +22,7 @@ int main() {
   torch::Tensor ps = (base + 0.3 * torch::randn_like(base)).requires_grad_(true);
   const VoxelGridConfig cfg;
   vda_loss(pt, ps, cfg).backward();  // warm-up
-  const long before = vm_hwm_kb();
+  const long before = rcvc_bench::vm_hwm_kb();
   const int runs = 20;
   const auto t0 = std::chrono::steady_clock::now();
   for (int i = 0; i < runs; ++i) {
@@ -53,7 +36,7 @@ int main() {
   std::printf(
       "bench_vda: n = %ld points per cloud, %ld voxels, %d threads: %.2f ms per "
       "forward+backward, peak RSS %.1f MB (grew %.1f MB over the runs)\n",
-      static_cast<long>(n), static_cast<long>(cfg.cells()), threads, ms, vm_hwm_kb() / 1024.0,
-      (vm_hwm_kb() - before) / 1024.0);
+      static_cast<long>(n), static_cast<long>(cfg.cells()), threads, ms,
+      rcvc_bench::vm_hwm_kb() / 1024.0, (rcvc_bench::vm_hwm_kb() - before) / 1024.0);
   return 0;
 }

@@ -32,8 +32,9 @@ publish_error_image: true  # adaptation/error_image: 32FC1 per-pixel photometric
 use_dfa: true            # the L_RE / L_DF terms (OffsetNet from the checkpoint)
 use_vda: true            # the L_VDA term
 # Diagnostics warn when the total objective stays above warn_threshold for
-# warn_windows windows in a row: the depth is not to be trusted right now. The shipped
-# model's total on its own synthetic validation drive is about 0.12-0.16.
+# warn_windows windows in a row: the depth is not to be trusted right now. Measured
+# totals of the shipped model: 0.02-0.05 on synthetic drives (rcvc_adapt), 0.077-0.091 on
+# the six real KITTI frames (test_core_adaptation's windows); 0.2 is over twice those.
 warn_threshold: 0.2
 warn_windows: 5
 

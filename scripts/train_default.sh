@@ -33,4 +33,4 @@ train_to 900
 keep_at 900 build/train/dfa_vda_900
 train_to 1600
 "$bin/rcvc_train" --config config/train_default.yaml --threads "$threads" --resume \
-  --max-steps 1600 --export models/default.rcvc
+  --max-steps 1600 --export models/default.rcvc --export-all

@@ -117,15 +117,14 @@ double OnlineAdapter::update_pose_scale(const AdaptFrame& prev, const AdaptFrame
     PoseNet& pose = trainer_->pose();
     pose->eval();
     const torch::Tensor r = ref.image.to(config_.device);
-    const double pn =
-        0.5 * (pose->transform(r, prev.image.to(config_.device), -1)
-                   .index({0, torch::indexing::Slice(0, 3), 3})
-                   .norm()
-                   .item<double>() +
-               pose->transform(r, next.image.to(config_.device), 1)
-                   .index({0, torch::indexing::Slice(0, 3), 3})
-                   .norm()
-                   .item<double>());
+    const double pn = 0.5 * (pose->transform(r, prev.image.to(config_.device), -1)
+                                 .index({0, torch::indexing::Slice(0, 3), 3})
+                                 .norm()
+                                 .item<double>() +
+                             pose->transform(r, next.image.to(config_.device), 1)
+                                 .index({0, torch::indexing::Slice(0, 3), 3})
+                                 .norm()
+                                 .item<double>());
     scale_ratios_.push_back(pn / given);
     if (scale_ratios_.size() > 50) scale_ratios_.pop_front();
   }

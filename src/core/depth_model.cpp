@@ -22,6 +22,20 @@ torch::Tensor resize_bilinear(const torch::Tensor& x, int64_t h, int64_t w) {
 
 }  // namespace
 
+torch::Device parse_device(const std::string& name, std::string* note) {
+  torch::Device device(torch::kCPU);
+  try {
+    device = torch::Device(name);
+  } catch (const std::exception&) {
+    throw std::invalid_argument("'" + name + "' is not a torch device (cpu, cuda, cuda:0, ...)");
+  }
+  if (device.is_cuda() && !torch::cuda::is_available()) {
+    if (note) *note = "device '" + name + "' requested but CUDA is not available: running on cpu";
+    return torch::Device(torch::kCPU);
+  }
+  return device;
+}
+
 DepthModel::DepthModel(const ModelCard& card, torch::Device device) : card_(card), device_(device) {
   card_.validate("model card");
   encoder_ = ResnetEncoder(card_.num_layers, 1);

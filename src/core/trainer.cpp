@@ -4,8 +4,8 @@
 
 #include <algorithm>
 #include <cmath>
-#include <stdexcept>
 #include <filesystem>
+#include <stdexcept>
 
 namespace rcvc_depth {
 namespace core {
@@ -90,7 +90,8 @@ void Trainer::restore(const TrainerState& s) {
     for (auto& p : m->parameters()) p.copy_(s.tensors.at(i++));
     for (auto& b : m->buffers()) b.copy_(s.tensors.at(i++));
   }
-  if (i != s.tensors.size()) throw std::invalid_argument("Trainer::restore: state of another model");
+  if (i != s.tensors.size())
+    throw std::invalid_argument("Trainer::restore: state of another model");
   optimizer_->state().clear();
   step_ = s.step;
 }

@@ -66,18 +66,13 @@ void AdaptationNodelet::onInit() {
     NODELET_FATAL("parameter ~model is required: the .rcvc checkpoint to adapt");
     throw std::runtime_error("rcvc_depth adaptation: ~model not set");
   }
-  const std::string device_name = pnh.param<std::string>("device", "cpu");
   try {
-    cfg.device = torch::Device(device_name);
-  } catch (const std::exception&) {
-    NODELET_FATAL("~device '%s' is not a torch device (cpu, cuda, cuda:0, ...)",
-                  device_name.c_str());
+    std::string note;
+    cfg.device = core::parse_device(pnh.param<std::string>("device", "cpu"), &note);
+    if (!note.empty()) NODELET_ERROR("~%s", note.c_str());
+  } catch (const std::exception& e) {
+    NODELET_FATAL("~device %s", e.what());
     throw;
-  }
-  if (cfg.device.is_cuda() && !torch::cuda::is_available()) {
-    NODELET_ERROR("~device '%s' requested but CUDA is not available: running on cpu",
-                  device_name.c_str());
-    cfg.device = torch::Device(torch::kCPU);
   }
   pnh.param("num_threads", num_threads_, 1);
   pnh.param("use_tf_poses", use_tf_poses_, false);
@@ -123,16 +118,15 @@ void AdaptationNodelet::onInit() {
   const auto& loaded = adapter_->loaded_components();
   const bool has_pose = std::find(loaded.begin(), loaded.end(), "pose") != loaded.end();
   if (!has_pose && !use_tf_poses_)
-    NODELET_WARN("adaptation: '%s' has no PoseNet; PoseNet starts from random weights, so "
-                 "consistency is meaningless until it learns: set use_tf_poses",
-                 cfg.model_path.c_str());
-  NODELET_INFO("adaptation: %s%s, %dx%d, fine_tune %s, poses from %s",
-               cfg.model_path.c_str(),
-               adapter_->resumed_from().empty()
-                   ? ""
-                   : (" resumed from " + adapter_->resumed_from()).c_str(),
-               adapter_->card().width, adapter_->card().height, cfg.fine_tune ? "on" : "off",
-               use_tf_poses_ ? ("TF " + odom_frame_ + " -> camera").c_str() : "PoseNet");
+    NODELET_WARN(
+        "adaptation: '%s' has no PoseNet; PoseNet starts from random weights, so "
+        "consistency is meaningless until it learns: set use_tf_poses",
+        cfg.model_path.c_str());
+  NODELET_INFO(
+      "adaptation: %s%s, %dx%d, fine_tune %s, poses from %s", cfg.model_path.c_str(),
+      adapter_->resumed_from().empty() ? "" : (" resumed from " + adapter_->resumed_from()).c_str(),
+      adapter_->card().width, adapter_->card().height, cfg.fine_tune ? "on" : "off",
+      use_tf_poses_ ? ("TF " + odom_frame_ + " -> camera").c_str() : "PoseNet");
 
   if (use_tf_poses_ || stride_metres_ > 0) {
     tf_buffer_ = std::make_unique<tf2_ros::Buffer>();
@@ -306,9 +300,9 @@ bool AdaptationNodelet::save_cb(std_srvs::Trigger::Request&, std_srvs::Trigger::
   try {
     std::lock_guard<std::mutex> lock(adapter_mutex_);
     res.message = adapter_->save_checkpoint();
-    saved_at_step_ = adapter_->step();
     res.success = true;
     std::lock_guard<std::mutex> slock(stats_mutex_);
+    saved_at_step_ = adapter_->step();
     last_checkpoint_ = res.message;
   } catch (const std::exception& e) {
     res.success = false;
@@ -319,19 +313,12 @@ bool AdaptationNodelet::save_cb(std_srvs::Trigger::Request&, std_srvs::Trigger::
 }
 
 void AdaptationNodelet::reject(const std::string& what, const std_msgs::Header& header) {
-  static constexpr double kPeriod = 5.0;
   bool log = false;
   {
     std::lock_guard<std::mutex> lock(stats_mutex_);
     ++stats_.rejected;
     last_error_ = what;
-    const ros::WallTime now = ros::WallTime::now();
-    auto it = error_times_.find(what);
-    if (it == error_times_.end() || (now - it->second).toSec() > kPeriod) {
-      if (error_times_.size() > 64) error_times_.clear();
-      error_times_[what] = now;
-      log = true;
-    }
+    log = log_throttle_.should_log(what);
   }
   if (log)
     NODELET_ERROR("adaptation: dropped frame (stamp %.3f, frame '%s'): %s", header.stamp.toSec(),

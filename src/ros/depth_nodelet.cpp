@@ -128,19 +128,14 @@ void DepthNodelet::load_model(ros::NodeHandle& pnh) {
         "a random-weight network, timing only)");
     throw std::runtime_error("rcvc_depth: ~model not set");
   }
-  const std::string device_name = pnh.param<std::string>("device", "cpu");
   torch::Device device(torch::kCPU);
   try {
-    device = torch::Device(device_name);
+    std::string note;
+    device = core::parse_device(pnh.param<std::string>("device", "cpu"), &note);
+    if (!note.empty()) NODELET_ERROR("~%s", note.c_str());
   } catch (const std::exception& e) {
-    NODELET_FATAL("~device '%s' is not a torch device (cpu, cuda, cuda:0, ...)",
-                  device_name.c_str());
+    NODELET_FATAL("~device %s", e.what());
     throw;
-  }
-  if (device.is_cuda() && !torch::cuda::is_available()) {
-    NODELET_ERROR("~device '%s' requested but CUDA is not available: running on cpu",
-                  device_name.c_str());
-    device = torch::Device(torch::kCPU);
   }
   try {
     if (model_path_.rfind(kUntrained, 0) == 0) {
@@ -224,19 +219,12 @@ void DepthNodelet::worker() {
 
 void DepthNodelet::reject(const std::string& what, const std_msgs::Header& header) {
   // Throttled per distinct message: two different bad inputs in a row are both named.
-  static constexpr double kPeriod = 5.0;
   bool log = false;
   {
     std::lock_guard<std::mutex> lock(stats_mutex_);
     ++stats_.rejected;
     last_error_ = what;
-    const ros::WallTime now = ros::WallTime::now();
-    auto it = error_times_.find(what);
-    if (it == error_times_.end() || (now - it->second).toSec() > kPeriod) {
-      if (error_times_.size() > 64) error_times_.clear();
-      error_times_[what] = now;
-      log = true;
-    }
+    log = log_throttle_.should_log(what);
   }
   if (log)
     NODELET_ERROR("dropped frame (stamp %.3f, frame '%s'): %s", header.stamp.toSec(),

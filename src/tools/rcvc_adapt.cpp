@@ -59,7 +59,8 @@ std::vector<std::string> split_list(const std::string& s) {
   size_t start = 0;
   while (start <= s.size()) {
     const size_t end = s.find(',', start);
-    const std::string item = s.substr(start, end == std::string::npos ? std::string::npos : end - start);
+    const std::string item =
+        s.substr(start, end == std::string::npos ? std::string::npos : end - start);
     if (!item.empty()) out.push_back(item);
     if (end == std::string::npos) break;
     start = end + 1;
@@ -75,28 +76,44 @@ bool parse(int argc, char** argv, Options* o) {
       return argv[++i];
     };
     if (a == "--help" || a == "-h") return false;
-    if (a == "--model") o->adapt.model_path = value();
-    else if (a == "--drive") o->drive = value();
-    else if (a == "--calib") o->calib = value();
+    if (a == "--model")
+      o->adapt.model_path = value();
+    else if (a == "--drive")
+      o->drive = value();
+    else if (a == "--calib")
+      o->calib = value();
     else if (a == "--frames") {
       const std::string v = value();
       const size_t c = v.find(':');
       if (c == std::string::npos) throw std::invalid_argument("--frames wants A:B");
       o->first = std::stoi(v.substr(0, c));
       o->last = std::stoi(v.substr(c + 1));
-    } else if (a == "--stride") o->stride = std::stoi(value());
-    else if (a == "--passes") o->passes = std::stoi(value());
-    else if (a == "--gt-poses") o->gt_poses = true;
-    else if (a == "--fine-tune") o->adapt.fine_tune = true;
-    else if (a == "--lr") o->adapt.learning_rate = std::stod(value());
-    else if (a == "--train-parts") o->adapt.train_parts = split_list(value());
-    else if (a == "--steps-per-window") o->adapt.steps_per_window = std::stoi(value());
-    else if (a == "--holdout-every") o->adapt.holdout_every = std::stoi(value());
-    else if (a == "--guard") o->adapt.guard_threshold = std::stod(value());
-    else if (a == "--checkpoint-dir") o->adapt.checkpoint_dir = value();
-    else if (a == "--checkpoint-every") o->adapt.checkpoint_every = std::stoi(value());
-    else if (a == "--export") o->export_path = value();
-    else if (a == "--threads") o->threads = std::stoi(value());
+    } else if (a == "--stride")
+      o->stride = std::stoi(value());
+    else if (a == "--passes")
+      o->passes = std::stoi(value());
+    else if (a == "--gt-poses")
+      o->gt_poses = true;
+    else if (a == "--fine-tune")
+      o->adapt.fine_tune = true;
+    else if (a == "--lr")
+      o->adapt.learning_rate = std::stod(value());
+    else if (a == "--train-parts")
+      o->adapt.train_parts = split_list(value());
+    else if (a == "--steps-per-window")
+      o->adapt.steps_per_window = std::stoi(value());
+    else if (a == "--holdout-every")
+      o->adapt.holdout_every = std::stoi(value());
+    else if (a == "--guard")
+      o->adapt.guard_threshold = std::stod(value());
+    else if (a == "--checkpoint-dir")
+      o->adapt.checkpoint_dir = value();
+    else if (a == "--checkpoint-every")
+      o->adapt.checkpoint_every = std::stoi(value());
+    else if (a == "--export")
+      o->export_path = value();
+    else if (a == "--threads")
+      o->threads = std::stoi(value());
     else {
       std::fprintf(stderr, "rcvc_adapt: unknown argument '%s'\n", a.c_str());
       return false;
@@ -150,7 +167,8 @@ int main(int argc, char** argv) {
       if (e.path().extension() == ".png") files.push_back(e.path().string());
     }
     std::sort(files.begin(), files.end());
-    const int last = opt.last < 0 ? int(files.size()) - 1 : std::min(opt.last, int(files.size()) - 1);
+    const int last =
+        opt.last < 0 ? int(files.size()) - 1 : std::min(opt.last, int(files.size()) - 1);
     if (files.empty() || last - opt.first + 1 < 1 + 2 * opt.stride)
       throw std::runtime_error(images.string() + ": not enough frames for one window");
     const std::string calib =

@@ -33,6 +33,7 @@ void on_sigint(int) { g_stop = true; }
 struct Settings {
   std::string data, split = "splits/synthetic/train_files.txt", out = "train_out", trained_on;
   std::string export_path;
+  bool export_all = false;
   int batch_size = 4, workers = 2, epochs = 40, threads = 0, checkpoint_every = 500;
   int64_t max_steps = 0;
   int log_every = 50;
@@ -112,6 +113,8 @@ std::vector<Option> options(Settings& s) {
        "term's gradient norm into DepthNet (with --resume: of the checkpoint)",
        num(&s.gradient_report), "0"},
       {"export", "after training, write the depth model (fp16) here", str(&s.export_path), ""},
+      {"export-all", "--export writes every network (DepthNet, PoseNet, OffsetNet: what online "
+       "adaptation needs), not DepthNet alone", flag(&s.export_all, true), "false", true},
       {"world-size", "processes training together (env WORLD_SIZE)", num(&s.dist.world_size),
        std::to_string(s.dist.world_size)},
       {"rank", "this process's rank, 0 .. world-size - 1 (env RANK)", num(&s.dist.rank),
@@ -466,7 +469,13 @@ int main(int argc, char** argv) {
       std::printf("\nrcvc_train: interrupted; checkpoint saved at step %ld\n",
                   static_cast<long>(trainer.global_step()));
     if (!s.export_path.empty() && !stop) {
-      trainer.depth().save(s.export_path, true);
+      if (s.export_all) {
+        Checkpoint all = trainer.checkpoint();
+        all.card.extra.clear();
+        all.save(s.export_path, true);
+      } else {
+        trainer.depth().save(s.export_path, true);
+      }
       std::printf("\nrcvc_train: exported %s\n", s.export_path.c_str());
     }
     std::printf("\nrcvc_train: done at step %ld; %s/checkpoint.rcvc, log.csv, losses.png\n",

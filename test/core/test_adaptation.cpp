@@ -1,8 +1,8 @@
 // Online adaptation (core, no ROS): the guard's rollback, the registry hand-off,
 // checkpoints that survive kill -9 mid-write, and VDA with true vs wrong poses on real
 // KITTI frames.
-#include <gtest/gtest.h>
 #include <fcntl.h>
+#include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -40,8 +40,8 @@ std::vector<AdaptFrame> synthetic_frames(OnlineAdapter& a, int n, uint64_t seed 
   const auto& c = seq.camera();
   for (int i = 0; i < n; ++i) {
     seq.render(i, &r, &f);
-    out.push_back(
-        a.prepare(f.rgb, ColorOrder::kRGB, c.fx, c.fy, c.cx, c.cy, seq.time(i), seq.camera_pose(i)));
+    out.push_back(a.prepare(f.rgb, ColorOrder::kRGB, c.fx, c.fy, c.cx, c.cy, seq.time(i),
+                            seq.camera_pose(i)));
   }
   return out;
 }
@@ -279,8 +279,8 @@ TEST(Adaptation, RealKittiVdaPrefersTruePoses) {
   }
   for (int t = 1; t + 1 < 6; ++t) {
     const LossTerms truth = a.evaluate(frames[t - 1], frames[t], frames[t + 1]);
-    for (const auto& v : {truth.photometric, truth.smoothness, truth.re, truth.df, truth.vda,
-                          truth.total})
+    for (const auto& v :
+         {truth.photometric, truth.smoothness, truth.re, truth.df, truth.vda, truth.total})
       EXPECT_TRUE(std::isfinite(v.item<double>()));
     EXPECT_TRUE(std::isfinite(a.pose_scale()));
     // Wrong: the neighbours' poses swapped (the car seen driving backwards).
@@ -289,9 +289,9 @@ TEST(Adaptation, RealKittiVdaPrefersTruePoses) {
     const LossTerms wrong = a.evaluate(prev, frames[t], next);
     EXPECT_LT(truth.vda.item<double>(), wrong.vda.item<double>()) << "window " << t;
     EXPECT_LT(truth.photometric.item<double>(), wrong.photometric.item<double>()) << "window " << t;
-    std::printf("window %d: pose scale %.5f; L_VDA true %.5f, wrong %.5f; L_ph true %.4f, wrong %.4f\n",
-                t, a.pose_scale(),
-                truth.vda.item<double>(), wrong.vda.item<double>(),
-                truth.photometric.item<double>(), wrong.photometric.item<double>());
+    std::printf(
+        "window %d: pose scale %.5f; L_VDA true %.5f, wrong %.5f; L_ph true %.4f, wrong %.4f\n", t,
+        a.pose_scale(), truth.vda.item<double>(), wrong.vda.item<double>(),
+        truth.photometric.item<double>(), wrong.photometric.item<double>());
   }
 }

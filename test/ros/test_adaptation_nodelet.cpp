@@ -41,10 +41,9 @@ struct Listener {
   ros::Subscriber s1, s2, s3;
 
   Listener() {
-    s1 = nh.subscribe<sensor_msgs::Image>("/camera/depth/image", 100,
-                                          [this](const sensor_msgs::ImageConstPtr& m) {
-                                            depth.push_back(m);
-                                          });
+    s1 = nh.subscribe<sensor_msgs::Image>(
+        "/camera/depth/image", 100,
+        [this](const sensor_msgs::ImageConstPtr& m) { depth.push_back(m); });
     s2 = nh.subscribe<rcvc_depth::Consistency>(
         "/camera/adaptation/consistency", 100,
         [this](const rcvc_depth::ConsistencyConstPtr& m) { consistency.push_back(m); });
@@ -92,7 +91,8 @@ double max_abs_diff(const sensor_msgs::Image& a, const sensor_msgs::Image& b) {
   const float* x = reinterpret_cast<const float*>(a.data.data());
   const float* y = reinterpret_cast<const float*>(b.data.data());
   double m = 0;
-  for (size_t i = 0; i < size_t(a.width) * a.height; ++i) m = std::max(m, double(std::abs(x[i] - y[i])));
+  for (size_t i = 0; i < size_t(a.width) * a.height; ++i)
+    m = std::max(m, double(std::abs(x[i] - y[i])));
   return m;
 }
 
@@ -135,13 +135,16 @@ TEST(AdaptationNodelet, SyntheticBagThroughBothNodelets) {
   ros::Publisher pub_info = L.nh.advertise<sensor_msgs::CameraInfo>("/camera/camera_info", 5);
   // Both nodelets live in the manager: one node, one connection per topic. The depth
   // nodelet subscribes once depth/image has a subscriber (ours).
-  ASSERT_TRUE(L.wait([&] {
-    return pub_image.getNumSubscribers() >= 1 && pub_info.getNumSubscribers() >= 1 &&
-           L.s1.getNumPublishers() >= 1;
-  }, 60.0)) << "the nodelets never subscribed";
+  ASSERT_TRUE(L.wait(
+      [&] {
+        return pub_image.getNumSubscribers() >= 1 && pub_info.getNumSubscribers() >= 1 &&
+               L.s1.getNumPublishers() >= 1;
+      },
+      60.0))
+      << "the nodelets never subscribed";
   ros::WallDuration(1.0).sleep();
-  auto publish = [&](const sensor_msgs::ImageConstPtr& im, const sensor_msgs::CameraInfoConstPtr& ci,
-                     ros::Time stamp) {
+  auto publish = [&](const sensor_msgs::ImageConstPtr& im,
+                     const sensor_msgs::CameraInfoConstPtr& ci, ros::Time stamp) {
     sensor_msgs::Image i = *im;
     sensor_msgs::CameraInfo c = *ci;
     i.header.stamp = c.header.stamp = stamp;
@@ -167,7 +170,8 @@ TEST(AdaptationNodelet, SyntheticBagThroughBothNodelets) {
   // before the next frame (no window is skipped as busy).
   for (size_t k = 0; k < images.size(); ++k) {
     publish(images[k], infos[k], images[k]->header.stamp);
-    ASSERT_TRUE(L.wait([&] { return L.depth.size() == k + 3; }, 30.0)) << "no depth for frame " << k;
+    ASSERT_TRUE(L.wait([&] { return L.depth.size() == k + 3; }, 30.0))
+        << "no depth for frame " << k;
     // Frames -2 s, -1 s, 0, 1, ...: after frame k, k + 1 windows.
     const size_t windows = k + 1;
     ASSERT_TRUE(L.wait([&] { return L.consistency.size() >= windows_before + windows; }, 90.0))
@@ -232,9 +236,8 @@ TEST(AdaptationNodelet, KittiFramesWithTfPoses) {
   ros::Publisher pub_image = L.nh.advertise<sensor_msgs::Image>("/camera/image_raw", 5);
   ros::Publisher pub_info = L.nh.advertise<sensor_msgs::CameraInfo>("/camera/camera_info", 5);
   tf2_ros::TransformBroadcaster tf;
-  ASSERT_TRUE(L.wait([&] {
-    return pub_image.getNumSubscribers() >= 1 && L.s1.getNumPublishers() >= 1;
-  }, 60.0));
+  ASSERT_TRUE(L.wait(
+      [&] { return pub_image.getNumSubscribers() >= 1 && L.s1.getNumPublishers() >= 1; }, 60.0));
   ros::WallDuration(2.0).sleep();  // the depth nodelet subscribes after our depth/image
   const ros::Time start = ros::Time::now();
   std::vector<ros::Time> stamps;

@@ -31,7 +31,7 @@ namespace core {
 struct AdaptationConfig {
   std::string model_path;  // .rcvc: DepthNet required; PoseNet and OffsetNet when present
   torch::Device device = torch::kCPU;
-  ObjectiveConfig objective;  // the training objective (DFA + VDA) by default
+  ObjectiveConfig objective;    // the training objective (DFA + VDA) by default
   bool use_given_poses = true;  // frame poses, when all three have one, instead of PoseNet
   // Factor on the given poses' translations to bring them into the model's depth units.
   // <= 0: automatic: 1 / depth_scale for a metric model card; for a relative-depth model
@@ -43,8 +43,8 @@ struct AdaptationConfig {
   double learning_rate = 1e-5;
   std::vector<std::string> train_parts{"encoder", "decoder", "pose"};
   int steps_per_window = 1;
-  double max_update_rate = 0.0;  // optimiser steps per second at most (0: no limit)
-  int holdout_every = 4;         // window 0, n, 2n, ... are held out for the guard
+  double max_update_rate = 0.0;   // optimiser steps per second at most (0: no limit)
+  int holdout_every = 4;          // window 0, n, 2n, ... are held out for the guard
   double guard_threshold = 0.05;  // relative worsening of the held-out objective tolerated
   int snapshot_every = 5;         // accepted steps between hand-offs (0: never)
   std::string registry_key = "depth";
@@ -56,8 +56,8 @@ struct AdaptationConfig {
 
 // A frame ready for the objective.
 struct AdaptFrame {
-  torch::Tensor image;  // [1, 3, h, w] RGB in [0, 1] at the model's size
-  torch::Tensor K;      // [1, 4, 4] intrinsics at h x w
+  torch::Tensor image;                           // [1, 3, h, w] RGB in [0, 1] at the model's size
+  torch::Tensor K;                               // [1, 4, 4] intrinsics at h x w
   std::optional<Eigen::Isometry3d> camera_pose;  // optical frame in a fixed frame (odom)
   double stamp = 0.0;
 };

@@ -16,6 +16,10 @@ namespace core {
 
 enum class ColorOrder { kRGB, kBGR };
 
+// The torch device called `name` ("cpu", "cuda", "cuda:1"); std::invalid_argument naming
+// it when it is none. A CUDA device without CUDA gives the CPU, and `note` says so.
+torch::Device parse_device(const std::string& name, std::string* note = nullptr);
+
 struct DepthOutput {
   torch::Tensor disp;   // sigmoid disparity, [B, 1, h, w]
   torch::Tensor depth;  // depth_scale * disp_to_depth(disp), [B, 1, h, w]

@@ -7,8 +7,8 @@
 #include <torch/torch.h>
 
 #include <functional>
-#include <memory>
 #include <map>
+#include <memory>
 #include <string>
 #include <vector>
 

@@ -29,6 +29,8 @@
 #include <string>
 #include <thread>
 
+#include "rcvc_depth/ros/log_throttle.h"
+
 namespace rcvc_depth {
 namespace core {
 class OnlineAdapter;
@@ -104,8 +106,8 @@ class AdaptationNodelet : public nodelet::Nodelet {
     uint64_t weights_version = 0;
   } stats_;
   std::string last_error_, last_note_, last_checkpoint_, pose_source_;
-  std::map<std::string, ros::WallTime> error_times_;
-  long saved_at_step_ = 0;
+  LogThrottle log_throttle_;  // per-message, guarded by stats_mutex_
+  long saved_at_step_ = 0;  // stats_mutex_ (the worker and the service write it)
   long rejected_at_last_diag_ = 0;  // WARN only while frames are being rejected
 };
 

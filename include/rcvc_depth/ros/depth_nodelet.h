@@ -27,6 +27,7 @@
 #include "rcvc_depth/DepthConfig.h"
 #include "rcvc_depth/core/camera_height_scale.h"
 #include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/ros/log_throttle.h"
 
 namespace rcvc_depth {
 namespace ros_layer {
@@ -104,7 +105,7 @@ class DepthNodelet : public nodelet::Nodelet {
   } stats_, last_stats_;
   ros::WallTime last_diag_ = ros::WallTime(0);
   std::string last_error_;
-  std::map<std::string, ros::WallTime> error_times_;  // per-message log throttle
+  LogThrottle log_throttle_;  // per-message, guarded by stats_mutex_
   double scale_ = 1.0;
   bool scale_valid_ = false;
   std::string scale_note_;
