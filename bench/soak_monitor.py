@@ -1,10 +1,13 @@
 #!/usr/bin/env python3
 """Soak-test monitor (bench/soak.sh): counts camera frames in, depth frames and
 consistency messages out, collects every WARN/ERROR/FATAL line from /rosout_agg, and
-samples the nodelet manager's resident memory (VmRSS) once a minute. After the warm-up
-it takes the start RSS; at the end it prints the summary and exits 1 when RSS grew by
-2 % or more, or when no depth came out."""
+samples the nodelet manager's resident memory (VmRSS) every 5 s. The run starts after
+the warm-up (and the first checkpoint); RSS at the start and at the end are the medians
+of the samples in the run's first and last two minutes (a single sample catches a
+hand-off's or a checkpoint's temporary buffers or not: +-100 MB). Exits 1 when the end
+is 2 % or more above the start, or when no depth or consistency came out."""
 import argparse
+import statistics
 import os
 import sys
 import time
@@ -65,29 +68,38 @@ def main():
     rospy.Subscriber("/rosout_agg", Log, on_log, queue_size=100)
 
     t0 = time.time()
-    samples = []
-    start_rss = None
+    run = []  # (seconds since the start, RSS kB) after the warm-up
     start_counts = None
     t_start = None
-    while not rospy.is_shutdown() and (start_rss is None or
+    last_print = -60.0
+    while not rospy.is_shutdown() and (t_start is None or
                                        time.time() - t_start < 60.0 * args.minutes):
         time.sleep(5.0)
         now = time.time() - t0
-        if (start_rss is None and now >= args.warmup and
+        rss = rss_kb(args.pid)
+        if (t_start is None and now >= args.warmup and
                 (checkpoint_written(args.checkpoint_dir) or now > 600.0)):
-            start_rss, start_counts, t_start = rss_kb(args.pid), dict(counts), time.time()
-            print("soak: start (after %.0f s warm-up): RSS %.1f MiB" % (now, start_rss / 1024.0),
-                  flush=True)
-        if not samples or now - samples[-1][0] >= 60.0:
-            samples.append((now, rss_kb(args.pid)))
+            start_counts, t_start = dict(counts), time.time()
+            print("soak: warm-up done after %.0f s (RSS %.1f MiB); %.0f min from here" %
+                  (now, rss / 1024.0, args.minutes), flush=True)
+        if t_start is not None:
+            run.append((time.time() - t_start, rss))
+        if now - last_print >= 60.0:
+            last_print = now
             print("soak: t=%5.0f s RSS %.1f MiB in %d depth %d windows %d" %
-                  (now, samples[-1][1] / 1024.0, counts["in"], counts["depth"],
-                   counts["consistency"]), flush=True)
-    end_rss = rss_kb(args.pid)
+                  (now, rss / 1024.0, counts["in"], counts["depth"], counts["consistency"]),
+                  flush=True)
+    window = 120.0
+    span = time.time() - t_start
+    first = [r for t, r in run if t <= window]
+    last = [r for t, r in run if t >= span - window]
+    start_rss, end_rss = statistics.median(first), statistics.median(last)
     growth = 100.0 * (end_rss - start_rss) / start_rss
     n = {k: counts[k] - start_counts[k] for k in counts}
-    span = time.time() - t_start
-    print("soak: %.1f min after warm-up: RSS start %.1f MiB, end %.1f MiB, growth %+.2f %%" %
+    print("soak: RSS samples every 5 s: min %.1f MiB, max %.1f MiB over the run" %
+          (min(r for _, r in run) / 1024.0, max(r for _, r in run) / 1024.0))
+    print("soak: %.1f min after warm-up: RSS start %.1f MiB, end %.1f MiB (medians of the "
+          "first and last 2 minutes), growth %+.2f %%" %
           (span / 60.0, start_rss / 1024.0, end_rss / 1024.0, growth))
     print("soak: frames in %d (%.2f Hz), depth out %d (%.2f Hz), consistency windows %d, "
           "fine-tuning updates kept %d, rolled back %d; weights version %d, step %d" %

@@ -208,7 +208,7 @@ WindowResult OnlineAdapter::process(const AdaptFrame& prev, const AdaptFrame& re
                   r.guard_before, r.guard_after, 100.0 * config_.guard_threshold);
     r.note = ok ? buf : "rolled back: non-finite training loss";
   } else {
-    last_good_ = trainer_->state();
+    trainer_->state_into(&last_good_);
     holdout_value_ = r.guard_after;
     r.updated = true;
     since_snapshot_ += config_.steps_per_window;
@@ -230,9 +230,9 @@ WindowResult OnlineAdapter::process(const AdaptFrame& prev, const AdaptFrame& re
 
 std::shared_ptr<DepthModel> OnlineAdapter::snapshot() const {
   auto model = std::make_shared<DepthModel>(card(), config_.device);
-  Checkpoint c;
-  add_module_state(c, *trainer_->depth().encoder(), "encoder");
-  add_module_state(c, *trainer_->depth().decoder(), "depth");
+  Checkpoint c;  // refers to the adapter's weights; load_module_state copies them
+  add_module_state(c, *trainer_->depth().encoder(), "encoder", false);
+  add_module_state(c, *trainer_->depth().decoder(), "depth", false);
   load_module_state(*model->encoder(), c, "encoder");
   load_module_state(*model->decoder(), c, "depth");
   model->eval();
@@ -256,7 +256,7 @@ std::string OnlineAdapter::save_checkpoint() {
   std::snprintf(name, sizeof(name), "%s%08lld_%04d%02d%02dT%02d%02d%02dZ.rcvc", kPrefix,
                 static_cast<long long>(trainer_->global_step()), tm.tm_year + 1900, tm.tm_mon + 1,
                 tm.tm_mday, tm.tm_hour, tm.tm_min, tm.tm_sec);
-  Checkpoint ckpt = trainer_->checkpoint();
+  Checkpoint ckpt = trainer_->checkpoint(false);  // written right away: no copy
   ckpt.card.extra.erase("epoch");
   ckpt.card.trained_on += "; adapted online";
   const std::string path = (fs::path(config_.checkpoint_dir) / name).string();

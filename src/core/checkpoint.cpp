@@ -365,13 +365,13 @@ const torch::Tensor* Checkpoint::find(const std::string& name) const {
 }
 
 void add_module_state(Checkpoint& ckpt, const torch::nn::Module& module,
-                      const std::string& component) {
-  for (const auto& p : module.named_parameters(true)) {
-    ckpt.tensors.emplace_back(component + "." + p.key(), p.value().detach().cpu().clone());
-  }
-  for (const auto& b : module.named_buffers(true)) {
-    ckpt.tensors.emplace_back(component + "." + b.key(), b.value().detach().cpu().clone());
-  }
+                      const std::string& component, bool copy) {
+  auto add = [&](const std::string& name, const torch::Tensor& t) {
+    const torch::Tensor d = t.detach();
+    ckpt.tensors.emplace_back(component + "." + name, copy ? d.cpu().clone() : d);
+  };
+  for (const auto& p : module.named_parameters(true)) add(p.key(), p.value());
+  for (const auto& b : module.named_buffers(true)) add(b.key(), b.value());
 }
 
 void load_module_state(torch::nn::Module& module, const Checkpoint& ckpt,

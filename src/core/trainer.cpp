@@ -83,6 +83,22 @@ TrainerState Trainer::state() const {
   return s;
 }
 
+void Trainer::state_into(TrainerState* s) const {
+  torch::NoGradGuard no_grad;
+  size_t n = 0;
+  for (auto* m : modules()) n += m->parameters().size() + m->buffers().size();
+  if (s->tensors.size() != n) {
+    *s = state();
+    return;
+  }
+  size_t i = 0;
+  for (auto* m : modules()) {
+    for (const auto& p : m->parameters()) s->tensors[i++].copy_(p.detach());
+    for (const auto& b : m->buffers()) s->tensors[i++].copy_(b.detach());
+  }
+  s->step = step_;
+}
+
 void Trainer::restore(const TrainerState& s) {
   torch::NoGradGuard no_grad;
   size_t i = 0;
@@ -114,17 +130,17 @@ std::vector<std::string> Trainer::load_weights(const Checkpoint& ckpt) {
   return loaded;
 }
 
-Checkpoint Trainer::checkpoint() const {
+Checkpoint Trainer::checkpoint(bool copy) const {
   Checkpoint ckpt;
   ckpt.card = depth_->card();
   ckpt.card.extra["step"] = std::to_string(step_);
   ckpt.card.extra["epoch"] = std::to_string(epoch_);
   ckpt.card.extra["seed"] = std::to_string(config_.seed);
-  add_module_state(ckpt, *depth_->encoder(), "encoder");
-  add_module_state(ckpt, *depth_->decoder(), "depth");
-  add_module_state(ckpt, *pose_->encoder, "pose_encoder");
-  add_module_state(ckpt, *pose_->decoder, "pose");
-  add_module_state(ckpt, *offset_, "offset");
+  add_module_state(ckpt, *depth_->encoder(), "encoder", copy);
+  add_module_state(ckpt, *depth_->decoder(), "depth", copy);
+  add_module_state(ckpt, *pose_->encoder, "pose_encoder", copy);
+  add_module_state(ckpt, *pose_->decoder, "pose", copy);
+  add_module_state(ckpt, *offset_, "offset", copy);
   return ckpt;
 }
 

@@ -58,9 +58,11 @@ struct Checkpoint {
   const torch::Tensor* find(const std::string& name) const;
 };
 
-// Appends the parameters and buffers of `module` under "<component>.<name>".
+// Appends the parameters and buffers of `module` under "<component>.<name>": copies, or
+// with copy = false the module's own tensors (for saving right away without a second
+// copy of the weights).
 void add_module_state(Checkpoint& ckpt, const torch::nn::Module& module,
-                      const std::string& component);
+                      const std::string& component, bool copy = true);
 
 // Copies "<component>.*" tensors into the parameters and buffers of `module`.
 // Strict: every module tensor must be present with the same shape and no

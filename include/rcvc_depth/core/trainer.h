@@ -65,13 +65,17 @@ class Trainer {
   // Snapshot and restore of all weights; restore also clears the optimiser's moments
   // (they belong to the trajectory being undone).
   TrainerState state() const;
+  // The same into `state`, reusing its tensors when it already holds this model's
+  // (no allocation: online adaptation takes one after every kept step).
+  void state_into(TrainerState* state) const;
   void restore(const TrainerState& state);
 
   // Loads the networks a checkpoint has ("encoder" and "depth" required; "pose_encoder" +
   // "pose" and "offset" when present) and its step. Returns the components loaded.
   std::vector<std::string> load_weights(const Checkpoint& ckpt);
-  // A checkpoint of every network, the card with step and `note` in trained_on.
-  Checkpoint checkpoint() const;
+  // A checkpoint of every network, the card with step, epoch and seed. copy = false: the
+  // checkpoint refers to the live weights (save it before the next step).
+  Checkpoint checkpoint(bool copy = true) const;
 
   // Every trained parameter (the optimiser's order) and every buffer (batch-norm
   // statistics) of the three networks.
