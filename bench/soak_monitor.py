@@ -92,8 +92,8 @@ def main():
     window = 120.0
     span = time.time() - t_start
     first = [r for t, r in run if t <= window]
-    last = [r for t, r in run if t >= span - window]
-    start_rss, end_rss = statistics.median(first), statistics.median(last)
+    final = [r for t, r in run if t >= span - window]
+    start_rss, end_rss = statistics.median(first), statistics.median(final)
     growth = 100.0 * (end_rss - start_rss) / start_rss
     n = {k: counts[k] - start_counts[k] for k in counts}
     print("soak: RSS samples every 5 s: min %.1f MiB, max %.1f MiB over the run" %

@@ -1,7 +1,6 @@
 // Online adaptation (core, no ROS): the guard's rollback, the registry hand-off,
 // checkpoints that survive kill -9 mid-write, and VDA with true vs wrong poses on real
 // KITTI frames.
-#include <fcntl.h>
 #include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -174,43 +173,22 @@ TEST(Adaptation, RegistryReadersOnlySeeWholeModels) {
   EXPECT_EQ(reg.version("test_swap"), 4u);
 }
 
-// Saves checkpoints into RCVC_SAVE_LOOP_DIR until killed (run by the test below in a
-// child process: disabled, so it never runs on its own).
-TEST(Adaptation, DISABLED_SaveLoop) {
-  const char* dir = std::getenv("RCVC_SAVE_LOOP_DIR");
-  ASSERT_NE(dir, nullptr);
-  AdaptationConfig c;
-  c.model_path = kModel;
-  c.checkpoint_dir = dir;
-  OnlineAdapter a(c);
-  for (;;) a.save_checkpoint();
-}
-
 TEST(Adaptation, CheckpointKilledMidWriteLeavesThePreviousLoadable) {
   const fs::path dir = fs::temp_directory_path() / ("rcvc_adapt_ckpt_" + std::to_string(getpid()));
   fs::remove_all(dir);
   AdaptationConfig c;
   c.model_path = kModel;
   c.checkpoint_dir = dir.string();
-  std::string first;
-  {
-    OnlineAdapter a(c);
-    first = a.save_checkpoint();
-  }
+  OnlineAdapter a(c);
+  const std::string first = a.save_checkpoint();
   ASSERT_TRUE(fs::exists(first));
-  const std::string self = fs::read_symlink("/proc/self/exe").string();
   for (int delay_ms : {0, 30, 150}) {
+    // The child writes checkpoints in a loop (a save runs no parallel torch op, so a
+    // forked child of this multi-threaded process may run it).
     const pid_t pid = fork();
     ASSERT_GE(pid, 0);
     if (pid == 0) {
-      setenv("RCVC_SAVE_LOOP_DIR", dir.c_str(), 1);
-      unsetenv("GTEST_OUTPUT");  // the child writes no test report of its own
-      const int null = open("/dev/null", O_WRONLY);
-      dup2(null, 1);
-      dup2(null, 2);
-      execl(self.c_str(), self.c_str(), "--gtest_also_run_disabled_tests",
-            "--gtest_filter=Adaptation.DISABLED_SaveLoop", static_cast<char*>(nullptr));
-      _exit(127);
+      for (;;) a.save_checkpoint();
     }
     // Wait until the child is inside a write (its temporary file exists), then kill it.
     bool mid_write = false;
@@ -231,7 +209,9 @@ TEST(Adaptation, CheckpointKilledMidWriteLeavesThePreviousLoadable) {
     waitpid(pid, &status, 0);
     EXPECT_TRUE(mid_write) << "the child never started a write";
     EXPECT_TRUE(WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL);
-    if (delay_ms == 0) EXPECT_TRUE(still_writing);
+    if (delay_ms == 0) {
+      EXPECT_TRUE(still_writing);
+    }
     // Every finished checkpoint loads, the newest one is found, the partial one is not
     // taken for a checkpoint.
     int finished = 0;
