@@ -1,36 +1,63 @@
 #!/usr/bin/env bash
-# Trains the shipped default model (config/train_default.yaml) and exports it to
-# models/default.rcvc. Renders the synthetic data first when it is missing. Resumable:
-# every stage resumes from build/train/default/checkpoint.rcvc, so rerunning continues.
-# Keeps build/train/warmup (the step-600 checkpoint, start of scripts/ablation.sh) and
-# build/train/dfa_vda_900 (the +DFA+VDA row of the ablation, 300 steps after warm-up).
-# Threads: RCVC_TRAIN_THREADS (default: all cores).
+# Trains the two shipped models and exports them (docs/training.md has their cards):
+#   1. models/default_metric.rcvc: config/train_metric.yaml, the drives' known poses warp
+#      the source frames (metric depth), PoseNet trained beside on the same poses;
+#   2. models/default.rcvc: config/train_default.yaml, PoseNet's poses (relative depth,
+#      the paper's setting), fine-tuned from the metric run's best checkpoint.
+# Both with DFA + VDA. Renders the data first when it is missing (training town seed 1,
+# validation town seed 7, a town no model trains on: seed 11). Every stage resumes
+# (rerun after an interruption); each run keeps a checkpoint every 250 steps, scored on
+# the validation town by scripts/val_curve.sh into <run>/val.csv, and the best one
+# (lowest validation abs_rel: metric for 1, median-scaled for 2) is exported.
+# Steps: RCVC_METRIC_STEPS (default 3000), RCVC_RELATIVE_STEPS (default 1000).
+# Threads: RCVC_TRAIN_THREADS (default: all cores). Binaries: a frozen copy in
+# build/frozen (a rebuild during training does not change the running recipe).
 set -euo pipefail
 source "$(dirname "$0")/env.sh"
-bin="$RCVC_WS/devel/lib/rcvc_depth"
-data="$RCVC_ROOT/build/data/synth"
-out="$RCVC_ROOT/build/train/default"
-threads="${RCVC_TRAIN_THREADS:-0}"
 cd "$RCVC_ROOT"
-if [ ! -f "$data/splits/synthetic/train_files.txt" ]; then
-  "$bin/rcvc_synth" --out "$data" --drives 14 --test-drives 2 --frames 200 --seed 1
+threads="${RCVC_TRAIN_THREADS:-0}"
+frozen=build/frozen
+if [ ! -x "$frozen/rcvc_train" ]; then
+  mkdir -p "$frozen.tmp"
+  cp "$RCVC_WS/devel/lib/rcvc_depth/"{rcvc_train,rcvc_eval,rcvc_synth} "$frozen.tmp/"
+  rm -rf "$frozen" && mv "$frozen.tmp" "$frozen"
 fi
-step_of() {  # the last step logged by the run in $1 (each stage ends on a checkpoint)
-  if [ -f "$1/log.csv" ]; then tail -1 "$1/log.csv" | cut -d, -f1; else echo 0; fi
+export RCVC_BIN="$RCVC_ROOT/$frozen"
+synth() {  # out, flags...
+  local out="$1"
+  shift
+  [ -f "$out/splits/synthetic/test_files.txt" ] || "$frozen/rcvc_synth" --out "$out" "$@"
 }
-train_to() {  # train (resuming) until step $1
-  "$bin/rcvc_train" --config config/train_default.yaml --threads "$threads" --resume \
-    --max-steps "$1"
+synth build/data/synth --drives 14 --test-drives 2 --frames 200 --seed 1
+synth build/data/val --drives 1 --test-drives 1 --frames 60 --seed 7
+synth build/data/unseen --drives 2 --test-drives 2 --frames 100 --seed 11
+
+best_of() {  # run dir, val.csv column: the kept checkpoint with the lowest value
+  awk -F, -v c="$2" 'NR > 1 && (best == "" || $c < best) {best = $c; step = $1}
+    END {printf "%s/steps/step_%06d.rcvc\n", run, step}' run="$1" "$1/val.csv"
 }
-keep_at() {  # copy the run folder to $2 once it is at step $1
-  if [ ! -d "$2" ] && [ "$(step_of "$out")" = "$1" ]; then
-    rm -rf "$2.tmp" && cp -r "$out" "$2.tmp" && mv "$2.tmp" "$2"
-  fi
+train() {  # run dir, steps, rcvc_train flags...
+  local run="$1" steps="$2"
+  shift 2
+  "$frozen/rcvc_train" --threads "$threads" --resume --max-steps "$steps" --keep-every 250 \
+    --out "$run" "$@"
+  scripts/val_curve.sh "$run" build/data/val
 }
-train_to 600
-keep_at 600 build/train/warmup
-train_to 900
-keep_at 900 build/train/dfa_vda_900
-train_to 1600
-"$bin/rcvc_train" --config config/train_default.yaml --threads "$threads" --resume \
-  --max-steps 1600 --export models/default.rcvc --export-all
+
+metric=build/train/metric
+train "$metric" "${RCVC_METRIC_STEPS:-3000}" --config config/train_metric.yaml
+best_metric=$(best_of "$metric" 3)
+echo "train_default: metric model from $best_metric"
+cp "$best_metric" "$metric/best.rcvc"
+
+relative=build/train/relative
+train "$relative" "${RCVC_RELATIVE_STEPS:-1000}" --config config/train_default.yaml \
+  --init "$metric/best.rcvc"
+best_relative=$(best_of "$relative" 5)
+echo "train_default: relative model from $best_relative"
+
+export_model() {  # kept checkpoint, destination, config: every network, fp16
+  "$frozen/rcvc_train" --config "$3" --init "$1" --export "$2" --export-all --export-only
+}
+export_model "$best_metric" models/default_metric.rcvc config/train_metric.yaml
+export_model "$best_relative" models/default.rcvc config/train_default.yaml

@@ -1,5 +1,7 @@
 #include "rcvc_depth/core/dataset.h"
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <numeric>
@@ -121,6 +123,43 @@ torch::Tensor read_normalised_intrinsics(const std::string& calib_file, char sid
   return K;
 }
 
+std::vector<torch::Tensor> read_poses(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw std::runtime_error(path + ": cannot open poses file (known poses need it)");
+  std::vector<torch::Tensor> out;
+  std::string line;
+  int n = 0;
+  while (std::getline(in, line)) {
+    ++n;
+    if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
+    std::istringstream is(line);
+    torch::Tensor T = torch::eye(4, torch::kFloat64);
+    auto a = T.accessor<double, 2>();
+    for (int r = 0; r < 3; ++r) {
+      for (int c = 0; c < 4; ++c) {
+        if (!(is >> a[r][c]) || !std::isfinite(a[r][c])) {
+          throw std::runtime_error(path + ":" + std::to_string(n) +
+                                   ": expected 12 finite numbers (a 3x4 camera-to-world pose)");
+        }
+      }
+    }
+    out.push_back(T);
+  }
+  if (out.empty()) throw std::runtime_error(path + ": poses file lists no pose");
+  return out;
+}
+
+torch::Tensor relative_pose(const torch::Tensor& T_world_target, const torch::Tensor& T_world_source,
+                            bool flipped) {
+  torch::Tensor T = torch::matmul(torch::inverse(T_world_source.to(torch::kFloat64)),
+                                  T_world_target.to(torch::kFloat64));
+  if (flipped) {
+    const torch::Tensor S = torch::diag(torch::tensor({-1.0, 1.0, 1.0, 1.0}, torch::kFloat64));
+    T = torch::matmul(torch::matmul(S, T), S);
+  }
+  return T.to(torch::kFloat32);
+}
+
 KittiDataset::KittiDataset(const DatasetConfig& config)
     : config_(config), entries_(read_split(config.split_file)) {}
 
@@ -164,6 +203,51 @@ Sample KittiDataset::get(size_t index, int epoch) const {
   Kn[0] *= double(config_.width);
   Kn[1] *= double(config_.height);
   s.K = Kn;
+  if (config_.load_poses) {
+    const std::vector<torch::Tensor>* drive = nullptr;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      auto it = poses_.find(e.folder);
+      if (it == poses_.end())
+        it = poses_.emplace(e.folder, read_poses(config_.root + "/" + e.folder + "/poses.txt")).first;
+      drive = &it->second;  // map nodes are stable; entries are never erased
+    }
+    for (int f : config_.frame_ids) {
+      if (f == 0) continue;
+      const int a = e.frame, b = e.frame + f;
+      if (a < 0 || b < 0 || size_t(std::max(a, b)) >= drive->size()) {
+        throw std::runtime_error(config_.root + "/" + e.folder + "/poses.txt: no pose for frame " +
+                                 std::to_string(std::max(a, b)) + " (" +
+                                 std::to_string(drive->size()) + " poses)");
+      }
+      s.poses[f] = relative_pose((*drive)[size_t(a)], (*drive)[size_t(b)], j.flip);
+    }
+  }
+  if (config_.ground_truth_stats) {
+    char name[32];
+    std::snprintf(name, sizeof(name), "%010d.png", e.frame);
+    const std::string gt = config_.root + "/" + e.folder + "/proj_depth/groundtruth/" +
+                           (e.side == 'r' ? "image_03/" : "image_02/") + name;
+    const cv::Mat d = cv::imread(gt, cv::IMREAD_ANYDEPTH);
+    if (!d.empty() && d.type() == CV_16U) {
+      std::vector<uint16_t> v;
+      v.reserve(d.total());
+      for (int r = 0; r < d.rows; ++r) {
+        const uint16_t* p = d.ptr<uint16_t>(r);
+        for (int c = 0; c < d.cols; ++c) {
+          if (p[c] > 0) v.push_back(p[c]);
+        }
+      }
+      if (v.size() >= 20) {
+        auto at = [&v](double q) {
+          auto it = v.begin() + std::ptrdiff_t(q * double(v.size() - 1));
+          std::nth_element(v.begin(), it, v.end());
+          return double(*it);
+        };
+        s.gt_ratio = at(0.95) / at(0.05);
+      }
+    }
+  }
   return s;
 }
 
@@ -221,6 +305,12 @@ TrainBatch DataLoader::load(int epoch, size_t b) const {
   std::vector<torch::Tensor> Ks;
   for (const auto& s : samples) Ks.push_back(s.K);
   batch.K = torch::stack(Ks);
+  for (const auto& kv : samples.front().poses) {
+    std::vector<torch::Tensor> T;
+    for (const auto& s : samples) T.push_back(s.poses.at(kv.first));
+    batch.poses[kv.first] = torch::stack(T);
+  }
+  for (const auto& s : samples) batch.gt_ratios.push_back(s.gt_ratio);
   return batch;
 }
 

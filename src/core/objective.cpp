@@ -37,7 +37,7 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
 
   LossTerms L;
   const torch::Tensor zero = torch::zeros({}, target.options());
-  L.re = L.df = L.dfa = L.vda = L.pc = zero;
+  L.re = L.df = L.dfa = L.vda = L.pc = L.pose = zero;
 
   // DepthNet on the target (and on the sources when a cross-view term needs them).
   const DepthDecoderOutput out = depth.forward(input(0));
@@ -46,11 +46,18 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
   if (need_source_depth) {
     for (int f : sources) src_out.emplace(f, depth.forward(input(f)));
   }
+  torch::Tensor pose_sup = zero;
   for (int f : sources) {
     if (poses && poses->count(f)) {
       L.poses[f] = poses->at(f);
+      if (cfg.pose_supervision > 0) {
+        const torch::Tensor T = pose->transform(input(0), input(f), f);
+        pose_sup = pose_sup + (T.slice(1, 0, 3) - L.poses[f].slice(1, 0, 3)).abs().mean();
+        L.posenet_poses[f] = T.detach();
+      }
     } else {
       L.poses[f] = pose->transform(input(0), input(f), f);
+      L.posenet_poses[f] = L.poses[f].detach();
     }
   }
 
@@ -78,6 +85,10 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
   L.photometric = ph / ns;
   L.smoothness = sm / ns;
   L.total = L.photometric + cfg.smoothness * L.smoothness;
+  if (cfg.pose_supervision > 0) {
+    L.pose = pose_sup / double(sources.size());
+    L.total = L.total + cfg.pose_supervision * L.pose;
+  }
 
   // L_DFA: OffsetNet's alignment of frame t+m to t, reused on the depth features.
   if (cfg.use_dfa) {

@@ -17,6 +17,13 @@ Trainer::Trainer(const TrainerConfig& config) : config_(config) {
   depth_ = std::make_unique<DepthModel>(config.card, config.device);
   pose_ = PoseNet(config.card.num_layers);
   offset_ = OffsetNet();
+  if (config.init_depth > 0) {
+    const double disp = 1.0 / config.init_depth, lo = 1.0 / config.card.max_depth,
+                 hi = 1.0 / config.card.min_depth;
+    if (!(disp > lo && disp < hi))
+      throw std::invalid_argument("Trainer: init_depth must lie inside the depth range");
+    depth_->decoder()->init_disparity_bias((disp - lo) / (hi - lo));
+  }
   pose_->to(config.device);
   offset_->to(config.device);
   static const char* kParts[] = {"encoder", "decoder", "pose", "offset"};
@@ -186,13 +193,18 @@ LossTerms Trainer::step(const TrainBatch& batch, int epoch,
     objective.use_df = false;
     objective.use_vda = objective.use_pc = false;
   }
+  std::map<int, torch::Tensor> poses_on_device;
+  if (poses) {
+    for (const auto& kv : *poses) poses_on_device[kv.first] = kv.second.to(config_.device);
+  }
   LossTerms L = compute_objective(*depth_, pose_, objective.use_dfa ? &offset_ : nullptr, b,
-                                  objective, poses);
+                                  objective, poses ? &poses_on_device : nullptr);
   L.total.backward();
   if (after_backward) after_backward();
   optimizer_->step();
   ++step_;
-  for (auto* t : {&L.total, &L.photometric, &L.smoothness, &L.re, &L.df, &L.dfa, &L.vda, &L.pc}) {
+  for (auto* t :
+       {&L.total, &L.photometric, &L.smoothness, &L.re, &L.df, &L.dfa, &L.vda, &L.pc, &L.pose}) {
     *t = t->detach();
   }
   L.disp = L.disp.detach();

@@ -130,15 +130,14 @@ bool parse(int argc, char** argv, Options* o) {
   return true;
 }
 
-std::vector<Eigen::Isometry3d> read_poses(const std::string& file) {
-  std::ifstream in(file);
-  if (!in) throw std::runtime_error(file + ": cannot open");
+// The drive's camera-to-world poses (core::read_poses, one reader for training and here).
+std::vector<Eigen::Isometry3d> read_isometries(const std::string& file) {
   std::vector<Eigen::Isometry3d> out;
-  for (;;) {
-    Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
-    for (int r = 0; r < 3; ++r)
-      for (int k = 0; k < 4; ++k) in >> m(r, k);
-    if (!in) break;
+  for (const torch::Tensor& T : read_poses(file)) {
+    Eigen::Matrix4d m;
+    auto a = T.accessor<double, 2>();
+    for (int r = 0; r < 4; ++r)
+      for (int k = 0; k < 4; ++k) m(r, k) = a[r][k];
     out.emplace_back(m);
   }
   return out;
@@ -176,7 +175,7 @@ int main(int argc, char** argv) {
                           : opt.calib;
     const torch::Tensor Kn = read_normalised_intrinsics(calib);
     std::vector<Eigen::Isometry3d> poses;
-    if (opt.gt_poses) poses = read_poses((fs::path(opt.drive) / "poses.txt").string());
+    if (opt.gt_poses) poses = read_isometries((fs::path(opt.drive) / "poses.txt").string());
     opt.adapt.use_given_poses = opt.gt_poses;
 
     OnlineAdapter adapter(opt.adapt);

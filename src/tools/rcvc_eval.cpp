@@ -1,6 +1,8 @@
 // rcvc_eval: the field's seven depth metrics over a split, as Monodepth2 computes them,
 // for all frames and for the motion / static subsets. Markdown table on stdout, JSON file.
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -151,6 +153,26 @@ int main(int argc, char** argv) {
 
     std::map<std::string, std::vector<ImageEval>> groups;
     std::vector<double> ratios;
+    // Saturation of the sigmoid: predicted pixels within 1 % of the depth floor/ceiling,
+    // and the 95th / 5th percentile ratio of predicted and of true depth (per frame).
+    double floor_px = 0, ceiling_px = 0, all_px = 0, spread_pred = 0, spread_gt = 0;
+    int spread_n = 0;
+    auto spread = [](const cv::Mat& d) {  // p95 / p5 of the positive values, -1 if few
+      std::vector<float> v;
+      for (int r = 0; r < d.rows; ++r) {
+        const float* p = d.ptr<float>(r);
+        for (int c = 0; c < d.cols; ++c) {
+          if (p[c] > 0 && std::isfinite(p[c])) v.push_back(p[c]);
+        }
+      }
+      if (v.size() < 20) return -1.0;
+      auto at = [&v](double q) {
+        auto it = v.begin() + std::ptrdiff_t(q * double(v.size() - 1));
+        std::nth_element(v.begin(), it, v.end());
+        return double(*it);
+      };
+      return at(0.95) / at(0.05);
+    };
     for (size_t k = 0; k < entries.size(); ++k) {
       const SplitEntry& e = entries[k];
       const std::string drive = root + "/" + e.folder;
@@ -181,6 +203,16 @@ int main(int argc, char** argv) {
         const DepthOutput out = model->infer(image, ColorOrder::kBGR);
         const torch::Tensor d = out.depth[0][0].contiguous().cpu();
         pred = cv::Mat(int(d.size(0)), int(d.size(1)), CV_32FC1, d.data_ptr<float>()).clone();
+        const ModelCard& card = model->card();
+        floor_px += cv::countNonZero(pred < float(card.min_depth * 1.01));
+        ceiling_px += cv::countNonZero(pred > float(card.max_depth * 0.99));
+        all_px += double(pred.total());
+        const double sp = spread(pred), sg = spread(gt);
+        if (sp > 0 && sg > 0) {
+          spread_pred += sp;
+          spread_gt += sg;
+          ++spread_n;
+        }
       }
       const ImageEval r = evaluate_image(gt, pred, opt);
       groups["all"].push_back(r);
@@ -221,7 +253,22 @@ int main(int argc, char** argv) {
       json << "}";
       first = false;
     }
-    json << "\n  }\n}\n";
+    json << "\n  }";
+    if (all_px > 0) {
+      std::printf(
+          "\ndepth floor / ceiling (within 1 %% of %g / %g): %.2f %% / %.2f %% of the pixels\n",
+          model->card().min_depth, model->card().max_depth, 100 * floor_px / all_px,
+          100 * ceiling_px / all_px);
+      json << ",\n  \"floor_share\": " << floor_px / all_px
+           << ",\n  \"ceiling_share\": " << ceiling_px / all_px;
+    }
+    if (spread_n > 0) {
+      std::printf("depth p95/p5 (mean over frames): predicted %.2f, ground truth %.2f\n",
+                  spread_pred / spread_n, spread_gt / spread_n);
+      json << ",\n  \"p95_p5_pred\": " << spread_pred / spread_n
+           << ",\n  \"p95_p5_gt\": " << spread_gt / spread_n;
+    }
+    json << "\n}\n";
     if (opt.median_scaling && !ratios.empty()) {
       std::vector<double> r = ratios;
       std::sort(r.begin(), r.end());

@@ -17,6 +17,7 @@
 #include <string>
 #include <vector>
 
+#include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/distributed.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
 #include "rcvc_depth/core/threads.h"
@@ -33,8 +34,9 @@ void on_sigint(int) { g_stop = true; }
 struct Settings {
   std::string data, split = "splits/synthetic/train_files.txt", out = "train_out", trained_on;
   std::string export_path;
-  bool export_all = false;
+  bool export_all = false, export_only = false;
   int batch_size = 4, workers = 2, epochs = 40, threads = 0, checkpoint_every = 500;
+  int keep_every = 0;  // steps between kept copies <out>/steps/step_NNNNNN.rcvc (0: none)
   int64_t max_steps = 0;
   int log_every = 50;
   bool resume = false;
@@ -45,6 +47,8 @@ struct Settings {
   double dist_timeout = 60;  // seconds
   double bucket_mb = 25;
   std::string step_trace;  // per-rank trace of every step (tests)
+  std::string pose_source = "posenet";  // posenet | dataset
+  std::string init;                     // checkpoint to start from (fine-tuning)
 };
 
 struct Option {
@@ -89,6 +93,9 @@ std::vector<Option> options(Settings& s) {
       {"seed", "seed of weights, data order and augmentation", num(&t.seed), "0"},
       {"checkpoint-every", "steps between checkpoints", num(&s.checkpoint_every), "500"},
       {"log-every", "steps between log lines when not on a terminal", num(&s.log_every), "50"},
+      {"keep-every", "also keep every network of each N-th step's checkpoint as "
+       "<out>/steps/step_NNNNNN.rcvc, fp16 (validation curves, picking the best; 0: none)",
+       num(&s.keep_every), "0"},
       {"smoothness", "alpha, weight of L_sm", num(&o.smoothness), "0.01"},
       {"dfa-weight", "beta, weight of L_DFA", num(&o.dfa_weight), "0.05"},
       {"df-weight", "weight of L_DF (-1: beta, as the paper)", num(&o.df_weight), "0.005"},
@@ -107,6 +114,16 @@ std::vector<Option> options(Settings& s) {
        num(&o.voxel.smoothing), "5"},
       {"plain-df", "L_DF as the paper's plain squared error (not variance-normalised)",
        flag(&o.normalise_df, false), "false", true},
+      {"pose-source", "poses that warp the source frames: posenet (relative depth, the "
+       "paper's setting) or dataset (each drive's poses.txt: metric depth, card metric)",
+       str(&s.pose_source), s.pose_source},
+      {"pose-supervision", "with --pose-source dataset: weight of PoseNet's regression onto "
+       "the known poses (PoseNet is trained beside, for online adaptation without TF)",
+       num(&o.pose_supervision), "1"},
+      {"init-depth", "the disparity heads start at this depth (0: Monodepth2's sigmoid 0.5, "
+       "depth ~0.2)", num(&t.init_depth), "0"},
+      {"init", "start from this checkpoint's networks (fine-tuning; its card sets the input "
+       "size and architecture); ignored when --resume finds a checkpoint", str(&s.init), ""},
       {"trained-on", "text for the model card", str(&s.trained_on), ""},
       {"resume", "continue from <out>/checkpoint.rcvc", flag(&s.resume, true), "false", true},
       {"gradient-report", "instead of training: on this many batches, print each weighted loss "
@@ -115,6 +132,8 @@ std::vector<Option> options(Settings& s) {
       {"export", "after training, write the depth model (fp16) here", str(&s.export_path), ""},
       {"export-all", "--export writes every network (DepthNet, PoseNet, OffsetNet: what online "
        "adaptation needs), not DepthNet alone", flag(&s.export_all, true), "false", true},
+      {"export-only", "no training: write --init's networks to --export (fp16; with "
+       "--export-all every network) and stop", flag(&s.export_only, true), "false", true},
       {"world-size", "processes training together (env WORLD_SIZE)", num(&s.dist.world_size),
        std::to_string(s.dist.world_size)},
       {"rank", "this process's rank, 0 .. world-size - 1 (env RANK)", num(&s.dist.rank),
@@ -253,6 +272,46 @@ void plot(const std::vector<std::vector<double>>& rows, const std::vector<std::s
   synth::write_png_atomic(path, img);
 }
 
+// What log.csv says of the predicted depth of a batch (scale 0, the target frames): the
+// share of pixels within 1 % of the depth floor (min_depth) or ceiling (max_depth), where a
+// saturated sigmoid leaves no gradient; the 95th / 5th percentile ratio of the depth (a
+// collapsed prediction has ~1) beside the ground truth's; and |t| of PoseNet over |t| of
+// the known poses (the scale the relative depth settles at; -1 without poses).
+struct DepthStats {
+  double floor = 0, ceiling = 0, ratio = 0, gt_ratio = -1, t_ratio = -1;
+};
+
+DepthStats depth_stats(const LossTerms& L, const TrainBatch& batch, const ModelCard& card) {
+  DepthStats d;
+  const torch::Tensor depth = disp_to_depth(L.disp, card.min_depth, card.max_depth).second;
+  d.floor = (depth < card.min_depth * 1.01).to(torch::kFloat64).mean().item<double>();
+  d.ceiling = (depth > card.max_depth * 0.99).to(torch::kFloat64).mean().item<double>();
+  const torch::Tensor flat = depth.flatten().to(torch::kFloat64);
+  const torch::Tensor q = torch::quantile(flat.index({torch::indexing::Slice(0, c10::nullopt,
+                                                     std::max<int64_t>(1, flat.numel() / 200000))}),
+                                          torch::tensor({0.05, 0.95}, torch::kFloat64));
+  d.ratio = q[1].item<double>() / q[0].item<double>();
+  double gt = 0;
+  int n = 0;
+  for (double r : batch.gt_ratios) {
+    if (r > 0) {
+      gt += r;
+      ++n;
+    }
+  }
+  if (n > 0) d.gt_ratio = gt / n;
+  double tp = 0, tt = 0;
+  for (const auto& kv : L.posenet_poses) {
+    auto it = batch.poses.find(kv.first);
+    if (it == batch.poses.end()) continue;
+    using torch::indexing::Slice;
+    tp += kv.second.index({Slice(), Slice(0, 3), 3}).norm(2, 1).sum().item<double>();
+    tt += it->second.index({Slice(), Slice(0, 3), 3}).norm(2, 1).sum().item<double>();
+  }
+  if (tt > 0) d.t_ratio = tp / tt;
+  return d;
+}
+
 std::string hms(double s) {
   char buf[32];
   const long t = long(s);
@@ -292,6 +351,12 @@ int main(int argc, char** argv) {
       }
     }
     if (s.data.empty()) throw std::invalid_argument("--data is required");
+    if (s.pose_source != "posenet" && s.pose_source != "dataset")
+      throw std::invalid_argument("--pose-source must be posenet or dataset, not '" +
+                                  s.pose_source + "'");
+    if (s.pose_source != "dataset") s.trainer.objective.pose_supervision = 0;
+    if (s.export_only && (s.init.empty() || s.export_path.empty()))
+      throw std::invalid_argument("--export-only needs --init and --export");
     if (!s.master.empty()) parse_master(s.master, &s.dist);
     s.dist.timeout = std::chrono::milliseconds(static_cast<int64_t>(s.dist_timeout * 1000));
     s.dist.bucket_bytes = static_cast<int64_t>(s.bucket_mb * (1 << 20));
@@ -306,6 +371,18 @@ int main(int argc, char** argv) {
   try {
     const int threads = configure_threads(s.threads);
     auto& card = s.trainer.card;
+    std::unique_ptr<Checkpoint> init;
+    if (!s.init.empty() && !(s.resume && fs::exists(s.out + "/checkpoint.rcvc"))) {
+      init = std::make_unique<Checkpoint>(Checkpoint::load(s.init));
+      card.num_layers = init->card.num_layers;
+      card.width = init->card.width;
+      card.height = init->card.height;
+      card.min_depth = init->card.min_depth;
+      card.max_depth = init->card.max_depth;
+    }
+    const bool known_poses = s.pose_source == "dataset";
+    card.metric = known_poses;  // warped with metric poses: the depth is in metres
+    card.depth_scale = 1.0;
     card.source = "rcvc_train";
     card.trained_on =
         s.trained_on.empty() ? ("self-supervised on " + s.data + " " + s.split) : s.trained_on;
@@ -315,6 +392,16 @@ int main(int argc, char** argv) {
     dc.width = card.width;
     dc.height = card.height;
     dc.seed = s.trainer.seed;
+    dc.ground_truth_stats = true;
+    // Known poses warp; otherwise they are read (when every drive has them) only to log
+    // PoseNet's translation against the true one.
+    dc.load_poses = known_poses;
+    if (!known_poses) {
+      bool all = true;
+      for (const auto& e : read_split(dc.split_file))
+        all = all && fs::exists(s.data + "/" + e.folder + "/poses.txt");
+      dc.load_poses = all;
+    }
     const KittiDataset dataset(dc);
     // Ranks join first: a bad address or a missing peer fails before any work.
     std::unique_ptr<Distributed> dist;
@@ -324,6 +411,25 @@ int main(int argc, char** argv) {
     if (!lead) std::setvbuf(stdout, nullptr, _IOLBF, 0);
     DataLoader loader(dataset, s.batch_size, s.workers, s.trainer.seed, true, rank, world);
     Trainer trainer(s.trainer);
+    if (init) {
+      const std::vector<std::string> parts = trainer.load_weights(*init);
+      std::string list;
+      for (const auto& p : parts) list += (list.empty() ? "" : ", ") + p;
+      std::printf("rcvc_train: initialised from %s (%s), %dx%d ResNet-%d\n", s.init.c_str(),
+                  list.c_str(), card.width, card.height, card.num_layers);
+      trainer.restore_step(0);
+    }
+    if (s.export_only) {
+      Checkpoint out = s.export_all ? trainer.checkpoint() : Checkpoint();
+      if (!s.export_all) {
+        trainer.depth().save(s.export_path, true);
+      } else {
+        out.card = init->card;  // the trained card (its step), metric as trained
+        out.save(s.export_path, true);
+      }
+      std::printf("rcvc_train: exported %s from %s\n", s.export_path.c_str(), s.init.c_str());
+      return 0;
+    }
     if (lead) fs::create_directories(s.out);
     const bool resumed = s.resume && trainer.resume(s.out);
     if (resumed && lead) {
@@ -393,7 +499,8 @@ int main(int argc, char** argv) {
     std::ofstream log;
     if (lead) log.open(csv, trainer.global_step() > 0 ? std::ios::app : std::ios::trunc);
     if (lead && trainer.global_step() == 0) {
-      log << "step,epoch,lr,total,photometric,smoothness,re,df,vda,pc,dfa,seconds\n";
+      log << "step,epoch,lr,total,photometric,smoothness,re,df,vda,pc,dfa,seconds,pose,"
+             "floor_share,ceiling_share,depth_p95_p5,gt_p95_p5,t_ratio\n";
     }
     std::signal(SIGINT, on_sigint);
     const bool tty = ::isatty(::fileno(stdout));
@@ -403,20 +510,31 @@ int main(int argc, char** argv) {
       if (!lead) return;
       trainer.save(s.out);
       plot(history, names, s.out + "/losses.png");
+      if (s.keep_every > 0 && trainer.global_step() % s.keep_every == 0) {
+        char name[32];
+        std::snprintf(name, sizeof(name), "step_%06ld.rcvc", long(trainer.global_step()));
+        fs::create_directories(s.out + "/steps");
+        trainer.checkpoint().save(s.out + "/steps/" + name, true);
+      }
     };
     bool stop = false;
     while (trainer.global_step() < total && !stop) {
       const int64_t step = trainer.global_step();
       const int epoch = static_cast<int>(step / per_epoch);
       const TrainBatch batch = loader.get(epoch, static_cast<size_t>(step % per_epoch));
-      const LossTerms L = trainer.step(batch, epoch, average);
+      const LossTerms L =
+          trainer.step(batch, epoch, average, known_poses ? &batch.poses : nullptr);
+      const DepthStats ds = depth_stats(L, batch, trainer.depth().card());
       const double el =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       std::vector<double> v = {L.total.item<double>(),      L.photometric.item<double>(),
                                L.smoothness.item<double>(), L.re.item<double>(),
                                L.df.item<double>(),         L.vda.item<double>(),
                                L.pc.item<double>(),         L.dfa.item<double>(),
-                               g_stop ? 1.0 : 0.0};
+                               g_stop ? 1.0 : 0.0,          L.pose.item<double>(),
+                               ds.floor,                    ds.ceiling,
+                               ds.ratio,                    ds.gt_ratio,
+                               ds.t_ratio};
       const double local_total = v[0];
       // The logged losses are the mean over the ranks (= the global batch's); a SIGINT on
       // any rank stops them all after this same step.
@@ -435,9 +553,10 @@ int main(int argc, char** argv) {
       }
       char line[512];
       std::snprintf(line, sizeof(line),
-                    "%ld,%d,%.3g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.2f\n",
+                    "%ld,%d,%.3g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.2f,%.6g,%.5f,%.5f,%.4g,%.4g,"
+                    "%.4g\n",
                     static_cast<long>(step + 1), epoch, trainer.learning_rate(epoch), v[0], v[1],
-                    v[2], v[3], v[4], v[5], v[6], v[7], el);
+                    v[2], v[3], v[4], v[5], v[6], v[7], el, v[9], v[10], v[11], v[12], v[13], v[14]);
       if (lead) {
         log << line;
         log.flush();
@@ -449,16 +568,18 @@ int main(int argc, char** argv) {
         // Other ranks stay quiet.
       } else if (tty) {
         const int width = 30, done = int(width * double(trainer.global_step()) / total);
-        std::printf("\r[%s%s] %ld/%ld ep %d loss %.4f %.2f it/s ETA %s ",
+        std::printf("\r[%s%s] %ld/%ld ep %d loss %.4f floor %.1f%% p95/p5 %.1f %.2f it/s ETA %s ",
                     std::string(done, '#').c_str(), std::string(width - done, '-').c_str(),
                     static_cast<long>(trainer.global_step()), static_cast<long>(total), epoch, v[0],
-                    rate, hms(eta).c_str());
+                    100 * v[10], v[12], rate, hms(eta).c_str());
         std::fflush(stdout);
       } else if (trainer.global_step() % s.log_every == 0 || trainer.global_step() == total) {
         std::printf(
-            "step %ld/%ld epoch %d loss %.4f (ph %.4f re %.4f df %.4f vda %.4f) %.2f it/s ETA %s\n",
+            "step %ld/%ld epoch %d loss %.4f (ph %.4f re %.4f df %.4f vda %.4f pose %.4f) floor "
+            "%.2f%% ceiling %.2f%% depth p95/p5 %.2f (gt %.2f) t/t_true %.3f %.2f it/s ETA %s\n",
             static_cast<long>(trainer.global_step()), static_cast<long>(total), epoch, v[0], v[1],
-            v[3], v[4], v[5], rate, hms(eta).c_str());
+            v[3], v[4], v[5], v[9], 100 * v[10], 100 * v[11], v[12], v[13], v[14], rate,
+            hms(eta).c_str());
         std::fflush(stdout);
       }
       if (trainer.global_step() % s.checkpoint_every == 0) checkpoint();

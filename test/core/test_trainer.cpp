@@ -6,6 +6,7 @@
 
 #include <filesystem>
 
+#include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
@@ -30,6 +31,7 @@ class TrainerTest : public ::testing::Test {
     for (int i = 0; i < seq.size(); ++i) {
       seq.render(i, &r, &f);
       w.add(i, seq.time(i), seq.camera_pose(i), f);
+      poses_.push_back(seq.camera_pose(i));
     }
     synth::write_splits(root_, "tiny", {w.finish()}, {});
   }
@@ -54,8 +56,10 @@ class TrainerTest : public ::testing::Test {
     return t;
   }
   static std::string root_;
+  static std::vector<Eigen::Isometry3d> poses_;  // camera-to-world, as rendered
 };
 std::string TrainerTest::root_;
+std::vector<Eigen::Isometry3d> TrainerTest::poses_;
 
 TEST_F(TrainerTest, DatasetReadsSnippetsIntrinsicsAndAugments) {
   const KittiDataset ds(data());
@@ -134,4 +138,72 @@ TEST_F(TrainerTest, SameSeedSameLossesAndResumeContinues) {
   EXPECT_EQ(run(2, a, 4), run(2, c, 4));
   Trainer fresh(trainer_config());
   EXPECT_FALSE(fresh.resume(root_ + "/nothing_here"));
+}
+
+// Known poses: the dataset's relative pose of each source frame equals the rendered
+// cameras' inv(T_w_src) T_w_tgt (computed here with Eigen from the renderer's poses, not
+// from poses.txt) to 1e-6, and a flipped sample's pose is the mirrored motion.
+TEST_F(TrainerTest, KnownPosesAreTheRenderedRelativePoses) {
+  DatasetConfig d = data();
+  d.load_poses = true;
+  d.augment = false;
+  const KittiDataset ds(d);
+  double worst = 0, travelled = 0;
+  for (size_t i = 0; i < ds.size(); ++i) {
+    const Sample s = ds.get(i);
+    ASSERT_EQ(s.poses.size(), 2u);
+    for (int f : {-1, 1}) {
+      const int t = s.entry.frame;
+      const Eigen::Matrix4d ref = (poses_[size_t(t + f)].inverse() * poses_[size_t(t)]).matrix();
+      const torch::Tensor T = s.poses.at(f).to(torch::kFloat64);
+      for (int r = 0; r < 4; ++r) {
+        for (int c = 0; c < 4; ++c)
+          worst = std::max(worst, std::abs(T[r][c].item<double>() - ref(r, c)));
+      }
+      travelled += ref.block<3, 1>(0, 3).norm();
+    }
+  }
+  std::printf("known poses vs rendered: max abs difference %.3g, mean |t| %.3f m\n", worst,
+              travelled / (2.0 * ds.size()));
+  EXPECT_LT(worst, 1e-6);
+  EXPECT_GT(travelled / (2.0 * ds.size()), 0.3);  // the car moves 0.5-1.5 m per frame
+
+  // Flip: mirroring x in both frames mirrors the motion, S T S.
+  const torch::Tensor A = torch::eye(4, torch::kFloat64), B = torch::eye(4, torch::kFloat64);
+  B[0][3] = 0.7;  // source 0.7 m to the right of the target (camera-to-world)
+  B[2][3] = 1.2;
+  const torch::Tensor plain = relative_pose(A, B, false), mirrored = relative_pose(A, B, true);
+  EXPECT_NEAR(plain[0][3].item<double>(), -0.7, 1e-6);
+  EXPECT_NEAR(mirrored[0][3].item<double>(), 0.7, 1e-6);
+  EXPECT_NEAR(mirrored[2][3].item<double>(), -1.2, 1e-6);
+  EXPECT_THROW(read_poses(root_ + "/no_such_drive/poses.txt"), std::runtime_error);
+}
+
+// Known-pose training: the depth is in metres (the drives' poses set the scale), the
+// disparity sigmoid stays off its floor, and PoseNet, trained beside by regression, moves
+// its translation towards the true one. A tiny configuration, 40 steps.
+TEST_F(TrainerTest, KnownPoseTrainingStaysOffTheDepthFloor) {
+  DatasetConfig d = data();
+  d.load_poses = true;
+  const KittiDataset ds(d);
+  DataLoader loader(ds, 2, 1, 0);
+  TrainerConfig cfg = trainer_config();
+  cfg.learning_rate = 2e-4;
+  cfg.init_depth = 10;
+  cfg.objective.pose_supervision = 1;
+  Trainer trainer(cfg);
+  double floor_share = 1, first_pose = 0, last_pose = 0;
+  for (int i = 0; i < 40; ++i) {
+    const TrainBatch b = loader.get(i / 2, size_t(i % 2));
+    const LossTerms L = trainer.step(b, i / 2, {}, &b.poses);
+    const torch::Tensor depth = disp_to_depth(L.disp, cfg.card.min_depth, cfg.card.max_depth).second;
+    floor_share = (depth < cfg.card.min_depth * 1.01).to(torch::kFloat64).mean().item<double>();
+    if (i < 4) first_pose += L.pose.item<double>() / 4;
+    if (i >= 36) last_pose += L.pose.item<double>() / 4;
+    ASSERT_EQ(L.posenet_poses.size(), 2u);
+  }
+  std::printf("after 40 known-pose steps: floor share %.4f, L_pose %.4f -> %.4f\n", floor_share,
+              first_pose, last_pose);
+  EXPECT_LT(floor_share, 0.02);
+  EXPECT_LT(last_pose, first_pose);
 }

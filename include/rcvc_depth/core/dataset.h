@@ -38,12 +38,33 @@ struct DatasetConfig {
   std::vector<int> frame_ids{0, -1, 1};
   bool augment = true;  // colour jitter (p = 0.5) and horizontal flip (p = 0.5)
   uint64_t seed = 0;
+  // Known poses: read each drive's poses.txt (camera-to-world 3x4 per line, line i =
+  // frame i, the KITTI raw layout rcvc_synth writes) and give every sample the relative
+  // pose of each source frame. A drive without a readable poses.txt is an error.
+  bool load_poses = false;
+  // Per-sample statistics of the ground truth (proj_depth/groundtruth) where it exists:
+  // the 95th / 5th percentile ratio of the target's depth (training logs put it beside
+  // the prediction's).
+  bool ground_truth_stats = false;
 };
+
+// Camera-to-world poses of a drive, one 4x4 (double) per frame, from "<drive>/poses.txt".
+// Throws std::runtime_error naming the file and line when one is malformed.
+std::vector<torch::Tensor> read_poses(const std::string& path);
+
+// The relative pose T (target -> source: p_source = T p_target) from camera-to-world
+// poses, as PoseNet's output and Monodepth2's warping use it: T = inv(T_w_src) T_w_tgt.
+// `flipped`: the images were mirrored horizontally (augmentation), so is the motion:
+// S T S with S = diag(-1, 1, 1, 1).
+torch::Tensor relative_pose(const torch::Tensor& T_world_target, const torch::Tensor& T_world_source,
+                            bool flipped);
 
 struct Sample {
   std::map<int, torch::Tensor> images;  // [3, H, W] in [0, 1], the loss sees these
   std::map<int, torch::Tensor> inputs;  // colour-jittered copies for the networks
   torch::Tensor K;                      // [4, 4] at H x W
+  std::map<int, torch::Tensor> poses;   // with load_poses: source id -> T [4, 4] (float)
+  double gt_ratio = -1;                 // with ground_truth_stats: p95 / p5 of GT depth
   SplitEntry entry;
 };
 
@@ -61,12 +82,15 @@ class KittiDataset {
   DatasetConfig config_;
   std::vector<SplitEntry> entries_;
   mutable std::map<std::string, torch::Tensor> intrinsics_;  // per date folder
+  mutable std::map<std::string, std::vector<torch::Tensor>> poses_;  // per drive folder
   mutable std::mutex mutex_;
 };
 
 struct TrainBatch {
   std::map<int, torch::Tensor> images, inputs;  // [B, 3, H, W]
   torch::Tensor K;                              // [B, 4, 4]
+  std::map<int, torch::Tensor> poses;           // with load_poses: id -> [B, 4, 4]
+  std::vector<double> gt_ratios;                // with ground_truth_stats (-1: none)
   std::vector<size_t> indices;
 };
 

@@ -40,6 +40,11 @@ struct ObjectiveConfig {
   // With use_dfa, false trains OffsetNet on L_RE alone (no L_DF, DepthNet untouched): the
   // trainer's warm-up, so the offsets mean something when L_DF joins.
   bool use_df = true;
+  // With known poses (`poses` of compute_objective): the warping uses them, and PoseNet,
+  // which no loss would then reach, is trained beside by regression onto them with this
+  // weight (L_pose = mean |T_PoseNet - T_known| over the 3x4 entries; its gradient reaches
+  // PoseNet only). 0: PoseNet is left alone (online adaptation with TF poses).
+  double pose_supervision = 0.0;
   VoxelGridConfig voxel;
 };
 
@@ -50,10 +55,13 @@ struct Batch {
 };
 
 struct LossTerms {
-  torch::Tensor total, photometric, smoothness, re, df, dfa, vda, pc;  // scalars
+  torch::Tensor total, photometric, smoothness, re, df, dfa, vda, pc, pose;  // scalars
   torch::Tensor disp;                  // [B, 1, H, W] target disparity at scale 0
   torch::Tensor error_map;             // [B, 1, H, W] per-pixel photometric minimum at scale 0
   std::map<int, torch::Tensor> poses;  // frame id -> T target -> source used
+  // PoseNet's own estimate where it was run (all frames without known poses; with
+  // pose_supervision, every frame), detached.
+  std::map<int, torch::Tensor> posenet_poses;
 };
 
 // `poses` (optional): frame id -> T [B, 4, 4] target -> source, e.g. from TF; frames

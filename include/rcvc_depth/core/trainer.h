@@ -37,6 +37,11 @@ struct TrainerConfig {
   // Batch norm keeps its running statistics (eval mode) while training: for online
   // adaptation, where a batch is one window and batch statistics would be noise.
   bool freeze_batch_norm = false;
+  // > 0: the disparity heads start at the sigmoid value giving this depth (model units),
+  // instead of Monodepth2's 0.5 (depth ~0.2 with the 0.1..100 range). Adam moves a bias
+  // by about the learning rate per step, so from 0.5 a metric scene (10-50 m: sigmoid
+  // logits -5 to -7) is thousands of steps away; see docs/training.md.
+  double init_depth = 0;
 };
 
 // A copy of every parameter and buffer of the trainer's networks (the guard's "last good
@@ -89,6 +94,8 @@ class Trainer {
   bool resume(const std::string& dir);
 
   int64_t global_step() const { return step_; }
+  // Restarts the step count (fine-tuning from another run's weights: --init).
+  void restore_step(int64_t step) { step_ = step; }
   void set_learning_rate(double lr) { config_.learning_rate = lr; }
   int epoch() const { return epoch_; }
   double learning_rate(int epoch) const;

@@ -1,5 +1,7 @@
 #include "rcvc_depth/core/nets/depth_decoder.h"
 
+#include <cmath>
+
 #include <stdexcept>
 
 namespace rcvc_depth {
@@ -177,6 +179,19 @@ DepthDecoderOutput DepthDecoderImpl::forward_inference(const std::vector<torch::
     }
   }
   return out;
+}
+
+void DepthDecoderImpl::init_disparity_bias(double sigmoid_value) {
+  TORCH_CHECK(sigmoid_value > 0 && sigmoid_value < 1,
+              "init_disparity_bias: the sigmoid value must be in (0, 1)");
+  torch::NoGradGuard no_grad;
+  const double logit = std::log(sigmoid_value / (1.0 - sigmoid_value));
+  for (auto& c : dispconv_) {
+    if (c.is_empty()) continue;
+    for (auto& kv : c->named_parameters()) {
+      if (kv.key() == "conv.bias") kv.value().fill_(logit);
+    }
+  }
 }
 
 }  // namespace core

@@ -72,6 +72,10 @@ class DepthDecoderImpl : public torch::nn::Module {
   // it folds batch norm and drops them for training); off drops them.
   void set_inference_weights(bool on);
 
+  // Sets every disparity head's bias so that an untrained decoder (whose convolution
+  // terms average out) predicts the sigmoid value `sigmoid_value` in (0, 1) everywhere.
+  void init_disparity_bias(double sigmoid_value);
+
   static const std::vector<int64_t>& num_ch_dec();
   const std::vector<int>& scales() const { return scales_; }
 
