@@ -3,3 +3,7 @@
 # bench/speed_table.py; docs/speed.md).
 add_executable(bench_speed bench/bench_speed.cpp)
 target_link_libraries(bench_speed rcvc_depth_core)
+# bench_train_step: one training step's time and its breakdown under the profiler
+# (docs/speed.md, "Training step").
+add_executable(bench_train_step bench/bench_train_step.cpp)
+target_link_libraries(bench_train_step rcvc_depth_core)

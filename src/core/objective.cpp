@@ -1,5 +1,7 @@
 #include "rcvc_depth/core/objective.h"
 
+#include <ATen/record_function.h>
+
 #include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/losses/photometric.h"
 
@@ -40,39 +42,54 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
   L.re = L.df = L.dfa = L.vda = L.pc = L.pose = zero;
 
   // DepthNet on the target (and on the sources when a cross-view term needs them).
-  const DepthDecoderOutput out = depth.forward(input(0));
-  const bool need_source_depth = (cfg.use_dfa && cfg.use_df) || cfg.use_vda || cfg.use_pc;
+  // The RECORD_USER_SCOPEs name the parts in a profile (bench_train_step); they cost
+  // nothing when no profiler runs.
   std::map<int, DepthDecoderOutput> src_out;
-  if (need_source_depth) {
-    for (int f : sources) src_out.emplace(f, depth.forward(input(f)));
+  DepthDecoderOutput out;
+  {
+    RECORD_USER_SCOPE("rcvc::depthnet");
+    out = depth.forward(input(0));
+    const bool need_source_depth = (cfg.use_dfa && cfg.use_df) || cfg.use_vda || cfg.use_pc;
+    if (need_source_depth) {
+      for (int f : sources) src_out.emplace(f, depth.forward(input(f)));
+    }
   }
   torch::Tensor pose_sup = zero;
-  for (int f : sources) {
-    if (poses && poses->count(f)) {
-      L.poses[f] = poses->at(f);
-      if (cfg.pose_supervision > 0) {
-        const torch::Tensor T = pose->transform(input(0), input(f), f);
-        pose_sup = pose_sup + (T.slice(1, 0, 3) - L.poses[f].slice(1, 0, 3)).abs().mean();
-        L.posenet_poses[f] = T.detach();
+  {
+    RECORD_USER_SCOPE("rcvc::posenet");
+    for (int f : sources) {
+      if (poses && poses->count(f)) {
+        L.poses[f] = poses->at(f);
+        if (cfg.pose_supervision > 0) {
+          const torch::Tensor T = pose->transform(input(0), input(f), f);
+          pose_sup = pose_sup + (T.slice(1, 0, 3) - L.poses[f].slice(1, 0, 3)).abs().mean();
+          L.posenet_poses[f] = T.detach();
+        }
+      } else {
+        L.poses[f] = pose->transform(input(0), input(f), f);
+        L.posenet_poses[f] = L.poses[f].detach();
       }
-    } else {
-      L.poses[f] = pose->transform(input(0), input(f), f);
-      L.posenet_poses[f] = L.poses[f].detach();
     }
   }
 
   // L_ph and L_sm per scale, disparities upsampled to full resolution (Monodepth2).
   torch::Tensor ph = zero, sm = zero;
+  torch::Tensor identity;  // the same at every scale (full-resolution images): once
+  if (cfg.automask) {
+    std::vector<torch::Tensor> unwarped;
+    for (int f : sources) unwarped.push_back(images.at(f));
+    identity = identity_reprojection(target, unwarped);
+  }
   for (int s : cfg.scales) {
+    RECORD_USER_SCOPE("rcvc::photometric");
     const torch::Tensor disp = out.disp.at(s);
     const torch::Tensor d_full = resize(disp, h, w, false);
     const torch::Tensor dep = disp_to_depth(d_full, card.min_depth, card.max_depth).second;
-    std::vector<torch::Tensor> warped, identity;
+    std::vector<torch::Tensor> warped;
     for (int f : sources) {
       warped.push_back(warp_to_target(images.at(f), dep, batch.K, L.poses.at(f)));
-      if (cfg.automask) identity.push_back(images.at(f));
     }
-    const PhotometricResult r = photometric_loss(target, warped, identity);
+    const PhotometricResult r = photometric_loss_with_identity(target, warped, identity);
     ph = ph + r.loss;
     const torch::Tensor color = resize(target, disp.size(2), disp.size(3), true);
     sm = sm + smoothness_loss(disp, color) / double(1 << s);
@@ -92,6 +109,7 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
 
   // L_DFA: OffsetNet's alignment of frame t+m to t, reused on the depth features.
   if (cfg.use_dfa) {
+    RECORD_USER_SCOPE("rcvc::dfa");
     TORCH_CHECK(offset != nullptr, "compute_objective: DFA needs an OffsetNet");
     const int64_t level = (*offset)->options().depth_feature_level;
     torch::Tensor re = zero, df = zero;
@@ -114,6 +132,7 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
 
   // L_VDA (or L_pc): the cloud of frame t against the cloud of t+m moved into frame t.
   if (cfg.use_vda || cfg.use_pc) {
+    RECORD_USER_SCOPE("rcvc::vda");
     const torch::Tensor inv_K = torch::inverse(batch.K);
     const torch::Tensor depth_t =
         disp_to_depth(out.disp.at(0), card.min_depth, card.max_depth).second;

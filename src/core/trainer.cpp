@@ -1,5 +1,6 @@
 #include "rcvc_depth/core/trainer.h"
 
+#include <ATen/record_function.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -199,9 +200,15 @@ LossTerms Trainer::step(const TrainBatch& batch, int epoch,
   }
   LossTerms L = compute_objective(*depth_, pose_, objective.use_dfa ? &offset_ : nullptr, b,
                                   objective, poses ? &poses_on_device : nullptr);
-  L.total.backward();
+  {
+    RECORD_USER_SCOPE("rcvc::backward");
+    L.total.backward();
+  }
   if (after_backward) after_backward();
-  optimizer_->step();
+  {
+    RECORD_USER_SCOPE("rcvc::adam");
+    optimizer_->step();
+  }
   ++step_;
   for (auto* t :
        {&L.total, &L.photometric, &L.smoothness, &L.re, &L.df, &L.dfa, &L.vda, &L.pc, &L.pose}) {

@@ -3,6 +3,9 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include "rcvc_depth/core/camera.h"
+#include "rcvc_depth/core/losses/photometric.h"
+#include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/objective.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
@@ -140,4 +143,74 @@ TEST_F(Objective, WarmUpTrainsOffsetNetOnReconstructionOnly) {
     if (g.defined()) offset_grad += g.abs().sum().item<double>();
   }
   EXPECT_GT(offset_grad, 0.0);
+}
+
+// The training step's speed-ups change no loss (docs/speed.md, "Training step"):
+// (1) the channels-last layouts of the training convolutions (core/nets/layout.h) give
+// the same terms and gradients as plain NCHW up to rounding; (2) the identity
+// reprojection, computed once per step, gives the photometric term that the per-scale
+// computation (warp, then photometric_loss with the unwarped sources, at each scale, as
+// Monodepth2 does) gives here in the test.
+TEST_F(Objective, TrainingLayoutsAndTheSharedIdentityKeepTheLosses) {
+  torch::manual_seed(0);
+  DepthModel depth(small_card());
+  PoseNet pose(18);
+  OffsetNet offset;
+  depth.train(true);
+  pose->train(false);  // batch of one: batch-norm statistics of one sample in both runs
+  offset->train(true);
+  const ObjectiveConfig cfg;
+  std::vector<torch::Tensor> params;
+  for (auto* m : std::vector<torch::nn::Module*>{depth.encoder().get(), depth.decoder().get(),
+                                                 pose.get(), offset.get()}) {
+    for (auto& p : m->parameters()) params.push_back(p);
+  }
+  auto run = [&](bool layouts) {
+    training_layouts_enabled() = layouts;
+    const LossTerms L = compute_objective(depth, pose, &offset, batch_, cfg);
+    const auto grads = torch::autograd::grad({L.total}, params, {}, false, false, true);
+    training_layouts_enabled() = true;
+    return std::make_pair(L, grads);
+  };
+  const auto [fast, g_fast] = run(true);
+  const auto [plain, g_plain] = run(false);
+  double worst_term = 0;
+  for (auto t : {&LossTerms::total, &LossTerms::photometric, &LossTerms::smoothness,
+                 &LossTerms::re, &LossTerms::df, &LossTerms::vda}) {
+    const double a = (fast.*t).item<double>(), b = (plain.*t).item<double>();
+    worst_term = std::max(worst_term, std::abs(a - b) / std::max(std::abs(b), 1e-12));
+  }
+  double diff = 0, norm = 0;
+  for (size_t i = 0; i < params.size(); ++i) {
+    if (!g_plain[i].defined()) continue;
+    diff += (g_fast[i] - g_plain[i]).pow(2).sum().item<double>();
+    norm += g_plain[i].pow(2).sum().item<double>();
+  }
+  std::printf("layouts vs NCHW: worst relative term difference %.3g, gradient %.3g\n", worst_term,
+              std::sqrt(diff / norm));
+  EXPECT_LT(worst_term, 1e-4);
+  EXPECT_LT(std::sqrt(diff / norm), 1e-3);
+
+  // The photometric term from scratch, scale by scale, with the poses the objective used.
+  torch::NoGradGuard no_grad;
+  const DepthDecoderOutput out = depth.forward(batch_.images.at(0));
+  double ph = 0;
+  for (int s : cfg.scales) {
+    const torch::Tensor d = torch::nn::functional::interpolate(
+        out.disp.at(s), torch::nn::functional::InterpolateFuncOptions()
+                            .size(std::vector<int64_t>{64, 128})
+                            .mode(torch::kBilinear)
+                            .align_corners(false));
+    const torch::Tensor dep = disp_to_depth(d, 0.1, 100).second;
+    std::vector<torch::Tensor> warped, sources;
+    for (int f : {-1, 1}) {
+      warped.push_back(warp_to_target(batch_.images.at(f), dep, batch_.K, fast.poses.at(f)));
+      sources.push_back(batch_.images.at(f));
+    }
+    ph += photometric_loss(batch_.images.at(0), warped, sources).loss.item<double>();
+  }
+  ph /= double(cfg.scales.size());
+  std::printf("photometric: objective %.8f, per-scale reference %.8f\n",
+              fast.photometric.item<double>(), ph);
+  EXPECT_NEAR(fast.photometric.item<double>(), ph, 1e-6 * std::max(1.0, ph));
 }

@@ -182,28 +182,46 @@ TEST_F(TrainerTest, KnownPosesAreTheRenderedRelativePoses) {
 // Known-pose training: the depth is in metres (the drives' poses set the scale), the
 // disparity sigmoid stays off its floor, and PoseNet, trained beside by regression, moves
 // its translation towards the true one. A tiny configuration, 40 steps.
+struct FloorRun {
+  double floor_share = 1, first_pose = 0, last_pose = 0, median_depth = 0;
+};
+
+FloorRun train_for_floor(const KittiDataset& ds, TrainerConfig cfg, bool known) {
+  DataLoader loader(ds, 2, 1, 0);
+  Trainer trainer(cfg);
+  FloorRun r;
+  for (int i = 0; i < 40; ++i) {
+    const TrainBatch b = loader.get(i / 2, size_t(i % 2));
+    const LossTerms L = trainer.step(b, i / 2, {}, known ? &b.poses : nullptr);
+    const torch::Tensor depth = disp_to_depth(L.disp, cfg.card.min_depth, cfg.card.max_depth).second;
+    r.floor_share = (depth < cfg.card.min_depth * 1.01).to(torch::kFloat64).mean().item<double>();
+    r.median_depth = depth.median().item<double>();
+    if (i < 4) r.first_pose += L.pose.item<double>() / 4;
+    if (i >= 36) r.last_pose += L.pose.item<double>() / 4;
+  }
+  return r;
+}
+
 TEST_F(TrainerTest, KnownPoseTrainingStaysOffTheDepthFloor) {
   DatasetConfig d = data();
   d.load_poses = true;
   const KittiDataset ds(d);
-  DataLoader loader(ds, 2, 1, 0);
   TrainerConfig cfg = trainer_config();
   cfg.learning_rate = 2e-4;
+  TrainerConfig mono = cfg;  // Monodepth2's start: PoseNet, disparity sigmoid at 0.5
+  const FloorRun m = train_for_floor(ds, mono, false);
+  std::printf("PoseNet, Monodepth2 init, 40 steps: floor share %.4f, median depth %.3f\n",
+              m.floor_share, m.median_depth);
   cfg.init_depth = 10;
   cfg.objective.pose_supervision = 1;
-  Trainer trainer(cfg);
-  double floor_share = 1, first_pose = 0, last_pose = 0;
-  for (int i = 0; i < 40; ++i) {
-    const TrainBatch b = loader.get(i / 2, size_t(i % 2));
-    const LossTerms L = trainer.step(b, i / 2, {}, &b.poses);
-    const torch::Tensor depth = disp_to_depth(L.disp, cfg.card.min_depth, cfg.card.max_depth).second;
-    floor_share = (depth < cfg.card.min_depth * 1.01).to(torch::kFloat64).mean().item<double>();
-    if (i < 4) first_pose += L.pose.item<double>() / 4;
-    if (i >= 36) last_pose += L.pose.item<double>() / 4;
-    ASSERT_EQ(L.posenet_poses.size(), 2u);
-  }
-  std::printf("after 40 known-pose steps: floor share %.4f, L_pose %.4f -> %.4f\n", floor_share,
-              first_pose, last_pose);
-  EXPECT_LT(floor_share, 0.02);
-  EXPECT_LT(last_pose, first_pose);
+  const FloorRun k = train_for_floor(ds, cfg, true);
+  std::printf("known poses, init 10 m, 40 steps: floor share %.4f, median depth %.3f m, L_pose "
+              "%.4f -> %.4f\n",
+              k.floor_share, k.median_depth, k.first_pose, k.last_pose);
+  EXPECT_LT(k.floor_share, 0.02);
+  // Metres (the synthetic street's median depth is 8-15 m) where the free gauge of
+  // PoseNet training sits at ~0.2 units, twice the 0.1 floor: the cause of the collapse.
+  EXPECT_GT(k.median_depth, 2.0);
+  EXPECT_LT(m.median_depth, 0.5);
+  EXPECT_LT(k.last_pose, k.first_pose);  // PoseNet learns the known poses beside
 }

@@ -58,30 +58,41 @@ torch::Tensor warp_to_target(const torch::Tensor& source, const torch::Tensor& d
                             .align_corners(true));
 }
 
-PhotometricResult photometric_loss(const torch::Tensor& target,
-                                   const std::vector<torch::Tensor>& warped,
-                                   const std::vector<torch::Tensor>& sources) {
+torch::Tensor identity_reprojection(const torch::Tensor& target,
+                                    const std::vector<torch::Tensor>& sources) {
+  TORCH_CHECK(!sources.empty(), "identity_reprojection: need at least one source");
+  std::vector<torch::Tensor> ident;
+  for (const auto& s : sources) ident.push_back(reprojection_loss(s, target));
+  // Monodepth2 breaks ties between identical candidates with 1e-5 noise; a constant
+  // 1e-5 does the same (ties go to the warped source) and keeps training deterministic.
+  return std::get<0>(torch::cat(ident, 1).min(1, true)) + 1e-5;
+}
+
+PhotometricResult photometric_loss_with_identity(const torch::Tensor& target,
+                                                 const std::vector<torch::Tensor>& warped,
+                                                 const torch::Tensor& identity) {
   TORCH_CHECK(!warped.empty(), "photometric_loss: need at least one warped source");
   std::vector<torch::Tensor> reproj;
   for (const auto& w : warped) reproj.push_back(reprojection_loss(w, target));
   PhotometricResult r;
   r.reprojection = std::get<0>(torch::cat(reproj, 1).min(1, true));
-  if (sources.empty()) {
+  if (!identity.defined()) {
     r.min_error = r.reprojection;
     r.automask = torch::ones_like(r.reprojection, torch::kBool);
   } else {
-    std::vector<torch::Tensor> ident;
-    for (const auto& s : sources) ident.push_back(reprojection_loss(s, target));
-    torch::Tensor identity = std::get<0>(torch::cat(ident, 1).min(1, true));
-    // Monodepth2 breaks ties between identical candidates with 1e-5 noise; a constant
-    // 1e-5 does the same (ties go to the warped source) and keeps training deterministic.
-    identity = identity + 1e-5;
     auto [best, idx] = torch::cat({identity, r.reprojection}, 1).min(1, true);
     r.min_error = best;
     r.automask = idx > 0;
   }
   r.loss = r.min_error.mean();
   return r;
+}
+
+PhotometricResult photometric_loss(const torch::Tensor& target,
+                                   const std::vector<torch::Tensor>& warped,
+                                   const std::vector<torch::Tensor>& sources) {
+  return photometric_loss_with_identity(
+      target, warped, sources.empty() ? torch::Tensor() : identity_reprojection(target, sources));
 }
 
 }  // namespace core

@@ -1,5 +1,7 @@
 #include "rcvc_depth/core/nets/deform_conv.h"
 
+#include "rcvc_depth/core/nets/layout.h"
+
 #include <cmath>
 
 namespace rcvc_depth {
@@ -109,8 +111,10 @@ torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& off
                                                 .align_corners(true))
                                  .view({B, C * K, Ho, Wo});
   // A 1x1 convolution, not matmul: LibTorch's oneDNN convolution is several times faster
-  // here than the generic BLAS behind matmul.
-  return torch::conv2d(cols, weight.reshape({O, C * K, 1, 1}), bias);
+  // here than the generic BLAS behind matmul. With autograd, on a channels-last copy:
+  // oneDNN's backward over 576 NCHW channels was 9x slower (core/nets/layout.h).
+  return torch::conv2d(torch::GradMode::is_enabled() ? training_layout(cols) : cols,
+                       weight.reshape({O, C * K, 1, 1}), bias);
 }
 
 DeformConv2dImpl::DeformConv2dImpl(const DeformConv2dOptions& options) : options_(options) {

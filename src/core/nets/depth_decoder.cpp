@@ -1,5 +1,7 @@
 #include "rcvc_depth/core/nets/depth_decoder.h"
 
+#include "rcvc_depth/core/nets/layout.h"
+
 #include <cmath>
 
 #include <stdexcept>
@@ -134,12 +136,12 @@ DepthDecoderOutput DepthDecoderImpl::forward(const std::vector<torch::Tensor>& f
   out.features.resize(5);
   torch::Tensor x = features[4];
   for (int i = 4; i >= 0; --i) {
-    x = upconv0_[i](x);
+    x = upconv0_[i](training_layout(x));
     x = F::interpolate(x, F::InterpolateFuncOptions()
                               .scale_factor(std::vector<double>{2.0, 2.0})
                               .mode(torch::kNearest));
     if (i > 0) x = torch::cat({x, features[i - 1]}, 1);
-    x = upconv1_[i](x);
+    x = upconv1_[i](training_layout(x));
     out.features[i] = x;
     if (i < 4 && !dispconv_[i].is_empty()) {
       out.disp[i] = torch::sigmoid(dispconv_[i](x));

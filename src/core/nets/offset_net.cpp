@@ -1,5 +1,7 @@
 #include "rcvc_depth/core/nets/offset_net.h"
 
+#include "rcvc_depth/core/nets/layout.h"
+
 namespace rcvc_depth {
 namespace core {
 
@@ -35,7 +37,7 @@ OffsetNetImpl::OffsetNetImpl(const OffsetNetOptions& o) : options_(o) {
 }
 
 torch::Tensor OffsetNetImpl::extract(const torch::Tensor& image) {
-  return phi_->forward((image - 0.45) / 0.225);
+  return phi_->forward(training_layout((image - 0.45) / 0.225));
 }
 
 AlignmentOutput OffsetNetImpl::align(const torch::Tensor& feature_src,

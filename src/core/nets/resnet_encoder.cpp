@@ -1,5 +1,7 @@
 #include "rcvc_depth/core/nets/resnet_encoder.h"
 
+#include "rcvc_depth/core/nets/layout.h"
+
 #include <stdexcept>
 #include <string>
 
@@ -134,9 +136,11 @@ ResNetImpl::ResNetImpl(int num_layers, int64_t in_channels) {
 std::vector<torch::Tensor> ResNetImpl::forward(torch::Tensor x) {
   const bool folded = !folded_stem_.empty() && !is_training();
   std::vector<torch::Tensor> features;
+  if (!folded) x = training_layout(x);
   features.push_back(torch::relu(folded ? apply_folded(folded_stem_[0], x) : bn1_(conv1_(x))));
   x = torch::max_pool2d(features.back(), 3, 2, 1);
   for (auto& layer : layers_) {
+    if (!folded) x = training_layout(x);
     x = layer->forward(x);
     features.push_back(x);
   }

@@ -44,5 +44,17 @@ PhotometricResult photometric_loss(const torch::Tensor& target,
                                    const std::vector<torch::Tensor>& warped,
                                    const std::vector<torch::Tensor>& sources);
 
+// The identity reprojection of auto-masking: the per-pixel minimum over the unwarped
+// sources' reprojection_loss (+ 1e-5, Monodepth2's tie-break), [B, 1, H, W]. It depends
+// on the images only, so one computation serves every scale of a step.
+torch::Tensor identity_reprojection(const torch::Tensor& target,
+                                    const std::vector<torch::Tensor>& sources);
+
+// photometric_loss with the identity reprojection already computed (undefined: no
+// auto-masking).
+PhotometricResult photometric_loss_with_identity(const torch::Tensor& target,
+                                   const std::vector<torch::Tensor>& warped,
+                                   const torch::Tensor& identity);
+
 }  // namespace core
 }  // namespace rcvc_depth

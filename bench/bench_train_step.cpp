@@ -1,0 +1,222 @@
+// bench_train_step: where the time of one training step goes. Times Trainer::step
+// (ResNet-18 DepthNet + PoseNet + OffsetNet, DFA + VDA, batch 4 at 320x96 by default),
+// then runs a few steps under LibTorch's profiler and prints the step's parts
+// (the rcvc:: scopes of compute_objective and Trainer::step: DepthNet, PoseNet, the
+// photometric loss over the scales, DFA, VDA, backward, Adam) and the operators with the
+// most self time, forward and backward. With --data, batches come from a KITTI-layout
+// folder and the loader's time per batch is measured too.
+//   bench_train_step [--data ROOT] [--width 320 --height 96 --batch 4] [--reps 5]
+//                    [--threads 2] [--profile-steps 3] [--known-poses] [--nchw]
+// --nchw: every training convolution input NCHW (core/nets/layout.h off), for before/after.
+#include <ATen/record_function.h>
+#include <torch/csrc/autograd/profiler_legacy.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "bench_util.h"
+#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/core/trainer.h"
+
+using namespace rcvc_depth::core;
+namespace prof = torch::autograd::profiler;
+
+namespace {
+
+TrainBatch synthetic_batch(int64_t b, int64_t h, int64_t w) {
+  torch::manual_seed(3);
+  namespace F = torch::nn::functional;
+  const torch::Tensor low = torch::rand({b, 3, h / 8, w / 8 + 2});
+  torch::Tensor base = F::interpolate(low, F::InterpolateFuncOptions()
+                                               .size(std::vector<int64_t>{h, w + 16})
+                                               .mode(torch::kBilinear)
+                                               .align_corners(false));
+  base = (0.7 * base + 0.3 * torch::rand({b, 3, h, w + 16})).clamp(0, 1);
+  TrainBatch batch;
+  for (int f : {-1, 0, 1}) batch.images[f] = base.narrow(3, 4 * (f + 1), w).contiguous();
+  torch::Tensor K = torch::eye(4).repeat({b, 1, 1});
+  K.select(1, 0).select(1, 0).fill_(0.58 * w);
+  K.select(1, 1).select(1, 1).fill_(1.92 * h);
+  K.select(1, 0).select(1, 2).fill_(0.5 * w);
+  K.select(1, 1).select(1, 2).fill_(0.5 * h);
+  batch.K = K;
+  for (int f : {-1, 1}) {
+    torch::Tensor T = torch::eye(4).repeat({b, 1, 1});
+    T.select(1, 2).select(1, 3).fill_(-0.8 * f);  // 0.8 m forward per frame
+    batch.poses[f] = T;
+  }
+  for (int64_t i = 0; i < b; ++i) batch.indices.push_back(size_t(i));
+  return batch;
+}
+
+double now_ms() {
+  return std::chrono::duration<double, std::milli>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  prepare_process(argv);
+  std::string data;
+  int width = 320, height = 96, batch_size = 4, reps = 5, threads = 2, profile_steps = 3;
+  bool known_poses = false;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "bench_train_step: %s needs a value\n", a.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    if (a == "--data") data = next();
+    else if (a == "--width") width = std::stoi(next());
+    else if (a == "--height") height = std::stoi(next());
+    else if (a == "--batch") batch_size = std::stoi(next());
+    else if (a == "--reps") reps = std::stoi(next());
+    else if (a == "--threads") threads = std::stoi(next());
+    else if (a == "--profile-steps") profile_steps = std::stoi(next());
+    else if (a == "--known-poses") known_poses = true;
+    else if (a == "--nchw") training_layouts_enabled() = false;  // before/after of the layouts
+    else {
+      std::fprintf(stderr, "bench_train_step: unknown option '%s'\n", a.c_str());
+      return 2;
+    }
+  }
+  configure_threads(threads);
+  TrainerConfig cfg;
+  cfg.card.width = width;
+  cfg.card.height = height;
+  cfg.cross_view_warmup = 0;
+  if (known_poses) cfg.objective.pose_supervision = 1;
+  torch::manual_seed(0);
+  Trainer trainer(cfg);
+
+  std::vector<TrainBatch> batches;
+  double load_ms = -1;
+  if (!data.empty()) {
+    DatasetConfig dc;
+    dc.root = data;
+    dc.split_file = data + "/splits/synthetic/train_files.txt";
+    dc.width = width;
+    dc.height = height;
+    dc.load_poses = known_poses;
+    const KittiDataset ds(dc);
+    DataLoader loader(ds, batch_size, 1, 0, false);
+    std::vector<double> t;
+    for (int b = 0; b < reps + 2; ++b) {
+      const double t0 = now_ms();
+      batches.push_back(loader.get(0, size_t(b)));
+      t.push_back(now_ms() - t0);
+    }
+    load_ms = rcvc_bench::median(t);
+  } else {
+    batches.push_back(synthetic_batch(batch_size, height, width));
+  }
+  auto step = [&](int i) {
+    const TrainBatch& b = batches[size_t(i) % batches.size()];
+    return trainer.step(b, 0, {}, known_poses ? &b.poses : nullptr);
+  };
+  for (int i = 0; i < 2; ++i) step(i);  // warm-up
+  std::vector<double> ms;
+  for (int i = 0; i < reps; ++i) {
+    const double t0 = now_ms();
+    step(i);
+    ms.push_back(now_ms() - t0);
+  }
+  std::printf("bench_train_step: Trainer::step, DFA + VDA, %s poses, batch %d at %dx%d, %d threads: "
+              "median %.1f ms (%d steps; min %.1f, max %.1f)\n",
+              known_poses ? "known" : "PoseNet", batch_size, width, height, threads,
+              rcvc_bench::median(ms), reps, *std::min_element(ms.begin(), ms.end()),
+              *std::max_element(ms.begin(), ms.end()));
+  if (load_ms >= 0)
+    std::printf("data loading (one loader thread, %s): %.1f ms per batch\n", data.c_str(), load_ms);
+  if (profile_steps <= 0) return 0;
+
+  prof::enableProfilerLegacy(torch::profiler::impl::ProfilerConfig(
+      torch::profiler::impl::ProfilerState::CPU, /*report_input_shapes=*/true));
+  const double p0 = now_ms();
+  for (int i = 0; i < profile_steps; ++i) step(i);
+  const double profiled_ms = (now_ms() - p0) / profile_steps;
+  const prof::thread_event_lists lists = prof::disableProfilerLegacy();
+
+  // Inclusive time of every push/pop range, and self time (minus its children).
+  std::map<std::string, double> inclusive, self;
+  std::map<std::string, long> calls;
+  std::map<std::string, double> conv_by_shape;  // convolution forward/backward by shapes
+  std::map<std::string, long> conv_calls;
+  auto shape_text = [](const prof::LegacyEvent& e) {
+    std::string t;
+    for (const auto& s : e.shapes()) {
+      if (s.empty()) continue;
+      t += "[";
+      for (size_t i = 0; i < s.size(); ++i) t += (i ? "," : "") + std::to_string(s[i]);
+      t += "]";
+      if (t.size() > 60) break;
+    }
+    return t;
+  };
+  for (const auto& list : lists) {
+    struct Open {
+      const prof::LegacyEvent* e;
+      double children;
+    };
+    std::vector<Open> stack;
+    for (const auto& e : list) {
+      const std::string kind = e.kindStr();
+      if (kind == "push") {
+        stack.push_back({&e, 0.0});
+      } else if (kind == "pop" && !stack.empty()) {
+        const Open o = stack.back();
+        stack.pop_back();
+        const double us = o.e->cpuElapsedUs(e);
+        const std::string name = o.e->name();
+        inclusive[name] += us;
+        self[name] += us - o.children;
+        calls[name] += 1;
+        if (name == "aten::mkldnn_convolution" || name == "aten::convolution_backward" ||
+            name == "aten::thnn_conv2d" || name == "aten::_slow_conv2d_forward") {
+          const std::string key = name + " " + shape_text(*o.e);
+          conv_by_shape[key] += us - o.children;
+          conv_calls[key] += 1;
+        }
+        if (!stack.empty()) stack.back().children += us;
+      }
+    }
+  }
+  const double n = profile_steps;
+  std::printf("\nprofiled: %d steps, %.1f ms per step under the profiler\n\n", profile_steps,
+              profiled_ms);
+  std::printf("| part (rcvc:: scope, inclusive) | ms per step | share |\n|---|---|---|\n");
+  for (const char* part : {"rcvc::depthnet", "rcvc::posenet", "rcvc::photometric", "rcvc::dfa",
+                           "rcvc::vda", "rcvc::backward", "rcvc::adam"}) {
+    const double v = inclusive.count(part) ? inclusive[part] / 1000.0 / n : 0.0;
+    std::printf("| %s | %.1f | %.1f %% |\n", part, v, 100.0 * v / profiled_ms);
+  }
+  std::vector<std::pair<double, std::string>> ops;
+  for (const auto& kv : self) {
+    if (kv.first.rfind("rcvc::", 0) != 0) ops.push_back({kv.second, kv.first});
+  }
+  std::sort(ops.rbegin(), ops.rend());
+  std::printf("\n| operator (self time) | ms per step | calls per step |\n|---|---|---|\n");
+  for (size_t i = 0; i < ops.size() && i < 25; ++i) {
+    std::printf("| %s | %.1f | %.0f |\n", ops[i].second.c_str(), ops[i].first / 1000.0 / n,
+                double(calls[ops[i].second]) / n);
+  }
+  std::vector<std::pair<double, std::string>> convs;
+  for (const auto& kv : conv_by_shape) convs.push_back({kv.second, kv.first});
+  std::sort(convs.rbegin(), convs.rend());
+  std::printf("\n| convolution (input, weight shapes) | ms per step | calls per step |\n|---|---|---|\n");
+  for (size_t i = 0; i < convs.size() && i < 25; ++i) {
+    std::printf("| %s | %.1f | %.0f |\n", convs[i].second.c_str(), convs[i].first / 1000.0 / n,
+                double(conv_calls[convs[i].second]) / n);
+  }
+  return 0;
+}

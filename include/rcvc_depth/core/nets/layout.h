@@ -1,0 +1,33 @@
+// The memory layout a convolution's input takes on the training (unfolded) path.
+// Measured here with Debian's LibTorch 1.13 (oneDNN, generic BLAS), batch 4, forward +
+// backward (docs/speed.md, "Training step"): channels-last is 1.2-4.5x faster for every
+// convolution of DepthNet, PoseNet and OffsetNet at 1/4 resolution and above (the
+// decoder's 96 -> 32 at 160x48: 171 -> 38 ms; OffsetNet's deformable 1x1 over 576
+// channels: 211 -> 24 ms; the 7x7 stems 2.3x), about equal at 1/16, and 2.5x slower at
+// 1/32 (layer4's 512 -> 512 at 10x3: 15 -> 37 ms), which stays NCHW.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <atomic>
+
+namespace rcvc_depth {
+namespace core {
+
+constexpr int64_t kChannelsLastMinPixels = 256;  // H * W from which channels-last wins
+
+// Off: every training-path convolution input stays NCHW, as before the layouts were
+// chosen (a parity test compares the two; the values differ by rounding only).
+inline std::atomic<bool>& training_layouts_enabled() {
+  static std::atomic<bool> on{true};
+  return on;
+}
+
+inline torch::Tensor training_layout(const torch::Tensor& x) {
+  if (x.dim() != 4 || !training_layouts_enabled()) return x;
+  const bool cl = x.size(2) * x.size(3) >= kChannelsLastMinPixels;
+  return x.contiguous(cl ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous);
+}
+
+}  // namespace core
+}  // namespace rcvc_depth
