@@ -9,7 +9,7 @@
             adaptation/error_image; service rcvc_adaptation/save_checkpoint. -->
   <arg name="camera" default="camera"/>
   <arg name="image" default="image_raw"/>
-  <arg name="model" default="$(find rcvc_depth)/models/default.rcvc"/>
+  <arg name="model" default="$(find rcvc_depth)/models/default_metric.rcvc"/>  <!-- metres; models/default.rcvc: relative, use scale_mode camera_height -->
   <arg name="depth_config" default="$(find rcvc_depth)/config/depth.yaml"/>
   <arg name="config" default="$(find rcvc_depth)/config/adaptation.yaml"/>
   <arg name="fine_tune" default="false"/>

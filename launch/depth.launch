@@ -5,7 +5,7 @@
             depth/points (PointCloud2). -->
   <arg name="camera" default="camera"/>            <!-- camera namespace -->
   <arg name="image" default="image_raw"/>          <!-- image topic in that namespace -->
-  <arg name="model" default="$(find rcvc_depth)/models/default.rcvc"/>
+  <arg name="model" default="$(find rcvc_depth)/models/default_metric.rcvc"/>  <!-- metres; models/default.rcvc: relative, use scale_mode camera_height -->
   <arg name="config" default="$(find rcvc_depth)/config/depth.yaml"/>
   <arg name="scale_mode" default="none"/>          <!-- none | fixed | camera_height -->
   <arg name="output_size" default="model"/>        <!-- model | input -->

@@ -5,7 +5,7 @@
   <arg name="bag"/>
   <arg name="rate" default="1.0"/>
   <arg name="delay" default="3.0"/>               <!-- seconds before playback starts -->
-  <arg name="model" default="$(find rcvc_depth)/models/default.rcvc"/>
+  <arg name="model" default="$(find rcvc_depth)/models/default_metric.rcvc"/>  <!-- metres; models/default.rcvc: relative, use scale_mode camera_height -->
   <arg name="camera" default="camera"/>
   <arg name="scale_mode" default="none"/>
   <arg name="output_size" default="model"/>

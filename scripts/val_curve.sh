@@ -2,7 +2,7 @@
 # The validation curve of a training run: scores every kept checkpoint
 # (<run>/steps/step_NNNNNN.rcvc, rcvc_train --keep-every) with rcvc_eval on a validation
 # town, appends "step,hours,abs_rel,a1,abs_rel_median_scaled,a1_median_scaled,floor_share"
-# to <run>/val.csv (hours = the run's training time at that step, from log.csv), and with
+# to <run>/val.csv (hours = the run's training time up to that step, from log.csv), and with
 # --watch keeps going while the run trains. Already scored steps are skipped (resumable).
 #   scripts/val_curve.sh RUN_DIR VAL_DATA [--watch]
 # Binaries: RCVC_BIN (default the workspace's; training uses a frozen copy).
@@ -18,7 +18,9 @@ score_all() {
     [ -f "$f" ] || continue
     step=$((10#$(basename "$f" .rcvc | sed 's/step_//')))
     if cut -d, -f1 "$csv" | grep -qx "$step"; then continue; fi
-    secs=$(awk -F, -v s="$step" '$1 == s {print $12}' "$run/log.csv" | tail -1)
+    # log.csv's seconds restart at each resume: add up the segments.
+    secs=$(awk -F, -v s="$step" 'NR > 1 {if ($12 + 0 < prev) base += prev; prev = $12 + 0;
+      if ($1 == s) t = base + prev} END {print t}' "$run/log.csv")
     hours=$(awk -v t="${secs:-0}" 'BEGIN {printf "%.3f", t / 3600}')
     tmp=$(mktemp -d)
     "$bin/rcvc_eval" --model "$f" --data "$val" --threads 1 --json "$tmp/auto.json" > /dev/null 2>&1

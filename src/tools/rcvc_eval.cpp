@@ -33,8 +33,11 @@ void usage() {
       "  --data ROOT        dataset root in KITTI raw layout\n"
       "  --split FILE       split list, relative to ROOT or absolute\n"
       "                     (default splits/synthetic/test_files.txt)\n"
-      "  --gt png|velodyne  ground truth: proj_depth/groundtruth PNGs (ours, KITTI depth) or\n"
-      "                     Velodyne scans projected through the raw calibration (default png)\n"
+      "  --gt png|velodyne|kitti-object  ground truth: proj_depth/groundtruth PNGs (ours, KITTI\n"
+      "                     depth), Velodyne scans projected through the raw calibration, or a\n"
+      "                     KITTI object folder as ROOT (image_2/, velodyne/, calib/: every image,\n"
+      "                     no split) (default png)\n"
+      "  --per-frame        also print abs_rel and a1 of every frame\n"
       "  --median-scaling auto|on|off   auto: on unless the model card says metric (default auto)\n"
       "  --scale S          fixed factor on predictions before scaling (default 1)\n"
       "  --crop auto|garg|none          auto: Garg crop for KITTI-size (>= 1000 px wide) ground "
@@ -89,7 +92,7 @@ int main(int argc, char** argv) {
   std::string median = "auto", crop = "auto", json_path, save_dir;
   double scale = 1.0;
   int threads = 0;
-  bool constant = false;
+  bool constant = false, per_frame = false;
   try {
     for (int i = 1; i < argc; ++i) {
       const std::string a = argv[i];
@@ -104,6 +107,8 @@ int main(int argc, char** argv) {
         model_path = next();
       } else if (a == "--constant") {
         constant = true;
+      } else if (a == "--per-frame") {
+        per_frame = true;
       } else if (a == "--data") {
         root = next();
       } else if (a == "--split") {
@@ -129,7 +134,12 @@ int main(int argc, char** argv) {
     if (root.empty() || (model_path.empty() && !constant)) {
       throw std::invalid_argument("need --data and --model (or --constant)");
     }
-    if (gt_kind != "png" && gt_kind != "velodyne") throw std::invalid_argument("--gt png|velodyne");
+    if (median != "auto" && median != "on" && median != "off")
+      throw std::invalid_argument("--median-scaling auto|on|off, not '" + median + "'");
+    if (crop != "auto" && crop != "garg" && crop != "none")
+      throw std::invalid_argument("--crop auto|garg|none, not '" + crop + "'");
+    if (gt_kind != "png" && gt_kind != "velodyne" && gt_kind != "kitti-object")
+      throw std::invalid_argument("--gt png|velodyne|kitti-object, not '" + gt_kind + "'");
   } catch (const std::exception& e) {
     std::fprintf(stderr, "rcvc_eval: %s\n", e.what());
     usage();
@@ -137,8 +147,25 @@ int main(int argc, char** argv) {
   }
   try {
     configure_threads(threads);
-    const std::string split_file = fs::path(split).is_absolute() ? split : root + "/" + split;
-    const std::vector<SplitEntry> entries = read_split(split_file);
+    const bool object = gt_kind == "kitti-object";
+    std::string split_file = fs::path(split).is_absolute() ? split : root + "/" + split;
+    std::vector<SplitEntry> entries;
+    if (object) {  // every image of image_2/, named by its id
+      split_file = root + "/image_2";
+      std::vector<std::string> ids;
+      for (const auto& f : fs::directory_iterator(split_file)) {
+        if (f.path().extension() == ".png") ids.push_back(f.path().stem().string());
+      }
+      std::sort(ids.begin(), ids.end());
+      for (const auto& id : ids) {
+        SplitEntry e;
+        e.folder = id;
+        entries.push_back(e);
+      }
+      if (entries.empty()) throw std::runtime_error(split_file + ": no PNG images");
+    } else {
+      entries = read_split(split_file);
+    }
     std::unique_ptr<DepthModel> model;
     EvalOptions opt;
     opt.scale = scale;
@@ -152,6 +179,8 @@ int main(int argc, char** argv) {
     if (!save_dir.empty()) fs::create_directories(save_dir);
 
     std::map<std::string, std::vector<ImageEval>> groups;
+    std::string frame_lines;
+    bool any_garg = false;
     std::vector<double> ratios;
     // Saturation of the sigmoid: predicted pixels within 1 % of the depth floor/ceiling,
     // and the 95th / 5th percentile ratio of predicted and of true depth (per frame).
@@ -186,16 +215,23 @@ int main(int argc, char** argv) {
           throw std::runtime_error(p + ": missing or not a 16-bit depth PNG");
         gt = synth::kitti_png_to_depth(png);
       }
-      const std::string img_path = drive + "/" + cam + "/data/" + frame_file(e.frame, "png");
+      const std::string img_path = object ? root + "/image_2/" + e.folder + ".png"
+                                          : drive + "/" + cam + "/data/" + frame_file(e.frame, "png");
       const cv::Mat image = cv::imread(img_path, cv::IMREAD_COLOR);
       if (image.empty()) throw std::runtime_error(img_path + ": cannot read image");
-      if (gt_kind == "velodyne") {
+      if (object) {
+        gt = velodyne_depth(read_velodyne(root + "/velodyne/" + e.folder + ".bin"),
+                            read_kitti_object_calib(root + "/calib/" + e.folder + ".txt"),
+                            image.cols, image.rows);
+      } else if (gt_kind == "velodyne") {
         const std::string date = e.folder.substr(0, e.folder.find('/'));
         gt = velodyne_depth(
             read_velodyne(drive + "/velodyne_points/data/" + frame_file(e.frame, "bin")),
             raw_calib(root + "/" + date), image.cols, image.rows);
       }
-      if (crop == "garg" || (crop == "auto" && gt.cols >= 1000)) opt.garg_crop = true;
+      // Per image: a KITTI-size frame does not turn the crop on for the frames after it.
+      opt.garg_crop = crop == "garg" || (crop == "auto" && gt.cols >= 1000);
+      any_garg = any_garg || opt.garg_crop;
       cv::Mat pred;
       if (constant) {
         pred = cv::Mat(gt.size(), CV_32FC1, cv::Scalar(1.0f));
@@ -218,6 +254,11 @@ int main(int argc, char** argv) {
       groups["all"].push_back(r);
       if (!e.tag.empty()) groups[e.tag].push_back(r);
       ratios.push_back(r.ratio);
+      if (per_frame) {
+        frame_lines += "| " + (object ? e.folder : e.folder + " " + std::to_string(e.frame)) +
+                       " | " + std::to_string(r.metrics.abs_rel) + " | " +
+                       std::to_string(r.metrics.a1) + " | " + std::to_string(r.ratio) + " |\n";
+      }
       if (!save_dir.empty() && !constant) {
         cv::Mat big;
         cv::resize(pred, big, image.size(), 0, 0, cv::INTER_LINEAR);
@@ -232,7 +273,7 @@ int main(int argc, char** argv) {
     const std::string what = constant ? std::string("constant depth") : model_path;
     std::printf("rcvc_eval: %s on %s (%zu frames), median scaling %s, crop %s\n\n", what.c_str(),
                 split_file.c_str(), entries.size(), opt.median_scaling ? "on" : "off",
-                opt.garg_crop ? "garg" : "none");
+                crop == "garg" ? "garg" : (any_garg ? "garg (KITTI-size frames)" : "none"));
     std::printf("| subset | frames | abs_rel | sq_rel | rmse | rmse_log | a1 | a2 | a3 |\n");
     std::printf("|---|---|---|---|---|---|---|---|---|\n");
     std::ostringstream json;
@@ -280,6 +321,10 @@ int main(int argc, char** argv) {
                     for (double x : r) s += (x - m) * (x - m);
                     return std::sqrt(s / r.size()) / m;
                   }());
+    }
+    if (per_frame) {
+      std::printf("\n| frame | abs_rel | a1 | median-scaling ratio |\n|---|---|---|---|\n%s",
+                  frame_lines.c_str());
     }
     if (!json_path.empty()) synth::write_text_atomic(json_path, json.str());
   } catch (const std::exception& e) {
