@@ -19,8 +19,8 @@ max_steps: 20000
 pose_source: posenet
 cross_view_warmup: 0    # the metric run's networks are already warmed up
 dfa_weight: 0.05        # beta, on L_RE
-df_weight: 0.005        # on the normalised L_DF
-vda_weight: 0.005       # gamma
+df_weight: -1           # L_DF at beta = 0.05, the paper's (stable from the metric model)
+vda_weight: 0.005       # gamma; the paper's 0.05 collapsed the depth (docs/training.md)
 seed: 0
 checkpoint_every: 100
 log_every: 25

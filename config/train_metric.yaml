@@ -22,8 +22,10 @@ pose_supervision: 1
 init_depth: 10
 cross_view_warmup: 600
 dfa_weight: 0.05        # beta, on L_RE
-df_weight: 0.005        # on the normalised L_DF
-vda_weight: 0.005       # gamma
+# On the normalised L_DF: 0.005 for steps 1-836, then -1 (= beta = 0.05, the paper's) from
+# the command line (scripts/train_default.sh): stable once the depth is trained.
+df_weight: 0.005
+vda_weight: 0.005       # gamma; the paper's 0.05 collapsed the depth within 15 steps
 seed: 0
 checkpoint_every: 100
 log_every: 25

@@ -45,14 +45,19 @@ train() {  # run dir, steps, rcvc_train flags...
 }
 
 metric=build/train/metric
-train "$metric" "${RCVC_METRIC_STEPS:-3000}" --config config/train_metric.yaml
+# Steps 1-836 with w_df = 0.005; from 837 L_DF at the paper's beta (--df-weight -1), which
+# branches from steps 650 and 750 showed stable once the depth was trained, while gamma
+# stayed 0.005: at 0.05 the same branches collapsed within 15 steps (docs/training.md).
+train "$metric" 836 --config config/train_metric.yaml --checkpoint-every 50
+train "$metric" "${RCVC_METRIC_STEPS:-3000}" --config config/train_metric.yaml --checkpoint-every 50 \
+  --df-weight -1
 best_metric=$(best_of "$metric" 3)
 echo "train_default: metric model from $best_metric"
 cp "$best_metric" "$metric/best.rcvc"
 
 relative=build/train/relative
 train "$relative" "${RCVC_RELATIVE_STEPS:-1000}" --config config/train_default.yaml \
-  --init "$metric/best.rcvc"
+  --checkpoint-every 50 --init "$metric/best.rcvc"
 best_relative=$(best_of "$relative" 5)
 echo "train_default: relative model from $best_relative"
 
