@@ -31,6 +31,7 @@
 #include <string>
 #include <vector>
 
+#include "bench_batch.h"
 #include "bench_util.h"
 #include "rcvc_depth/core/checkpoint.h"
 #include "rcvc_depth/core/depth_model.h"
@@ -83,32 +84,6 @@ std::string json_str(const std::string& s) {
     out += (c == '\n' ? ' ' : c);
   }
   return out + "\"";
-}
-
-// Smooth images with edges and two neighbouring frames shifted by a few pixels: a batch
-// the objective can work with (random init is fine for timing).
-TrainBatch synthetic_batch(int64_t b, int64_t h, int64_t w) {
-  torch::manual_seed(3);
-  namespace F = torch::nn::functional;
-  torch::Tensor low = torch::rand({b, 3, h / 8, w / 8 + 2});
-  torch::Tensor base =
-      F::interpolate(low, F::InterpolateFuncOptions()
-                              .size(std::vector<int64_t>{h, w + 16})
-                              .mode(torch::kBilinear)
-                              .align_corners(false));
-  base = (0.7 * base + 0.3 * torch::rand({b, 3, h, w + 16})).clamp(0, 1);
-  TrainBatch batch;
-  batch.images[-1] = base.narrow(3, 0, w).contiguous();
-  batch.images[0] = base.narrow(3, 4, w).contiguous();
-  batch.images[1] = base.narrow(3, 8, w).contiguous();
-  torch::Tensor K = torch::eye(4).repeat({b, 1, 1});
-  K.select(1, 0).select(1, 0).fill_(0.58 * w);
-  K.select(1, 1).select(1, 1).fill_(1.92 * h);
-  K.select(1, 0).select(1, 2).fill_(0.5 * w);
-  K.select(1, 1).select(1, 2).fill_(0.5 * h);
-  batch.K = K;
-  for (int64_t i = 0; i < b; ++i) batch.indices.push_back(size_t(i));
-  return batch;
 }
 
 struct Server {
@@ -242,7 +217,7 @@ struct Server {
         cfg.cross_view_warmup = 0;
         torch::manual_seed(0);
         trainer = std::make_unique<Trainer>(cfg);
-        train_batch = synthetic_batch(4, 96, 320);
+        train_batch = rcvc_bench::synthetic_batch(4, 96, 320);
       }
       double loss = 0;
       const auto ms = time_ms(reps, [&](int) {

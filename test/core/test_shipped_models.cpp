@@ -1,0 +1,104 @@
+// The shipped models do what the README and docs/training.md say of them: their cards,
+// metric depth from models/default_metric.rcvc on a town no run trained on, and on the real
+// KITTI frames in ../shared (Velodyne ground truth) both models beat a constant depth on
+// every frame, with no pixel pinned at the depth floor or ceiling.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/metrics.h"
+#include "rcvc_depth/core/synth/sequence.h"
+#include "rcvc_depth/core/threads.h"
+
+using namespace rcvc_depth::core;
+
+namespace {
+
+const std::string kModels = std::string(RCVC_SOURCE_DIR) + "/models/";
+const std::string kObject = std::string(RCVC_SOURCE_DIR) + "/../shared/data/real/kitti_object/";
+
+cv::Mat predict(DepthModel& m, const cv::Mat& bgr) {
+  const DepthOutput out = m.infer(bgr, ColorOrder::kBGR);
+  const torch::Tensor d = out.depth[0][0].contiguous().cpu();
+  return cv::Mat(int(d.size(0)), int(d.size(1)), CV_32FC1, d.data_ptr<float>()).clone();
+}
+
+double saturated_share(const cv::Mat& depth, const ModelCard& c) {
+  return double(cv::countNonZero(depth < float(c.min_depth * 1.01)) +
+                cv::countNonZero(depth > float(c.max_depth * 0.99))) /
+         double(depth.total());
+}
+
+}  // namespace
+
+TEST(ShippedModels, CardsSayWhatTheyAre) {
+  for (const char* name : {"default_metric.rcvc", "default.rcvc"}) {
+    const Checkpoint c = Checkpoint::load(kModels + name);
+    EXPECT_EQ(c.card.width, 320) << name;
+    EXPECT_EQ(c.card.height, 96) << name;
+    EXPECT_EQ(c.card.metric, std::string(name) == "default_metric.rcvc") << name;
+    EXPECT_DOUBLE_EQ(c.card.depth_scale, 1.0) << name;
+    // Online adaptation needs PoseNet and OffsetNet beside DepthNet.
+    for (const char* part : {"encoder", "depth", "pose_encoder", "pose", "offset"})
+      EXPECT_TRUE(c.has_component(part)) << name << " lacks " << part;
+  }
+}
+
+// Metres without any scaling, on frames of the unseen town (rcvc_synth --seed 11, drive 1).
+TEST(ShippedModels, MetricModelGivesMetresOnAnUnseenTown) {
+  configure_threads(0);
+  DepthModel model = DepthModel::load(kModels + "default_metric.rcvc");
+  synth::SequenceConfig cfg;
+  cfg.seed = 11 * 1000 + 1;
+  cfg.frames = 40;
+  const synth::Sequence seq(cfg);
+  synth::Renderer r(seq.camera());
+  synth::RenderedFrame f;
+  EvalOptions metric;
+  metric.median_scaling = false;
+  std::vector<ImageEval> evals;
+  double saturated = 0;
+  for (int i = 0; i < seq.size(); i += 5) {
+    seq.render(i, &r, &f);
+    cv::Mat bgr;
+    cv::cvtColor(f.rgb, bgr, cv::COLOR_RGB2BGR);
+    const cv::Mat pred = predict(model, bgr);
+    evals.push_back(evaluate_image(f.depth, pred, metric));
+    saturated = std::max(saturated, saturated_share(pred, model.card()));
+  }
+  const DepthMetrics m = mean_metrics(evals);
+  std::printf("metric model, unseen town, %zu frames, no scaling: abs_rel %.4f, a1 %.3f, "
+              "worst saturated share %.4f\n",
+              evals.size(), m.abs_rel, m.a1, saturated);
+  EXPECT_LT(m.abs_rel, @@UNSEEN_ABS_REL@@);
+  EXPECT_GT(m.a1, @@UNSEEN_A1@@);
+  EXPECT_LT(saturated, 0.02);
+}
+
+TEST(ShippedModels, BothBeatConstantDepthOnEveryRealKittiFrame) {
+  configure_threads(0);
+  for (const char* name : {"default_metric.rcvc", "default.rcvc"}) {
+    DepthModel model = DepthModel::load(kModels + name);
+    EvalOptions o;  // median scaling, as for any mono model on another camera
+    o.garg_crop = true;
+    for (const char* id : {"000000", "000001", "000002"}) {
+      const cv::Mat image = cv::imread(kObject + "image_2/" + id + ".png", cv::IMREAD_COLOR);
+      ASSERT_FALSE(image.empty()) << id;
+      const cv::Mat gt =
+          velodyne_depth(read_velodyne(kObject + "velodyne/" + id + ".bin"),
+                         read_kitti_object_calib(kObject + "calib/" + id + ".txt"), image.cols,
+                         image.rows);
+      const cv::Mat pred = predict(model, image);
+      const double ours = evaluate_image(gt, pred, o).metrics.abs_rel;
+      const double flat =
+          evaluate_image(gt, cv::Mat(gt.size(), CV_32FC1, cv::Scalar(1.0f)), o).metrics.abs_rel;
+      std::printf("%s, KITTI object %s: abs_rel %.4f, constant depth %.4f, saturated %.4f\n", name,
+                  id, ours, flat, saturated_share(pred, model.card()));
+      EXPECT_LT(ours, flat) << name << " " << id;
+      EXPECT_LT(saturated_share(pred, model.card()), 0.02) << name << " " << id;
+    }
+  }
+}
