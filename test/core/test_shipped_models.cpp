@@ -73,8 +73,8 @@ TEST(ShippedModels, MetricModelGivesMetresOnAnUnseenTown) {
   std::printf("metric model, unseen town, %zu frames, no scaling: abs_rel %.4f, a1 %.3f, "
               "worst saturated share %.4f\n",
               evals.size(), m.abs_rel, m.a1, saturated);
-  EXPECT_LT(m.abs_rel, @@UNSEEN_ABS_REL@@);
-  EXPECT_GT(m.a1, @@UNSEEN_A1@@);
+  EXPECT_LT(m.abs_rel, 0.25);
+  EXPECT_GT(m.a1, 0.70);
   EXPECT_LT(saturated, 0.02);
 }
 
