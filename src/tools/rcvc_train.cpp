@@ -49,6 +49,7 @@ struct Settings {
   std::string step_trace;  // per-rank trace of every step (tests)
   std::string pose_source = "posenet";  // posenet | dataset
   std::string init;                     // checkpoint to start from (fine-tuning)
+  std::string train_parts;              // comma list; empty: every network
 };
 
 struct Option {
@@ -124,6 +125,8 @@ std::vector<Option> options(Settings& s) {
        "depth ~0.2)", num(&t.init_depth), "0"},
       {"init", "start from this checkpoint's networks (fine-tuning; its card sets the input "
        "size and architecture); ignored when --resume finds a checkpoint", str(&s.init), ""},
+      {"train-parts", "comma list of the networks trained: encoder, decoder (DepthNet), pose, "
+       "offset (default: all)", str(&s.train_parts), ""},
       {"trained-on", "text for the model card", str(&s.trained_on), ""},
       {"resume", "continue from <out>/checkpoint.rcvc", flag(&s.resume, true), "false", true},
       {"gradient-report", "instead of training: on this many batches, print each weighted loss "
@@ -355,6 +358,11 @@ int main(int argc, char** argv) {
       throw std::invalid_argument("--pose-source must be posenet or dataset, not '" +
                                   s.pose_source + "'");
     if (s.pose_source != "dataset") s.trainer.objective.pose_supervision = 0;
+    for (size_t a = 0; a < s.train_parts.size();) {
+      const size_t b = std::min(s.train_parts.find(',', a), s.train_parts.size());
+      if (b > a) s.trainer.train_parts.push_back(s.train_parts.substr(a, b - a));
+      a = b + 1;
+    }
     if (s.export_only && (s.init.empty() || s.export_path.empty()))
       throw std::invalid_argument("--export-only needs --init and --export");
     if (!s.master.empty()) parse_master(s.master, &s.dist);
