@@ -15,11 +15,13 @@ cd "$RCVC_ROOT"
 threads="${RCVC_TRAIN_THREADS:-1}"
 data=build/data/synth
 abl=build/ablation
-wait_for() {  # a checkpoint folder written by train_default.sh
-  until [ -f "$1/checkpoint.rcvc" ]; do
-    echo "ablation: waiting for $1 (run scripts/train_default.sh)"
-    sleep 60
-  done
+wait_for() {  # a checkpoint folder of the previous recipe (PoseNet from scratch)
+  if [ ! -f "$1/checkpoint.rcvc" ]; then
+    echo "ablation: $1 is missing: it came from the previous relative recipe" \
+      "(config/train_default.yaml to steps 600 and 900, before scripts/train_default.sh" \
+      "trained the metric model); the ablation is to be redone on the new runs" >&2
+    exit 1
+  fi
 }
 mkdir -p "$abl"
 wait_for build/train/warmup
