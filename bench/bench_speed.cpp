@@ -16,10 +16,9 @@
 //   bench_speed vda fast|reference N REPS [--threads N]
 //       One VDA forward + backward measurement in a fresh process, so that VmHWM (peak
 //       resident set) is this variant's alone: {"ms": [...], "hwm_before_kb", "hwm_kb"}.
+#include <sys/resource.h>
 #include <torch/csrc/autograd/profiler_legacy.h>
 #include <torch/torch.h>
-
-#include <sys/resource.h>
 
 #include <chrono>
 #include <cmath>
@@ -220,9 +219,8 @@ struct Server {
         train_batch = rcvc_bench::synthetic_batch(4, 96, 320);
       }
       double loss = 0;
-      const auto ms = time_ms(reps, [&](int) {
-        loss = trainer->step(train_batch, 0).total.item<double>();
-      });
+      const auto ms =
+          time_ms(reps, [&](int) { loss = trainer->step(train_batch, 0).total.item<double>(); });
       reply("\"ms\": " + json_list(ms) + ", \"loss\": " + std::to_string(loss));
     } else {
       throw std::runtime_error("unknown command '" + cmd + "'");
@@ -268,8 +266,8 @@ int vda(const std::string& variant, int64_t n, int reps) {
       },
       1);
   reply("\"ms\": " + json_list(ms) + ", \"hwm_before_kb\": " + std::to_string(before) +
-        ", \"hwm_kb\": " + std::to_string(rcvc_bench::vm_hwm_kb()) + ", \"cells\": " +
-        std::to_string(cfg.cells()) + ", \"loss\": " + std::to_string(loss));
+        ", \"hwm_kb\": " + std::to_string(rcvc_bench::vm_hwm_kb()) +
+        ", \"cells\": " + std::to_string(cfg.cells()) + ", \"loss\": " + std::to_string(loss));
   return 0;
 }
 

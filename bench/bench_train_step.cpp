@@ -51,15 +51,24 @@ int main(int argc, char** argv) {
       }
       return argv[++i];
     };
-    if (a == "--data") data = next();
-    else if (a == "--width") width = std::stoi(next());
-    else if (a == "--height") height = std::stoi(next());
-    else if (a == "--batch") batch_size = std::stoi(next());
-    else if (a == "--reps") reps = std::stoi(next());
-    else if (a == "--threads") threads = std::stoi(next());
-    else if (a == "--profile-steps") profile_steps = std::stoi(next());
-    else if (a == "--known-poses") known_poses = true;
-    else if (a == "--nchw") training_layouts_enabled() = false;  // before/after of the layouts
+    if (a == "--data")
+      data = next();
+    else if (a == "--width")
+      width = std::stoi(next());
+    else if (a == "--height")
+      height = std::stoi(next());
+    else if (a == "--batch")
+      batch_size = std::stoi(next());
+    else if (a == "--reps")
+      reps = std::stoi(next());
+    else if (a == "--threads")
+      threads = std::stoi(next());
+    else if (a == "--profile-steps")
+      profile_steps = std::stoi(next());
+    else if (a == "--known-poses")
+      known_poses = true;
+    else if (a == "--nchw")
+      training_layouts_enabled() = false;  // before/after of the layouts
     else {
       std::fprintf(stderr, "bench_train_step: unknown option '%s'\n", a.c_str());
       return 2;
@@ -106,11 +115,11 @@ int main(int argc, char** argv) {
     step(i);
     ms.push_back(now_ms() - t0);
   }
-  std::printf("bench_train_step: Trainer::step, DFA + VDA, %s poses, batch %d at %dx%d, %d threads: "
-              "median %.1f ms (%d steps; min %.1f, max %.1f)\n",
-              known_poses ? "known" : "PoseNet", batch_size, width, height, threads,
-              rcvc_bench::median(ms), reps, *std::min_element(ms.begin(), ms.end()),
-              *std::max_element(ms.begin(), ms.end()));
+  std::printf(
+      "bench_train_step: Trainer::step, DFA + VDA, %s poses, batch %d at %dx%d, %d threads: "
+      "median %.1f ms (%d steps; min %.1f, max %.1f)\n",
+      known_poses ? "known" : "PoseNet", batch_size, width, height, threads, rcvc_bench::median(ms),
+      reps, *std::min_element(ms.begin(), ms.end()), *std::max_element(ms.begin(), ms.end()));
   if (load_ms >= 0)
     std::printf("data loading (one loader thread, %s): %.1f ms per batch\n", data.c_str(), load_ms);
   if (profile_steps <= 0) return 0;
@@ -188,7 +197,8 @@ int main(int argc, char** argv) {
   std::vector<std::pair<double, std::string>> convs;
   for (const auto& kv : conv_by_shape) convs.push_back({kv.second, kv.first});
   std::sort(convs.rbegin(), convs.rend());
-  std::printf("\n| convolution (input, weight shapes) | ms per step | calls per step |\n|---|---|---|\n");
+  std::printf(
+      "\n| convolution (input, weight shapes) | ms per step | calls per step |\n|---|---|---|\n");
   for (size_t i = 0; i < convs.size() && i < 25; ++i) {
     std::printf("| %s | %.1f | %.0f |\n", convs[i].second.c_str(), convs[i].first / 1000.0 / n,
                 double(conv_calls[convs[i].second]) / n);

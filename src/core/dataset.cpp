@@ -69,18 +69,27 @@ torch::Tensor to_chw(const cv::Mat& rgb) {
       .clone();
 }
 
-}  // namespace
-
-std::vector<SplitEntry> read_split(const std::string& path) {
+// Calls fn(line_stream, line, line_number) for every non-blank line of a text file;
+// `what` names the file's kind in the error when it cannot be opened.
+template <typename Fn>
+void for_each_line(const std::string& path, const std::string& what, Fn fn) {
   std::ifstream in(path);
-  if (!in) throw std::runtime_error(path + ": cannot open split file");
-  std::vector<SplitEntry> out;
+  if (!in) throw std::runtime_error(path + ": cannot open " + what);
   std::string line;
   int n = 0;
   while (std::getline(in, line)) {
     ++n;
     if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
     std::istringstream is(line);
+    fn(is, line, n);
+  }
+}
+
+}  // namespace
+
+std::vector<SplitEntry> read_split(const std::string& path) {
+  std::vector<SplitEntry> out;
+  for_each_line(path, "split file", [&](std::istringstream& is, const std::string& line, int n) {
     SplitEntry e;
     std::string side;
     if (!(is >> e.folder >> e.frame >> side) || (side != "l" && side != "r")) {
@@ -90,7 +99,7 @@ std::vector<SplitEntry> read_split(const std::string& path) {
     e.side = side[0];
     is >> e.tag;
     out.push_back(e);
-  }
+  });
   if (out.empty()) throw std::runtime_error(path + ": split file lists no frames");
   return out;
 }
@@ -124,33 +133,28 @@ torch::Tensor read_normalised_intrinsics(const std::string& calib_file, char sid
 }
 
 std::vector<torch::Tensor> read_poses(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw std::runtime_error(path + ": cannot open poses file (known poses need it)");
   std::vector<torch::Tensor> out;
-  std::string line;
-  int n = 0;
-  while (std::getline(in, line)) {
-    ++n;
-    if (line.find_first_not_of(" \t\r") == std::string::npos) continue;
-    std::istringstream is(line);
-    torch::Tensor T = torch::eye(4, torch::kFloat64);
-    auto a = T.accessor<double, 2>();
-    for (int r = 0; r < 3; ++r) {
-      for (int c = 0; c < 4; ++c) {
-        if (!(is >> a[r][c]) || !std::isfinite(a[r][c])) {
-          throw std::runtime_error(path + ":" + std::to_string(n) +
-                                   ": expected 12 finite numbers (a 3x4 camera-to-world pose)");
+  for_each_line(
+      path, "poses file (known poses need it)",
+      [&](std::istringstream& is, const std::string&, int n) {
+        torch::Tensor T = torch::eye(4, torch::kFloat64);
+        auto a = T.accessor<double, 2>();
+        for (int r = 0; r < 3; ++r) {
+          for (int c = 0; c < 4; ++c) {
+            if (!(is >> a[r][c]) || !std::isfinite(a[r][c])) {
+              throw std::runtime_error(path + ":" + std::to_string(n) +
+                                       ": expected 12 finite numbers (a 3x4 camera-to-world pose)");
+            }
+          }
         }
-      }
-    }
-    out.push_back(T);
-  }
+        out.push_back(T);
+      });
   if (out.empty()) throw std::runtime_error(path + ": poses file lists no pose");
   return out;
 }
 
-torch::Tensor relative_pose(const torch::Tensor& T_world_target, const torch::Tensor& T_world_source,
-                            bool flipped) {
+torch::Tensor relative_pose(const torch::Tensor& T_world_target,
+                            const torch::Tensor& T_world_source, bool flipped) {
   torch::Tensor T = torch::matmul(torch::inverse(T_world_source.to(torch::kFloat64)),
                                   T_world_target.to(torch::kFloat64));
   if (flipped) {
@@ -209,7 +213,8 @@ Sample KittiDataset::get(size_t index, int epoch) const {
       std::lock_guard<std::mutex> lock(mutex_);
       auto it = poses_.find(e.folder);
       if (it == poses_.end())
-        it = poses_.emplace(e.folder, read_poses(config_.root + "/" + e.folder + "/poses.txt")).first;
+        it = poses_.emplace(e.folder, read_poses(config_.root + "/" + e.folder + "/poses.txt"))
+                 .first;
       drive = &it->second;  // map nodes are stable; entries are never erased
     }
     for (int f : config_.frame_ids) {

@@ -144,8 +144,8 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
       // T maps t -> t+m; its inverse brings the t+m cloud into frame t. The pose is held
       // fixed here (PoseNet learns from L_ph): otherwise the cheapest way to make the two
       // clouds agree is to predict no motion at all.
-      const torch::Tensor P_s = torch::matmul(torch::inverse(L.poses.at(f).detach()),
-                                              backproject_depth(depth_s, inv_K));
+      const torch::Tensor P_s =
+          torch::matmul(torch::inverse(L.poses.at(f).detach()), backproject_depth(depth_s, inv_K));
       if (cfg.use_vda) vda = vda + vda_loss(P_t, P_s, cfg.voxel);
       if (cfg.use_pc) pc = pc + point_cloud_loss(P_t, P_s);
     }

@@ -35,7 +35,8 @@ void usage() {
       "                     (default splits/synthetic/test_files.txt)\n"
       "  --gt png|velodyne|kitti-object  ground truth: proj_depth/groundtruth PNGs (ours, KITTI\n"
       "                     depth), Velodyne scans projected through the raw calibration, or a\n"
-      "                     KITTI object folder as ROOT (image_2/, velodyne/, calib/: every image,\n"
+      "                     KITTI object folder as ROOT (image_2/, velodyne/, calib/: every "
+      "image,\n"
       "                     no split) (default png)\n"
       "  --per-frame        also print abs_rel and a1 of every frame\n"
       "  --median-scaling auto|on|off   auto: on unless the model card says metric (default auto)\n"
@@ -215,8 +216,9 @@ int main(int argc, char** argv) {
           throw std::runtime_error(p + ": missing or not a 16-bit depth PNG");
         gt = synth::kitti_png_to_depth(png);
       }
-      const std::string img_path = object ? root + "/image_2/" + e.folder + ".png"
-                                          : drive + "/" + cam + "/data/" + frame_file(e.frame, "png");
+      const std::string img_path = object
+                                       ? root + "/image_2/" + e.folder + ".png"
+                                       : drive + "/" + cam + "/data/" + frame_file(e.frame, "png");
       const cv::Mat image = cv::imread(img_path, cv::IMREAD_COLOR);
       if (image.empty()) throw std::runtime_error(img_path + ": cannot read image");
       if (object) {

@@ -43,10 +43,10 @@ struct Settings {
   int gradient_report = 0;  // batches; 0: train
   TrainerConfig trainer;
   DistributedConfig dist = distributed_from_env({});
-  std::string master;      // HOST:PORT, overrides MASTER_ADDR / MASTER_PORT
+  std::string master;        // HOST:PORT, overrides MASTER_ADDR / MASTER_PORT
   double dist_timeout = 60;  // seconds
   double bucket_mb = 25;
-  std::string step_trace;  // per-rank trace of every step (tests)
+  std::string step_trace;               // per-rank trace of every step (tests)
   std::string pose_source = "posenet";  // posenet | dataset
   std::string init;                     // checkpoint to start from (fine-tuning)
   std::string train_parts;              // comma list; empty: every network
@@ -94,7 +94,8 @@ std::vector<Option> options(Settings& s) {
       {"seed", "seed of weights, data order and augmentation", num(&t.seed), "0"},
       {"checkpoint-every", "steps between checkpoints", num(&s.checkpoint_every), "500"},
       {"log-every", "steps between log lines when not on a terminal", num(&s.log_every), "50"},
-      {"keep-every", "also keep every network of each N-th step's checkpoint as "
+      {"keep-every",
+       "also keep every network of each N-th step's checkpoint as "
        "<out>/steps/step_NNNNNN.rcvc, fp16 (validation curves, picking the best; 0: none)",
        num(&s.keep_every), "0"},
       {"smoothness", "alpha, weight of L_sm", num(&o.smoothness), "0.01"},
@@ -115,36 +116,49 @@ std::vector<Option> options(Settings& s) {
        num(&o.voxel.smoothing), "5"},
       {"plain-df", "L_DF as the paper's plain squared error (not variance-normalised)",
        flag(&o.normalise_df, false), "false", true},
-      {"pose-source", "poses that warp the source frames: posenet (relative depth, the "
+      {"pose-source",
+       "poses that warp the source frames: posenet (relative depth, the "
        "paper's setting) or dataset (each drive's poses.txt: metric depth, card metric)",
        str(&s.pose_source), s.pose_source},
-      {"pose-supervision", "with --pose-source dataset: weight of PoseNet's regression onto "
+      {"pose-supervision",
+       "with --pose-source dataset: weight of PoseNet's regression onto "
        "the known poses (PoseNet is trained beside, for online adaptation without TF)",
        num(&o.pose_supervision), "1"},
-      {"init-depth", "the disparity heads start at this depth (0: Monodepth2's sigmoid 0.5, "
-       "depth ~0.2)", num(&t.init_depth), "0"},
-      {"init", "start from this checkpoint's networks (fine-tuning; its card sets the input "
-       "size and architecture); ignored when --resume finds a checkpoint", str(&s.init), ""},
-      {"train-parts", "comma list of the networks trained: encoder, decoder (DepthNet), pose, "
-       "offset (default: all)", str(&s.train_parts), ""},
+      {"init-depth",
+       "the disparity heads start at this depth (0: Monodepth2's sigmoid 0.5, "
+       "depth ~0.2)",
+       num(&t.init_depth), "0"},
+      {"init",
+       "start from this checkpoint's networks (fine-tuning; its card sets the input "
+       "size and architecture); ignored when --resume finds a checkpoint",
+       str(&s.init), ""},
+      {"train-parts",
+       "comma list of the networks trained: encoder, decoder (DepthNet), pose, "
+       "offset (default: all)",
+       str(&s.train_parts), ""},
       {"trained-on", "text for the model card", str(&s.trained_on), ""},
       {"resume", "continue from <out>/checkpoint.rcvc", flag(&s.resume, true), "false", true},
-      {"gradient-report", "instead of training: on this many batches, print each weighted loss "
+      {"gradient-report",
+       "instead of training: on this many batches, print each weighted loss "
        "term's gradient norm into DepthNet (with --resume: of the checkpoint)",
        num(&s.gradient_report), "0"},
       {"export", "after training, write the depth model (fp16) here", str(&s.export_path), ""},
-      {"export-all", "--export writes every network (DepthNet, PoseNet, OffsetNet: what online "
-       "adaptation needs), not DepthNet alone", flag(&s.export_all, true), "false", true},
-      {"export-only", "no training: write --init's networks to --export (fp16; with "
-       "--export-all every network) and stop", flag(&s.export_only, true), "false", true},
+      {"export-all",
+       "--export writes every network (DepthNet, PoseNet, OffsetNet: what online "
+       "adaptation needs), not DepthNet alone",
+       flag(&s.export_all, true), "false", true},
+      {"export-only",
+       "no training: write --init's networks to --export (fp16; with "
+       "--export-all every network) and stop",
+       flag(&s.export_only, true), "false", true},
       {"world-size", "processes training together (env WORLD_SIZE)", num(&s.dist.world_size),
        std::to_string(s.dist.world_size)},
       {"rank", "this process's rank, 0 .. world-size - 1 (env RANK)", num(&s.dist.rank),
        std::to_string(s.dist.rank)},
-      {"master", "HOST:PORT of rank 0's rendezvous (env MASTER_ADDR, MASTER_PORT)",
-       str(&s.master), s.dist.master_addr + ":" + std::to_string(s.dist.master_port)},
-      {"dist-timeout", "seconds a rank waits for the others before failing",
-       num(&s.dist_timeout), "60"},
+      {"master", "HOST:PORT of rank 0's rendezvous (env MASTER_ADDR, MASTER_PORT)", str(&s.master),
+       s.dist.master_addr + ":" + std::to_string(s.dist.master_port)},
+      {"dist-timeout", "seconds a rank waits for the others before failing", num(&s.dist_timeout),
+       "60"},
       {"bucket-mb", "gradient all-reduce bucket size, MiB", num(&s.bucket_mb), "25"},
       {"step-trace", "write, per rank, each step's loss, weights hash and samples here",
        str(&s.step_trace), ""},
@@ -290,9 +304,10 @@ DepthStats depth_stats(const LossTerms& L, const TrainBatch& batch, const ModelC
   d.floor = (depth < card.min_depth * 1.01).to(torch::kFloat64).mean().item<double>();
   d.ceiling = (depth > card.max_depth * 0.99).to(torch::kFloat64).mean().item<double>();
   const torch::Tensor flat = depth.flatten().to(torch::kFloat64);
-  const torch::Tensor q = torch::quantile(flat.index({torch::indexing::Slice(0, c10::nullopt,
-                                                     std::max<int64_t>(1, flat.numel() / 200000))}),
-                                          torch::tensor({0.05, 0.95}, torch::kFloat64));
+  const torch::Tensor q = torch::quantile(
+      flat.index(
+          {torch::indexing::Slice(0, c10::nullopt, std::max<int64_t>(1, flat.numel() / 200000))}),
+      torch::tensor({0.05, 0.95}, torch::kFloat64));
   d.ratio = q[1].item<double>() / q[0].item<double>();
   double gt = 0;
   int n = 0;
@@ -530,18 +545,24 @@ int main(int argc, char** argv) {
       const int64_t step = trainer.global_step();
       const int epoch = static_cast<int>(step / per_epoch);
       const TrainBatch batch = loader.get(epoch, static_cast<size_t>(step % per_epoch));
-      const LossTerms L =
-          trainer.step(batch, epoch, average, known_poses ? &batch.poses : nullptr);
+      const LossTerms L = trainer.step(batch, epoch, average, known_poses ? &batch.poses : nullptr);
       const DepthStats ds = depth_stats(L, batch, trainer.depth().card());
       const double el =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      std::vector<double> v = {L.total.item<double>(),      L.photometric.item<double>(),
-                               L.smoothness.item<double>(), L.re.item<double>(),
-                               L.df.item<double>(),         L.vda.item<double>(),
-                               L.pc.item<double>(),         L.dfa.item<double>(),
-                               g_stop ? 1.0 : 0.0,          L.pose.item<double>(),
-                               ds.floor,                    ds.ceiling,
-                               ds.ratio,                    ds.gt_ratio,
+      std::vector<double> v = {L.total.item<double>(),
+                               L.photometric.item<double>(),
+                               L.smoothness.item<double>(),
+                               L.re.item<double>(),
+                               L.df.item<double>(),
+                               L.vda.item<double>(),
+                               L.pc.item<double>(),
+                               L.dfa.item<double>(),
+                               g_stop ? 1.0 : 0.0,
+                               L.pose.item<double>(),
+                               ds.floor,
+                               ds.ceiling,
+                               ds.ratio,
+                               ds.gt_ratio,
                                ds.t_ratio};
       const double local_total = v[0];
       // The logged losses are the mean over the ranks (= the global batch's); a SIGINT on
@@ -560,11 +581,12 @@ int main(int argc, char** argv) {
           throw std::runtime_error("a loss became non-finite at step " + std::to_string(step));
       }
       char line[512];
-      std::snprintf(line, sizeof(line),
-                    "%ld,%d,%.3g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.2f,%.6g,%.5f,%.5f,%.4g,%.4g,"
-                    "%.4g\n",
-                    static_cast<long>(step + 1), epoch, trainer.learning_rate(epoch), v[0], v[1],
-                    v[2], v[3], v[4], v[5], v[6], v[7], el, v[9], v[10], v[11], v[12], v[13], v[14]);
+      std::snprintf(
+          line, sizeof(line),
+          "%ld,%d,%.3g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.6g,%.2f,%.6g,%.5f,%.5f,%.4g,%.4g,"
+          "%.4g\n",
+          static_cast<long>(step + 1), epoch, trainer.learning_rate(epoch), v[0], v[1], v[2], v[3],
+          v[4], v[5], v[6], v[7], el, v[9], v[10], v[11], v[12], v[13], v[14]);
       if (lead) {
         log << line;
         log.flush();

@@ -139,7 +139,8 @@ TEST_F(Objective, WarmUpTrainsOffsetNetOnReconstructionOnly) {
       torch::autograd::grad({L.dfa}, depth.decoder()->parameters(), {}, true, false, true)[0];
   EXPECT_FALSE(g_depth.defined() && g_depth.abs().max().item<double>() > 0);
   double offset_grad = 0;
-  for (const auto& g : torch::autograd::grad({L.dfa}, offset->parameters(), {}, true, false, true)) {
+  for (const auto& g :
+       torch::autograd::grad({L.dfa}, offset->parameters(), {}, true, false, true)) {
     if (g.defined()) offset_grad += g.abs().sum().item<double>();
   }
   EXPECT_GT(offset_grad, 0.0);
@@ -175,8 +176,8 @@ TEST_F(Objective, TrainingLayoutsAndTheSharedIdentityKeepTheLosses) {
   const auto [fast, g_fast] = run(true);
   const auto [plain, g_plain] = run(false);
   double worst_term = 0;
-  for (auto t : {&LossTerms::total, &LossTerms::photometric, &LossTerms::smoothness,
-                 &LossTerms::re, &LossTerms::df, &LossTerms::vda}) {
+  for (auto t : {&LossTerms::total, &LossTerms::photometric, &LossTerms::smoothness, &LossTerms::re,
+                 &LossTerms::df, &LossTerms::vda}) {
     const double a = (fast.*t).item<double>(), b = (plain.*t).item<double>();
     worst_term = std::max(worst_term, std::abs(a - b) / std::max(std::abs(b), 1e-12));
   }

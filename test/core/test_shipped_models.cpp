@@ -6,10 +6,9 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <map>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
-
-#include <map>
 
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/metrics.h"
@@ -73,11 +72,12 @@ TEST(ShippedModels, MetricModelGivesMetresOnAnUnseenTown) {
     saturated = std::max(saturated, saturated_share(pred, model.card()));
   }
   const DepthMetrics m = mean_metrics(evals);
-  std::printf("metric model, unseen town, %zu frames, no scaling: abs_rel %.4f, a1 %.3f, "
-              "worst saturated share %.4f\n",
-              evals.size(), m.abs_rel, m.a1, saturated);
+  std::printf(
+      "metric model, unseen town, %zu frames, no scaling: abs_rel %.4f, a1 %.3f, "
+      "worst saturated share %.4f\n",
+      evals.size(), m.abs_rel, m.a1, saturated);
   EXPECT_LT(m.abs_rel, 0.16);  // measured 0.1345
-  EXPECT_GT(m.a1, 0.78);  // measured 0.806
+  EXPECT_GT(m.a1, 0.78);       // measured 0.806
   EXPECT_LT(saturated, 0.02);
 }
 

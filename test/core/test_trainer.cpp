@@ -193,7 +193,8 @@ FloorRun train_for_floor(const KittiDataset& ds, TrainerConfig cfg, bool known) 
   for (int i = 0; i < 40; ++i) {
     const TrainBatch b = loader.get(i / 2, size_t(i % 2));
     const LossTerms L = trainer.step(b, i / 2, {}, known ? &b.poses : nullptr);
-    const torch::Tensor depth = disp_to_depth(L.disp, cfg.card.min_depth, cfg.card.max_depth).second;
+    const torch::Tensor depth =
+        disp_to_depth(L.disp, cfg.card.min_depth, cfg.card.max_depth).second;
     r.floor_share = (depth < cfg.card.min_depth * 1.01).to(torch::kFloat64).mean().item<double>();
     r.median_depth = depth.median().item<double>();
     if (i < 4) r.first_pose += L.pose.item<double>() / 4;
@@ -215,9 +216,10 @@ TEST_F(TrainerTest, KnownPoseTrainingStaysOffTheDepthFloor) {
   cfg.init_depth = 10;
   cfg.objective.pose_supervision = 1;
   const FloorRun k = train_for_floor(ds, cfg, true);
-  std::printf("known poses, init 10 m, 40 steps: floor share %.4f, median depth %.3f m, L_pose "
-              "%.4f -> %.4f\n",
-              k.floor_share, k.median_depth, k.first_pose, k.last_pose);
+  std::printf(
+      "known poses, init 10 m, 40 steps: floor share %.4f, median depth %.3f m, L_pose "
+      "%.4f -> %.4f\n",
+      k.floor_share, k.median_depth, k.first_pose, k.last_pose);
   EXPECT_LT(k.floor_share, 0.02);
   // Metres (the synthetic street's median depth is 8-15 m) where the free gauge of
   // PoseNet training sits at ~0.2 units, twice the 0.1 floor: the cause of the collapse.

@@ -56,8 +56,8 @@ std::vector<torch::Tensor> read_poses(const std::string& path);
 // poses, as PoseNet's output and Monodepth2's warping use it: T = inv(T_w_src) T_w_tgt.
 // `flipped`: the images were mirrored horizontally (augmentation), so is the motion:
 // S T S with S = diag(-1, 1, 1, 1).
-torch::Tensor relative_pose(const torch::Tensor& T_world_target, const torch::Tensor& T_world_source,
-                            bool flipped);
+torch::Tensor relative_pose(const torch::Tensor& T_world_target,
+                            const torch::Tensor& T_world_source, bool flipped);
 
 struct Sample {
   std::map<int, torch::Tensor> images;  // [3, H, W] in [0, 1], the loss sees these
@@ -81,7 +81,7 @@ class KittiDataset {
  private:
   DatasetConfig config_;
   std::vector<SplitEntry> entries_;
-  mutable std::map<std::string, torch::Tensor> intrinsics_;  // per date folder
+  mutable std::map<std::string, torch::Tensor> intrinsics_;          // per date folder
   mutable std::map<std::string, std::vector<torch::Tensor>> poses_;  // per drive folder
   mutable std::mutex mutex_;
 };

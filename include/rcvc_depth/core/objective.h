@@ -1,5 +1,6 @@
 // The training objective (paper Eq. of the overall pipeline):
-//   L = L_ph + alpha L_sm + beta L_DFA + gamma L_VDA,  paper: alpha, beta, gamma = 0.01, 0.05, 0.05,
+//   L = L_ph + alpha L_sm + beta L_DFA + gamma L_VDA,  paper: alpha, beta, gamma = 0.01, 0.05,
+//   0.05,
 // here L_DFA's two parts weighted apart, beta L_RE + w_df L_DF, and w_df = gamma = 0.005
 // (at 0.05 their gradients outweighed L_ph's and DepthNet collapsed: docs/training.md),
 // with L_pc in place of L_VDA for the ablation. One implementation serves offline

@@ -1,8 +1,8 @@
 #include "rcvc_depth/core/nets/deform_conv.h"
 
-#include "rcvc_depth/core/nets/layout.h"
-
 #include <cmath>
+
+#include "rcvc_depth/core/nets/layout.h"
 
 namespace rcvc_depth {
 namespace core {

@@ -1,10 +1,9 @@
 #include "rcvc_depth/core/nets/depth_decoder.h"
 
-#include "rcvc_depth/core/nets/layout.h"
-
 #include <cmath>
-
 #include <stdexcept>
+
+#include "rcvc_depth/core/nets/layout.h"
 
 namespace rcvc_depth {
 namespace core {

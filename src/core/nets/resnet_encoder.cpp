@@ -1,9 +1,9 @@
 #include "rcvc_depth/core/nets/resnet_encoder.h"
 
-#include "rcvc_depth/core/nets/layout.h"
-
 #include <stdexcept>
 #include <string>
+
+#include "rcvc_depth/core/nets/layout.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -191,8 +191,8 @@ std::vector<torch::Tensor> ResnetEncoderImpl::forward(const torch::Tensor& image
 std::vector<torch::Tensor> ResnetEncoderImpl::forward_inference(const torch::Tensor& image) {
   TORCH_CHECK(!torch::GradMode::is_enabled(), "ResnetEncoder::forward_inference: grad mode is on");
   // The same normalisation as forward(), computed on a channels-last copy of the image.
-  return encoder_->forward_inference(
-      (image.contiguous(at::MemoryFormat::ChannelsLast) - 0.45) / 0.225);
+  return encoder_->forward_inference((image.contiguous(at::MemoryFormat::ChannelsLast) - 0.45) /
+                                     0.225);
 }
 
 void ResnetEncoderImpl::fold_batch_norm(bool channels_last) {

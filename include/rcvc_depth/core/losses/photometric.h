@@ -53,8 +53,8 @@ torch::Tensor identity_reprojection(const torch::Tensor& target,
 // photometric_loss with the identity reprojection already computed (undefined: no
 // auto-masking).
 PhotometricResult photometric_loss_with_identity(const torch::Tensor& target,
-                                   const std::vector<torch::Tensor>& warped,
-                                   const torch::Tensor& identity);
+                                                 const std::vector<torch::Tensor>& warped,
+                                                 const torch::Tensor& identity);
 
 }  // namespace core
 }  // namespace rcvc_depth
