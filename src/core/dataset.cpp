@@ -10,6 +10,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "rcvc_depth/core/metrics.h"
 #include "rcvc_depth/core/synth/rng.h"
 
 namespace rcvc_depth {
@@ -234,24 +235,7 @@ Sample KittiDataset::get(size_t index, int epoch) const {
     const std::string gt = config_.root + "/" + e.folder + "/proj_depth/groundtruth/" +
                            (e.side == 'r' ? "image_03/" : "image_02/") + name;
     const cv::Mat d = cv::imread(gt, cv::IMREAD_ANYDEPTH);
-    if (!d.empty() && d.type() == CV_16U) {
-      std::vector<uint16_t> v;
-      v.reserve(d.total());
-      for (int r = 0; r < d.rows; ++r) {
-        const uint16_t* p = d.ptr<uint16_t>(r);
-        for (int c = 0; c < d.cols; ++c) {
-          if (p[c] > 0) v.push_back(p[c]);
-        }
-      }
-      if (v.size() >= 20) {
-        auto at = [&v](double q) {
-          auto it = v.begin() + std::ptrdiff_t(q * double(v.size() - 1));
-          std::nth_element(v.begin(), it, v.end());
-          return double(*it);
-        };
-        s.gt_ratio = at(0.95) / at(0.05);
-      }
-    }
+    if (!d.empty() && d.type() == CV_16U) s.gt_ratio = depth_spread(d);
   }
   return s;
 }

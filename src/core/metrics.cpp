@@ -171,5 +171,25 @@ cv::Mat velodyne_depth(const std::vector<Eigen::Vector4f>& scan, const VelodyneC
   return depth;
 }
 
+double depth_spread(const cv::Mat& depth) {
+  cv::Mat d;
+  depth.convertTo(d, CV_32F);
+  std::vector<float> v;
+  v.reserve(d.total());
+  for (int r = 0; r < d.rows; ++r) {
+    const float* p = d.ptr<float>(r);
+    for (int c = 0; c < d.cols; ++c) {
+      if (p[c] > 0 && std::isfinite(p[c])) v.push_back(p[c]);
+    }
+  }
+  if (v.size() < 20) return -1.0;
+  auto at = [&v](double q) {
+    auto it = v.begin() + std::ptrdiff_t(q * double(v.size() - 1));
+    std::nth_element(v.begin(), it, v.end());
+    return double(*it);
+  };
+  return at(0.95) / at(0.05);
+}
+
 }  // namespace core
 }  // namespace rcvc_depth

@@ -187,22 +187,6 @@ int main(int argc, char** argv) {
     // and the 95th / 5th percentile ratio of predicted and of true depth (per frame).
     double floor_px = 0, ceiling_px = 0, all_px = 0, spread_pred = 0, spread_gt = 0;
     int spread_n = 0;
-    auto spread = [](const cv::Mat& d) {  // p95 / p5 of the positive values, -1 if few
-      std::vector<float> v;
-      for (int r = 0; r < d.rows; ++r) {
-        const float* p = d.ptr<float>(r);
-        for (int c = 0; c < d.cols; ++c) {
-          if (p[c] > 0 && std::isfinite(p[c])) v.push_back(p[c]);
-        }
-      }
-      if (v.size() < 20) return -1.0;
-      auto at = [&v](double q) {
-        auto it = v.begin() + std::ptrdiff_t(q * double(v.size() - 1));
-        std::nth_element(v.begin(), it, v.end());
-        return double(*it);
-      };
-      return at(0.95) / at(0.05);
-    };
     for (size_t k = 0; k < entries.size(); ++k) {
       const SplitEntry& e = entries[k];
       const std::string drive = root + "/" + e.folder;
@@ -245,7 +229,7 @@ int main(int argc, char** argv) {
         floor_px += cv::countNonZero(pred < float(card.min_depth * 1.01));
         ceiling_px += cv::countNonZero(pred > float(card.max_depth * 0.99));
         all_px += double(pred.total());
-        const double sp = spread(pred), sg = spread(gt);
+        const double sp = depth_spread(pred), sg = depth_spread(gt);
         if (sp > 0 && sg > 0) {
           spread_pred += sp;
           spread_gt += sg;

@@ -44,6 +44,10 @@ ImageEval evaluate_image(const cv::Mat& gt, const cv::Mat& pred_depth, const Eva
 // Mean of per-image metrics (Monodepth2 averages images, not pixels).
 DepthMetrics mean_metrics(const std::vector<ImageEval>& images);
 
+// The 95th / 5th percentile ratio of the positive, finite values of a one-channel depth
+// map (any depth type; a collapsed prediction gives ~1), -1 when fewer than 20 are valid.
+double depth_spread(const cv::Mat& depth);
+
 // KITTI object calibration (P2, R0_rect, Tr_velo_to_cam) and the sparse depth map of a
 // Velodyne scan (float32 x, y, z, reflectance) in image_2: the nearest return per pixel.
 struct VelodyneCalib {
