@@ -62,7 +62,10 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
         L.poses[f] = poses->at(f);
         if (cfg.pose_supervision > 0) {
           const torch::Tensor T = pose->transform(input(0), input(f), f);
-          pose_sup = pose_sup + (T.slice(1, 0, 3) - L.poses[f].slice(1, 0, 3)).abs().mean();
+          const torch::Tensor d = (T.slice(1, 0, 3) - L.poses[f].slice(1, 0, 3)).abs();
+          pose_sup = pose_sup +
+                     (cfg.pose_rotation_weight * d.slice(2, 0, 3).sum() + d.slice(2, 3, 4).sum()) /
+                         double(d.numel());
           L.posenet_poses[f] = T.detach();
         }
       } else {

@@ -1,5 +1,7 @@
 #include "rcvc_depth/core/pose.h"
 
+#include <cmath>
+
 namespace rcvc_depth {
 namespace core {
 namespace {
@@ -44,6 +46,31 @@ torch::Tensor transformation_from_parameters(const torch::Tensor& axisangle,
     return torch::matmul(R.transpose(1, 2), translation_matrix(-t));
   }
   return torch::matmul(translation_matrix(t), R);
+}
+
+PoseErrors pose_errors(const torch::Tensor& estimated, const torch::Tensor& truth) {
+  TORCH_CHECK(estimated.dim() == 3 && estimated.sizes() == truth.sizes() &&
+                  estimated.size(1) == 4 && estimated.size(2) == 4 && estimated.size(0) > 0,
+              "pose_errors: need two [N, 4, 4] stacks of the same N > 0, got ", estimated.sizes(),
+              " and ", truth.sizes());
+  const torch::Tensor E = estimated.to(torch::kFloat64).cpu(), G = truth.to(torch::kFloat64).cpu();
+  auto angle_deg = [](const torch::Tensor& R) {  // [N, 3, 3] -> [N]
+    const torch::Tensor c = ((R.diagonal(0, 1, 2).sum(1) - 1.0) / 2.0).clamp(-1.0, 1.0);
+    return torch::acos(c) * (180.0 / M_PI);
+  };
+  const torch::Tensor Re = E.slice(1, 0, 3).slice(2, 0, 3), Rg = G.slice(1, 0, 3).slice(2, 0, 3);
+  const torch::Tensor te = E.slice(1, 0, 3).select(2, 3), tg = G.slice(1, 0, 3).select(2, 3);
+  PoseErrors r;
+  r.pairs = size_t(E.size(0));
+  r.rotation_deg = angle_deg(torch::matmul(Re.transpose(1, 2), Rg)).mean().item<double>();
+  r.constant_rotation_deg = angle_deg(Rg).mean().item<double>();
+  r.translation_m = (te - tg).norm(2, 1).mean().item<double>();
+  const torch::Tensor ng = tg.norm(2, 1);
+  r.true_translation_m = ng.mean().item<double>();
+  r.t_ratio = (te.norm(2, 1) / ng.clamp_min(1e-9)).median().item<double>();
+  r.translation_scaled_m = (te / r.t_ratio - tg).norm(2, 1).mean().item<double>();
+  r.constant_translation_m = (tg - tg.mean(0, true)).norm(2, 1).mean().item<double>();
+  return r;
 }
 
 }  // namespace core

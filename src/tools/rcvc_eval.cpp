@@ -17,6 +17,8 @@
 #include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/metrics.h"
+#include "rcvc_depth/core/nets/pose_net.h"
+#include "rcvc_depth/core/pose.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
 #include "rcvc_depth/core/threads.h"
 
@@ -45,7 +47,10 @@ void usage() {
       "truth\n"
       "  --json FILE        write the results as JSON (default: none)\n"
       "  --save-images DIR  write colour depth next to each input image\n"
-      "  --threads N        torch threads (default all cores)\n");
+      "  --threads N        torch threads (default all cores)\n"
+      "  --poses            instead of depth: PoseNet's motion from each split frame to the\n"
+      "                     next against the drive's poses.txt (rotation error in degrees,\n"
+      "                     translation error in metres, beside a constant-motion guess)\n");
 }
 
 std::string frame_file(int frame, const char* ext) {
@@ -85,6 +90,64 @@ VelodyneCalib raw_calib(const std::string& date_dir) {
   return c;
 }
 
+// --poses: PoseNet (of a checkpoint written with --export-all) on the pair (frame, frame + 1)
+// of every split entry, against the relative pose of the drive's poses.txt. Beside it the
+// errors of a guess that knows no image: no rotation, and the split's mean translation.
+int evaluate_poses(const std::string& model_path, const std::string& root,
+                   const std::string& split_file, const std::string& json_path) {
+  const Checkpoint ckpt = Checkpoint::load(model_path);
+  if (!ckpt.has_component("pose_encoder") || !ckpt.has_component("pose"))
+    throw std::runtime_error(model_path +
+                             ": no PoseNet in this checkpoint (export with --export-all)");
+  PoseNet pose(ckpt.card.num_layers);
+  load_module_state(*pose->encoder, ckpt, "pose_encoder");
+  load_module_state(*pose->decoder, ckpt, "pose");
+  pose->eval();
+  DatasetConfig dc;
+  dc.root = root;
+  dc.split_file = split_file;
+  dc.width = ckpt.card.width;
+  dc.height = ckpt.card.height;
+  dc.frame_ids = {0, 1};
+  dc.augment = false;
+  dc.load_poses = true;
+  const KittiDataset ds(dc);
+  torch::NoGradGuard no_grad;
+  std::vector<torch::Tensor> est, truth;
+  for (size_t i = 0; i < ds.size(); ++i) {
+    const Sample s = ds.get(i);
+    est.push_back(pose->transform(s.images.at(0).unsqueeze(0), s.images.at(1).unsqueeze(0), 1)[0]);
+    truth.push_back(s.poses.at(1));
+    std::fprintf(stderr, "\r%zu/%zu", i + 1, ds.size());
+  }
+  std::fprintf(stderr, "\n");
+  if (est.empty()) throw std::runtime_error(split_file + ": no frames");
+  const PoseErrors e = pose_errors(torch::stack(est), torch::stack(truth));
+  std::printf("rcvc_eval: PoseNet of %s on %s (%zu frame pairs, frame -> frame + 1)\n\n",
+              model_path.c_str(), split_file.c_str(), e.pairs);
+  std::printf(
+      "| | rotation error (deg) | translation error (m) | translation error, |t| rescaled "
+      "(m) |\n|---|---|---|---|\n");
+  std::printf("| PoseNet | %.4f | %.4f | %.4f |\n", e.rotation_deg, e.translation_m,
+              e.translation_scaled_m);
+  std::printf("| no rotation, mean translation | %.4f | %.4f | %.4f |\n\n", e.constant_rotation_deg,
+              e.constant_translation_m, e.constant_translation_m);
+  std::printf("|t_PoseNet| / |t_true|: median %.3f; true motion per frame: %.3f m, %.3f deg\n",
+              e.t_ratio, e.true_translation_m, e.constant_rotation_deg);
+  if (!json_path.empty()) {
+    std::ostringstream json;
+    json << "{\n  \"model\": \"" << model_path << "\",\n  \"split\": \"" << split_file
+         << "\",\n  \"pairs\": " << e.pairs << ",\n  \"rotation_error_deg\": " << e.rotation_deg
+         << ",\n  \"translation_error_m\": " << e.translation_m
+         << ",\n  \"translation_error_scaled_m\": " << e.translation_scaled_m
+         << ",\n  \"t_ratio\": " << e.t_ratio
+         << ",\n  \"constant_rotation_error_deg\": " << e.constant_rotation_deg
+         << ",\n  \"constant_translation_error_m\": " << e.constant_translation_m << "\n}\n";
+    synth::write_text_atomic(json_path, json.str());
+  }
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -93,7 +156,7 @@ int main(int argc, char** argv) {
   std::string median = "auto", crop = "auto", json_path, save_dir;
   double scale = 1.0;
   int threads = 0;
-  bool constant = false, per_frame = false;
+  bool constant = false, per_frame = false, poses = false;
   try {
     for (int i = 1; i < argc; ++i) {
       const std::string a = argv[i];
@@ -110,6 +173,8 @@ int main(int argc, char** argv) {
         constant = true;
       } else if (a == "--per-frame") {
         per_frame = true;
+      } else if (a == "--poses") {
+        poses = true;
       } else if (a == "--data") {
         root = next();
       } else if (a == "--split") {
@@ -135,6 +200,8 @@ int main(int argc, char** argv) {
     if (root.empty() || (model_path.empty() && !constant)) {
       throw std::invalid_argument("need --data and --model (or --constant)");
     }
+    if (poses && (constant || model_path.empty()))
+      throw std::invalid_argument("--poses needs --model (a checkpoint with PoseNet)");
     if (median != "auto" && median != "on" && median != "off")
       throw std::invalid_argument("--median-scaling auto|on|off, not '" + median + "'");
     if (crop != "auto" && crop != "garg" && crop != "none")
@@ -150,6 +217,7 @@ int main(int argc, char** argv) {
     configure_threads(threads);
     const bool object = gt_kind == "kitti-object";
     std::string split_file = fs::path(split).is_absolute() ? split : root + "/" + split;
+    if (poses) return evaluate_poses(model_path, root, split_file, json_path);
     std::vector<SplitEntry> entries;
     if (object) {  // every image of image_2/, named by its id
       split_file = root + "/image_2";

@@ -124,6 +124,10 @@ std::vector<Option> options(Settings& s) {
        "with --pose-source dataset: weight of PoseNet's regression onto "
        "the known poses (PoseNet is trained beside, for online adaptation without TF)",
        num(&o.pose_supervision), "1"},
+      {"pose-rotation-weight",
+       "weight of the rotation entries against the translation in PoseNet's regression "
+       "(1: equal; 10 lets PoseNet learn the yaw, docs/training.md)",
+       num(&o.pose_rotation_weight), "1"},
       {"init-depth",
        "the disparity heads start at this depth (0: Monodepth2's sigmoid 0.5, "
        "depth ~0.2)",

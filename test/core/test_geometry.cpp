@@ -114,6 +114,32 @@ TEST(Pose, InvertGivesTheInverseTransform) {
   EXPECT_LT(max_abs(M.slice(1, 0, 3).select(2, 3), t.view({4, 3})), 1e-6);
 }
 
+// rcvc_eval --poses: the errors of hand-built motions. Truth: 1 m forward with a 2 deg yaw,
+// then 0.5 m forward with -1 deg; the estimate has no rotation and twice the translation.
+TEST(Pose, ErrorsOfHandBuiltMotions) {
+  auto motion = [](double yaw_deg, double forward) {
+    Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
+    T.linear() =
+        Eigen::AngleAxisd(yaw_deg * M_PI / 180.0, Eigen::Vector3d::UnitY()).toRotationMatrix();
+    T.translation() = Eigen::Vector3d(0, 0, forward);
+    const Eigen::Matrix4d m = T.matrix();
+    return torch::from_blob(const_cast<double*>(m.data()), {4, 4}, torch::kFloat64).t().clone();
+  };
+  const torch::Tensor truth = torch::stack({motion(2, 1.0), motion(-1, 0.5)});
+  const torch::Tensor est = torch::stack({motion(0, 2.0), motion(0, 1.0)});
+  const PoseErrors e = pose_errors(est, truth);
+  EXPECT_EQ(e.pairs, 2u);
+  EXPECT_NEAR(e.rotation_deg, 1.5, 1e-9);           // (2 + 1) / 2
+  EXPECT_NEAR(e.constant_rotation_deg, 1.5, 1e-9);  // no rotation is what it guessed
+  EXPECT_NEAR(e.translation_m, 0.75, 1e-9);         // (1 + 0.5) / 2
+  EXPECT_NEAR(e.t_ratio, 2.0, 1e-9);
+  EXPECT_NEAR(e.translation_scaled_m, 0.0, 1e-9);
+  EXPECT_NEAR(e.constant_translation_m, 0.25, 1e-9);  // mean 0.75 m forward
+  EXPECT_NEAR(e.true_translation_m, 0.75, 1e-9);
+  EXPECT_NEAR(pose_errors(truth, truth).rotation_deg, 0.0, 1e-6);
+  EXPECT_THROW(pose_errors(est, truth.slice(0, 0, 1)), c10::Error);
+}
+
 TEST(Pose, RejectsBadShapes) {
   EXPECT_THROW(rot_from_axisangle(torch::zeros({2, 4})), c10::Error);
   EXPECT_THROW(translation_matrix(torch::zeros({2, 2, 3})), c10::Error);

@@ -117,6 +117,25 @@ TEST_F(Objective, AblationSwitchesAndExternalPoses) {
               1e-6);
   EXPECT_EQ((L.poses.at(1) - poses.at(1)).abs().max().item<double>(), 0.0);
   EXPECT_THROW(compute_objective(depth, pose, nullptr, batch_, ObjectiveConfig{}), c10::Error);
+
+  // PoseNet's regression onto the known poses: per source frame, the mean over the 3x4
+  // entries of |T_PoseNet - T_known|, the 9 rotation entries weighted, averaged over frames.
+  for (double w : {1.0, 10.0}) {
+    cfg.pose_supervision = 0.5;
+    cfg.pose_rotation_weight = w;
+    const LossTerms S = compute_objective(depth, pose, nullptr, batch_, cfg, &poses);
+    double expected = 0;
+    for (int f : {-1, 1}) {
+      const torch::Tensor d = (S.posenet_poses.at(f) - poses.at(f)).abs().to(torch::kFloat64)[0];
+      double sum = 0;
+      for (int r = 0; r < 3; ++r) {
+        for (int c = 0; c < 4; ++c) sum += (c < 3 ? w : 1.0) * d[r][c].item<double>();
+      }
+      expected += sum / 12.0 / 2.0;
+    }
+    EXPECT_NEAR(S.pose.item<double>(), expected, 1e-6) << "rotation weight " << w;
+    EXPECT_NEAR(S.total.item<double>(), L.total.item<double>() + 0.5 * expected, 1e-5);
+  }
 }
 
 TEST_F(Objective, WarmUpTrainsOffsetNetOnReconstructionOnly) {

@@ -43,9 +43,14 @@ struct ObjectiveConfig {
   bool use_df = true;
   // With known poses (`poses` of compute_objective): the warping uses them, and PoseNet,
   // which no loss would then reach, is trained beside by regression onto them with this
-  // weight (L_pose = mean |T_PoseNet - T_known| over the 3x4 entries; its gradient reaches
-  // PoseNet only). 0: PoseNet is left alone (online adaptation with TF poses).
+  // weight (L_pose = mean over the 3x4 entries of |T_PoseNet - T_known|, the 9 rotation
+  // entries weighted by pose_rotation_weight; its gradient reaches PoseNet only).
+  // 0: PoseNet is left alone (online adaptation with TF poses).
   double pose_supervision = 0.0;
+  // A frame's rotation is ~0.01-0.03 rad against ~1 m of translation: with equal weights
+  // (1) PoseNet learnt the mean speed and a constant yaw (docs/training.md); 10 makes it
+  // learn the rotation.
+  double pose_rotation_weight = 1.0;
   VoxelGridConfig voxel;
 };
 
