@@ -9,6 +9,7 @@
 #include "rcvc_depth/Consistency.h"
 #include "rcvc_depth/core/adaptation.h"
 #include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/ros/camera_subscription.h"
 #include "rcvc_depth/ros/image_conversions.h"
 
 namespace rcvc_depth {
@@ -146,8 +147,12 @@ void AdaptationNodelet::onInit() {
   running_ = true;
   worker_ = std::thread(&AdaptationNodelet::worker, this);
   // A monitor, not an on-demand output: it always listens.
-  image_transport::TransportHints hints("raw", ros::TransportHints(), pnh);
-  sub_camera_ = it_->subscribeCamera("image", 5, &AdaptationNodelet::camera_cb, this, hints);
+  std::string note;
+  sub_camera_ = subscribe_camera(*it_, "image", 5, &AdaptationNodelet::camera_cb, this, pnh, &note);
+  if (!note.empty()) {
+    std::lock_guard<std::mutex> lock(stats_mutex_);
+    last_error_ = note;
+  }
 }
 
 std::optional<Eigen::Isometry3d> AdaptationNodelet::lookup_pose(const std_msgs::Header& header) {

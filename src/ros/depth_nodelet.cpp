@@ -9,6 +9,7 @@
 
 #include "rcvc_depth/core/model_registry.h"
 #include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/ros/camera_subscription.h"
 #include "rcvc_depth/ros/cloud_conversions.h"
 #include "rcvc_depth/ros/image_conversions.h"
 
@@ -172,9 +173,12 @@ void DepthNodelet::connect_cb() {
   if (!wanted) {
     sub_camera_.shutdown();
   } else if (!sub_camera_) {
-    // Transport hints from the private handle: ~image_transport:=compressed works.
-    image_transport::TransportHints hints("raw", ros::TransportHints(), getPrivateNodeHandle());
-    sub_camera_ = it_->subscribeCamera("image", queue_size_, &DepthNodelet::camera_cb, this, hints);
+    // ~image_transport names the transport (raw when its plugin is missing, with an error).
+    std::string note;
+    sub_camera_ = subscribe_camera(*it_, "image", queue_size_, &DepthNodelet::camera_cb, this,
+                                   getPrivateNodeHandle(), &note);
+    std::lock_guard<std::mutex> stats_lock(stats_mutex_);
+    transport_note_ = note;
   }
 }
 
@@ -382,6 +386,7 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("dropped frames (model busy)", s.dropped);
   stat.add("rejected frames (bad input)", s.rejected);
   stat.add("last error", last_error_);
+  stat.add("image transport", transport_note_.empty() ? std::string("as asked") : transport_note_);
   stat.add("scale mode", mode);
   stat.add("scale", scale_);
   if (scale_mode_ == ScaleMode::kCameraHeight) {
@@ -395,6 +400,8 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("torch threads", threads_used_.load());
   if (s.rejected > p.rejected)
     stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, "rejecting frames: " + last_error_);
+  else if (!transport_note_.empty())
+    stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, transport_note_);
   else if (!metric && scale_mode_ == ScaleMode::kCameraHeight)
     stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, mode);
   else

@@ -520,6 +520,38 @@ TEST_F(DepthNodeletTest, SlowModelDropsOldFramesServesTheNewestAndCountsDrops) {
     EXPECT_EQ(diag.count(key), 1u) << key;
 }
 
+// A transport whose plugin is not installed (Debian ships raw only; `compressed` is what
+// users name): image_transport throws from subscribeCamera inside the connection
+// callback, which used to abort the process. Now: a named error, raw instead, depth served.
+TEST_F(DepthNodeletTest, MissingTransportPluginIsNamedAndRawServesTheDepth) {
+  const std::string log = tmp_ + "/c.log";
+  const pid_t pid =
+      spawn({"__name:=rcvc_depth", "__ns:=/c", "image:=cam/image_raw", "_model:=" + model_,
+             "_num_threads:=1", "_image_transport:=no_such_transport"},
+            log);
+  ros::Publisher image = nh_->advertise<sensor_msgs::Image>("/c/cam/image_raw", 5);
+  ros::Publisher info = nh_->advertise<sensor_msgs::CameraInfo>("/c/cam/camera_info", 5);
+  Latest<sensor_msgs::Image> depth;
+  depth.listen(*nh_, "/c/depth/image");  // the first subscriber: the node subscribes now
+  ASSERT_TRUE(spin_until(
+      [&] { return image.getNumSubscribers() > 0 && info.getNumSubscribers() > 0; }, 90.0))
+      << "node c never subscribed to the camera:\n"
+      << read_file(log);
+  bool served = false;
+  for (int attempt = 0; attempt < 5 && !served; ++attempt) {
+    const ros::Time t = next_stamp();
+    info.publish(make_info(t));
+    image.publish(make_image(t));
+    served = spin_until([&] { return depth.at(t) != nullptr; }, 10.0);
+  }
+  EXPECT_TRUE(served) << read_file(log);
+  EXPECT_EQ(waitpid(pid, nullptr, WNOHANG), 0) << "depth_node died:\n" << read_file(log);
+  EXPECT_NE(read_file(log).find("image_transport 'no_such_transport' cannot be loaded"),
+            std::string::npos)
+      << read_file(log);
+  stop(pid);
+}
+
 TEST_F(DepthNodeletTest, MissingModelIsAFatalErrorNamingThePath) {
   const std::string missing = tmp_ + "/no_such_model.rcvc";
   const std::string log = tmp_ + "/missing.log";

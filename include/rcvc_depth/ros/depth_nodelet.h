@@ -87,7 +87,7 @@ class DepthNodelet : public nodelet::Nodelet {
   // under ~model_key (picked up between frames; only the worker thread touches it).
   std::shared_ptr<core::DepthModel> model_;
   std::string model_key_;
-  uint64_t weights_version_ = 0;  // 0: the ~model file
+  uint64_t weights_version_ = 0;                           // 0: the ~model file
   std::unique_ptr<core::CameraHeightScale> height_scale_;  // worker thread only
   std::unique_ptr<tf2_ros::Buffer> tf_buffer_;
   std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
@@ -105,7 +105,8 @@ class DepthNodelet : public nodelet::Nodelet {
   } stats_, last_stats_;
   ros::WallTime last_diag_ = ros::WallTime(0);
   std::string last_error_;
-  LogThrottle log_throttle_;  // per-message, guarded by stats_mutex_
+  std::string transport_note_;  // ~image_transport could not be loaded (raw instead)
+  LogThrottle log_throttle_;    // per-message, guarded by stats_mutex_
   double scale_ = 1.0;
   bool scale_valid_ = false;
   std::string scale_note_;
