@@ -1,15 +1,17 @@
 #!/usr/bin/env bash
-# Trains the shipped metric model and exports it (docs/training.md has its card):
-# models/default_metric.rcvc, config/train_metric.yaml, DFA + VDA, the drives' known poses
-# warp the source frames (metric depth), PoseNet trained beside on the same poses.
-# (models/default.rcvc, the relative PoseNet-trained model, is still the previous
-# session's, from config/train_default.yaml; this session's attempts to fine-tune it from
-# the metric model collapsed: docs/training.md.) Renders the data first when it is missing (training town seed 1,
-# validation town seed 7, a town no model trains on: seed 11). Every stage resumes
-# (rerun after an interruption); the run keeps a checkpoint every 250 steps, scored on
-# the validation town by scripts/val_curve.sh into <run>/val.csv, and the best one
-# (lowest validation abs_rel without scaling) is exported.
-# Steps: RCVC_METRIC_STEPS (default 2250).
+# Trains the two shipped models and exports them (docs/training.md has their cards):
+# - models/default_metric.rcvc (config/train_metric.yaml): DFA + VDA, the drives' known
+#   poses warp the source frames (metric depth), PoseNet trained beside on the same poses;
+#   then PoseNet alone, its rotation weighted 10x (config/train_posenet.yaml): the metric
+#   run's PoseNet had learnt no rotation at equal weights;
+# - models/default.rcvc (config/train_default.yaml): the paper's setting, PoseNet's poses,
+#   DFA + VDA, relative depth, fine-tuned from the PoseNet stage.
+# Renders the data first when it is missing (training town seed 1, validation town seed
+# 7, a town no model trains on: seed 11). Every stage resumes (rerun after an
+# interruption); runs keep a checkpoint every 250 steps, scored on the validation town by
+# scripts/val_curve.sh into <run>/val.csv (PoseNet stage: rcvc_eval --poses), and the best
+# one is exported.
+# Steps: RCVC_METRIC_STEPS (default 2250), RCVC_RELATIVE_STEPS (default 1500).
 # Threads: RCVC_TRAIN_THREADS (default: all cores). Binaries: a frozen copy in
 # build/frozen (a rebuild during training does not change the running recipe).
 set -euo pipefail
@@ -20,9 +22,12 @@ frozen=build/frozen
 if [ ! -x "$frozen/rcvc_train" ]; then
   mkdir -p "$frozen.tmp"
   cp "$RCVC_WS/devel/lib/rcvc_depth/"{rcvc_train,rcvc_eval,rcvc_synth} "$frozen.tmp/"
+  mkdir -p "$frozen.tmp/lib" && cp "$RCVC_WS/devel/lib/librcvc_depth_core.so" "$frozen.tmp/lib/"
   rm -rf "$frozen" && mv "$frozen.tmp" "$frozen"
 fi
 export RCVC_BIN="$RCVC_ROOT/$frozen"
+# The frozen tools load the frozen core library (their RUNPATH yields to LD_LIBRARY_PATH).
+export LD_LIBRARY_PATH="$RCVC_ROOT/$frozen/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 synth() {  # out, flags...
   local out="$1"
   shift
@@ -60,4 +65,32 @@ cp "$best_metric" "$metric/best.rcvc"
 export_model() {  # kept checkpoint, destination, config: every network, fp16
   "$frozen/rcvc_train" --config "$3" --init "$1" --export "$2" --export-all --export-only
 }
-export_model "$best_metric" models/default_metric.rcvc config/train_metric.yaml
+
+# PoseNet alone from the best metric checkpoint: 2000 steps, kept every 250, the one with
+# the lowest rotation error on the validation town (rcvc_eval --poses) goes on.
+posenet=build/train/posenet
+"$frozen/rcvc_train" --threads "$threads" --resume --config config/train_posenet.yaml \
+  --init "$best_metric" --keep-every 250
+pose_csv="$posenet/val_poses.csv"
+[ -f "$pose_csv" ] || echo "step,rotation_error_deg,translation_error_m" > "$pose_csv"
+for f in "$posenet"/steps/step_*.rcvc; do
+  step=$((10#$(basename "$f" .rcvc | sed 's/step_//')))
+  if cut -d, -f1 "$pose_csv" | grep -qx "$step"; then continue; fi
+  "$frozen/rcvc_eval" --poses --model "$f" --data build/data/val --threads 1 \
+    --json "$posenet/pose.json" > /dev/null 2>&1
+  /usr/bin/python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('%s,%.4f,%.4f' % (sys.argv[2], d['rotation_error_deg'], d['translation_error_m']))" \
+    "$posenet/pose.json" "$step" >> "$pose_csv"
+done
+best_posenet=$(awk -F, 'NR > 1 && (best == "" || $2 < best) {best = $2; step = $1}
+  END {printf "%s/steps/step_%06d.rcvc\n", run, step}' run="$posenet" "$pose_csv")
+echo "train_default: PoseNet from $best_posenet"
+export_model "$best_posenet" models/default_metric.rcvc config/train_metric.yaml
+
+# The relative model: PoseNet's poses warp the sources (the paper's setting).
+relative=build/train/relative
+# (--init is ignored once the run has a checkpoint to resume.)
+train "$relative" "${RCVC_RELATIVE_STEPS:-1500}" --config config/train_default.yaml --init "$best_posenet"
+best_relative=$(best_of "$relative" 5)  # median-scaled validation abs_rel
+echo "train_default: relative model from $best_relative"
+cp "$best_relative" "$relative/best.rcvc"
+export_model "$best_relative" models/default.rcvc config/train_default.yaml
