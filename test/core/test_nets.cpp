@@ -9,6 +9,7 @@
 #include <string>
 
 #include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/nets/pose_decoder.h"
 #include "rcvc_depth/core/threads.h"
 
@@ -155,6 +156,38 @@ TEST_F(NetsTest, FoldedBatchNormMatchesUnfoldedTo1e5) {
     model.train(true);
     model.eval();
     EXPECT_EQ((model.forward(x).disp[0] - plain).abs().max().item<double>(), 0.0);
+  }
+}
+
+// Issue 15: the inference path's convolutions on oneDNN directly (at batch 1 LibTorch's own
+// choice sent layer4's and the decoder's small maps to im2col + BLAS). Same disparities as
+// the plain conv2d path, and as the unfolded module forward, at every size.
+TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
+  torch::NoGradGuard no_grad;
+  DepthModel model{card_with_layers(18)};
+  randomise_batch_norm(*model.encoder(), 18);
+  model.eval();
+  model.fold_batch_norm();
+  for (auto [w, h] :
+       std::vector<std::pair<int64_t, int64_t>>{{320, 96}, {640, 192}, {1024, 320}, {352, 224}}) {
+    torch::manual_seed(11);
+    const torch::Tensor x = torch::rand({1, 3, h, w});
+    onednn_inference_enabled() = true;
+    const DepthDecoderOutput fast = model.forward(x);
+    onednn_inference_enabled() = false;
+    const DepthDecoderOutput before = model.forward(x);
+    onednn_inference_enabled() = true;
+    model.set_fast_inference(false);
+    const DepthDecoderOutput plain = model.forward(x);
+    model.set_fast_inference(true);
+    for (size_t s = 0; s < fast.disp.size(); ++s) {
+      if (!fast.disp[s].defined()) continue;
+      EXPECT_GT(fast.disp[s].std().item<double>(), 1e-4) << w << "x" << h << " degenerate";
+      EXPECT_LE((fast.disp[s] - before.disp[s]).abs().max().item<double>(), 1e-5)
+          << w << "x" << h << " scale " << s;
+      EXPECT_LE((fast.disp[s] - plain.disp[s]).abs().max().item<double>(), 1e-5)
+          << w << "x" << h << " scale " << s;
+    }
   }
 }
 

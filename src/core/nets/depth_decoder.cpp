@@ -77,7 +77,8 @@ torch::Tensor Conv3x3Impl::forward(const torch::Tensor& x) { return conv_(pad_(x
 torch::Tensor Conv3x3Impl::forward_padded(const torch::Tensor& padded) {
   // The same convolution as conv_ (stride 1, no padding): with a channels-last weight,
   // conv2d no longer converts the weight to the input's layout on every call.
-  return weight_cl_.defined() ? torch::conv2d(padded, weight_cl_, conv_->bias) : conv_(padded);
+  return weight_cl_.defined() ? inference_conv2d(padded, weight_cl_, conv_->bias, 1, 0)
+                              : conv_(padded);
 }
 
 void Conv3x3Impl::set_inference_weight(bool on) {

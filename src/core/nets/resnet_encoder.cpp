@@ -26,7 +26,7 @@ FoldedConv fold_conv_bn(const nn::Conv2d& conv, const nn::BatchNorm2d& bn, bool 
 }
 
 torch::Tensor apply_folded(const FoldedConv& f, const torch::Tensor& x) {
-  return torch::conv2d(x, f.weight, f.bias, f.stride, f.padding);
+  return inference_conv2d(x, f.weight, f.bias, f.stride, f.padding);
 }
 
 namespace detail {

@@ -29,5 +29,25 @@ inline torch::Tensor training_layout(const torch::Tensor& x) {
   return x.contiguous(cl ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous);
 }
 
+// The inference path's convolutions (no autograd) go to oneDNN directly. LibTorch 1.13's
+// own choice at batch 1 sends a 3x3 convolution whose input has at most 20480 elements
+// (ResNet layer4 at 320x96: 512x3x10; the decoder's first 256-channel convolutions) to
+// im2col + BLAS, measured at ~6 GFLOP/s here against ~270 on oneDNN (issue 15). Off: the
+// plain conv2d (the benchmarks' "before", and a parity test).
+inline std::atomic<bool>& onednn_inference_enabled() {
+  static std::atomic<bool> on{true};
+  return on;
+}
+
+inline torch::Tensor inference_conv2d(const torch::Tensor& x, const torch::Tensor& weight,
+                                      const torch::Tensor& bias, int64_t stride, int64_t padding) {
+  if (onednn_inference_enabled() && x.dim() == 4 && x.device().is_cpu() &&
+      x.scalar_type() == torch::kFloat && weight.scalar_type() == torch::kFloat &&
+      !torch::GradMode::is_enabled() && at::hasMKLDNN()) {
+    return at::mkldnn_convolution(x, weight, bias, {padding, padding}, {stride, stride}, {1, 1}, 1);
+  }
+  return torch::conv2d(x, weight, bias, stride, padding);
+}
+
 }  // namespace core
 }  // namespace rcvc_depth
