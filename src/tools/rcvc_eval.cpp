@@ -13,9 +13,11 @@
 #include <sstream>
 #include <string>
 
+#include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/dataset.h"
 #include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/losses/photometric.h"
 #include "rcvc_depth/core/metrics.h"
 #include "rcvc_depth/core/nets/pose_net.h"
 #include "rcvc_depth/core/pose.h"
@@ -112,17 +114,45 @@ int evaluate_poses(const std::string& model_path, const std::string& root,
   dc.augment = false;
   dc.load_poses = true;
   const KittiDataset ds(dc);
+  DepthModel depth = DepthModel::load(model_path);
   torch::NoGradGuard no_grad;
   std::vector<torch::Tensor> est, truth;
+  std::vector<Sample> samples;
+  std::vector<torch::Tensor> depths;
   for (size_t i = 0; i < ds.size(); ++i) {
-    const Sample s = ds.get(i);
-    est.push_back(pose->transform(s.images.at(0).unsqueeze(0), s.images.at(1).unsqueeze(0), 1)[0]);
+    Sample s = ds.get(i);
+    const torch::Tensor target = s.images.at(0).unsqueeze(0), source = s.images.at(1).unsqueeze(0);
+    est.push_back(pose->transform(target, source, 1)[0]);
     truth.push_back(s.poses.at(1));
+    depths.push_back(disp_to_depth(depth.forward(target).disp.at(0), depth.card().min_depth,
+                                   depth.card().max_depth)
+                         .second);
+    samples.push_back(std::move(s));
     std::fprintf(stderr, "\r%zu/%zu", i + 1, ds.size());
   }
   std::fprintf(stderr, "\n");
   if (est.empty()) throw std::runtime_error(split_file + ": no frames");
   const PoseErrors e = pose_errors(torch::stack(est), torch::stack(truth));
+  // The photometric loss (SSIM + L1, auto-masked, as training) of frame + 1 warped onto the
+  // frame with the model's own depth and PoseNet's pose, the true pose (its translation in
+  // the depth's units: times |t| ratio for a relative model) and no motion: how far
+  // PoseNet's poses are from what training with them needs.
+  double ph_posenet = 0, ph_true = 0, ph_still = 0;
+  const double gauge = depth.card().metric ? 1.0 : e.t_ratio;
+  for (size_t i = 0; i < samples.size(); ++i) {
+    const torch::Tensor target = samples[i].images.at(0).unsqueeze(0);
+    const torch::Tensor source = samples[i].images.at(1).unsqueeze(0);
+    const torch::Tensor K = samples[i].K.unsqueeze(0);
+    auto ph = [&](const torch::Tensor& T) {
+      const torch::Tensor w = warp_to_target(source, depths[i], K, T.unsqueeze(0));
+      return photometric_loss(target, {w}, {source}).loss.item<double>();
+    };
+    torch::Tensor G = truth[i].clone();
+    G.slice(0, 0, 3).select(1, 3).mul_(gauge);
+    ph_posenet += ph(est[i]) / double(samples.size());
+    ph_true += ph(G) / double(samples.size());
+    ph_still += ph(torch::eye(4)) / double(samples.size());
+  }
   std::printf("rcvc_eval: PoseNet of %s on %s (%zu frame pairs, frame -> frame + 1)\n\n",
               model_path.c_str(), split_file.c_str(), e.pairs);
   std::printf(
@@ -134,6 +164,10 @@ int evaluate_poses(const std::string& model_path, const std::string& root,
               e.constant_translation_m, e.constant_translation_m);
   std::printf("|t_PoseNet| / |t_true|: median %.3f; true motion per frame: %.3f m, %.3f deg\n",
               e.t_ratio, e.true_translation_m, e.constant_rotation_deg);
+  std::printf(
+      "photometric loss of the pair with the model's depth: PoseNet's pose %.4f, the true pose "
+      "%.4f, no motion %.4f\n",
+      ph_posenet, ph_true, ph_still);
   if (!json_path.empty()) {
     std::ostringstream json;
     json << "{\n  \"model\": \"" << model_path << "\",\n  \"split\": \"" << split_file
@@ -142,7 +176,10 @@ int evaluate_poses(const std::string& model_path, const std::string& root,
          << ",\n  \"translation_error_scaled_m\": " << e.translation_scaled_m
          << ",\n  \"t_ratio\": " << e.t_ratio
          << ",\n  \"constant_rotation_error_deg\": " << e.constant_rotation_deg
-         << ",\n  \"constant_translation_error_m\": " << e.constant_translation_m << "\n}\n";
+         << ",\n  \"constant_translation_error_m\": " << e.constant_translation_m
+         << ",\n  \"photometric_posenet\": " << ph_posenet
+         << ",\n  \"photometric_true_pose\": " << ph_true
+         << ",\n  \"photometric_no_motion\": " << ph_still << "\n}\n";
     synth::write_text_atomic(json_path, json.str());
   }
   return 0;
