@@ -13,6 +13,16 @@ namespace core {
 
 namespace fs = std::filesystem;
 
+namespace {
+
+const char* const kParts[] = {"encoder", "decoder", "pose", "offset"};  // modules()'s order
+
+bool part_trained(const std::vector<std::string>& parts, size_t i) {
+  return parts.empty() || std::find(parts.begin(), parts.end(), kParts[i]) != parts.end();
+}
+
+}  // namespace
+
 Trainer::Trainer(const TrainerConfig& config) : config_(config) {
   torch::manual_seed(config.seed);
   depth_ = std::make_unique<DepthModel>(config.card, config.device);
@@ -27,7 +37,6 @@ Trainer::Trainer(const TrainerConfig& config) : config_(config) {
   }
   pose_->to(config.device);
   offset_->to(config.device);
-  static const char* kParts[] = {"encoder", "decoder", "pose", "offset"};
   for (const std::string& part : config.train_parts) {
     if (std::find(std::begin(kParts), std::end(kParts), part) == std::end(kParts))
       throw std::invalid_argument("Trainer: unknown train part '" + part +
@@ -36,9 +45,7 @@ Trainer::Trainer(const TrainerConfig& config) : config_(config) {
   std::vector<torch::Tensor> params;
   const std::vector<torch::nn::Module*> mods = modules();
   for (size_t i = 0; i < mods.size(); ++i) {
-    const bool trained = config.train_parts.empty() ||
-                         std::find(config.train_parts.begin(), config.train_parts.end(),
-                                   kParts[i]) != config.train_parts.end();
+    const bool trained = part_trained(config.train_parts, i);
     for (auto& p : mods[i]->parameters()) {
       p.set_requires_grad(trained);
       if (trained) params.push_back(p);
@@ -75,9 +82,12 @@ std::vector<torch::Tensor> Trainer::buffers() {
 
 void Trainer::set_mode(bool training) {
   const bool bn_train = training && !config_.freeze_batch_norm;
-  depth_->train(bn_train);
-  pose_->train(bn_train);
-  offset_->train(bn_train);
+  depth_->train(bn_train);  // (training drops the folded inference copy)
+  // A network left out of train_parts is frozen whole: its batch-norm statistics too (in
+  // train mode they would follow the data while its weights stay).
+  const std::vector<torch::nn::Module*> mods = modules();
+  for (size_t i = 0; i < mods.size(); ++i)
+    mods[i]->train(bn_train && part_trained(config_.train_parts, i));
 }
 
 TrainerState Trainer::state() const {

@@ -49,6 +49,7 @@ struct Settings {
   std::string step_trace;               // per-rank trace of every step (tests)
   std::string pose_source = "posenet";  // posenet | dataset
   std::string init;                     // checkpoint to start from (fine-tuning)
+  std::string init_pose;                // PoseNet from this checkpoint instead
   std::string train_parts;              // comma list; empty: every network
 };
 
@@ -136,6 +137,10 @@ std::vector<Option> options(Settings& s) {
        "start from this checkpoint's networks (fine-tuning; its card sets the input "
        "size and architecture); ignored when --resume finds a checkpoint",
        str(&s.init), ""},
+      {"init-pose",
+       "with --init: PoseNet from this checkpoint instead (a DepthNet of one run with the "
+       "PoseNet of another)",
+       str(&s.init_pose), ""},
       {"train-parts",
        "comma list of the networks trained: encoder, decoder (DepthNet), pose, "
        "offset (default: all)",
@@ -444,6 +449,14 @@ int main(int argc, char** argv) {
       for (const auto& p : parts) list += (list.empty() ? "" : ", ") + p;
       std::printf("rcvc_train: initialised from %s (%s), %dx%d ResNet-%d\n", s.init.c_str(),
                   list.c_str(), card.width, card.height, card.num_layers);
+      if (!s.init_pose.empty()) {
+        const Checkpoint pc = Checkpoint::load(s.init_pose);
+        if (!pc.has_component("pose_encoder") || !pc.has_component("pose"))
+          throw std::runtime_error(s.init_pose + ": no PoseNet in this checkpoint");
+        load_module_state(*trainer.pose()->encoder, pc, "pose_encoder");
+        load_module_state(*trainer.pose()->decoder, pc, "pose");
+        std::printf("rcvc_train: PoseNet from %s\n", s.init_pose.c_str());
+      }
       trainer.restore_step(0);
     }
     if (s.export_only) {

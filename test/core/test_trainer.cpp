@@ -227,3 +227,49 @@ TEST_F(TrainerTest, KnownPoseTrainingStaysOffTheDepthFloor) {
   EXPECT_LT(m.median_depth, 0.5);
   EXPECT_LT(k.last_pose, k.first_pose);  // PoseNet learns the known poses beside
 }
+
+// --train-parts pose (the PoseNet stage of the recipe): DepthNet and OffsetNet stay exactly
+// as they were, weights and batch-norm running statistics alike, while PoseNet learns.
+TEST_F(TrainerTest, FrozenPartsKeepWeightsAndBatchNormStatistics) {
+  DatasetConfig d = data();
+  d.load_poses = true;
+  const KittiDataset ds(d);
+  DataLoader loader(ds, 2, 1, 0);
+  TrainerConfig cfg = trainer_config();
+  cfg.train_parts = {"pose"};
+  cfg.objective.use_dfa = false;
+  cfg.objective.use_vda = false;
+  cfg.objective.pose_supervision = 1;
+  cfg.objective.pose_rotation_weight = 10;
+  Trainer trainer(cfg);
+  auto snapshot = [](torch::nn::Module& m) {
+    std::vector<torch::Tensor> t;
+    for (const auto& p : m.parameters()) t.push_back(p.detach().clone());
+    for (const auto& b : m.buffers()) t.push_back(b.detach().clone());
+    return t;
+  };
+  auto max_change = [&](torch::nn::Module& m, const std::vector<torch::Tensor>& before) {
+    const std::vector<torch::Tensor> now = snapshot(m);
+    double worst = 0;
+    for (size_t i = 0; i < now.size(); ++i) {
+      if (now[i].is_floating_point())
+        worst = std::max(worst, (now[i] - before[i]).abs().max().item<double>());
+    }
+    return worst;
+  };
+  const auto enc = snapshot(*trainer.depth().encoder()), dec = snapshot(*trainer.depth().decoder());
+  const auto off = snapshot(*trainer.offset()), pose = snapshot(*trainer.pose());
+  for (int i = 0; i < 3; ++i) {
+    const TrainBatch b = loader.get(0, size_t(i % 2));
+    trainer.step(b, 0, {}, &b.poses);
+  }
+  std::printf(
+      "after 3 PoseNet-only steps: max change encoder %.3g, decoder %.3g, offset %.3g, "
+      "pose %.3g\n",
+      max_change(*trainer.depth().encoder(), enc), max_change(*trainer.depth().decoder(), dec),
+      max_change(*trainer.offset(), off), max_change(*trainer.pose(), pose));
+  EXPECT_EQ(max_change(*trainer.depth().encoder(), enc), 0.0);  // BN running stats included
+  EXPECT_EQ(max_change(*trainer.depth().decoder(), dec), 0.0);
+  EXPECT_EQ(max_change(*trainer.offset(), off), 0.0);
+  EXPECT_GT(max_change(*trainer.pose(), pose), 1e-6);
+}

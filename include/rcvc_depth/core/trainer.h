@@ -31,8 +31,9 @@ struct TrainerConfig {
   uint64_t seed = 0;
   torch::Device device = torch::kCPU;
   // Which networks the optimiser updates: any of "encoder", "decoder" (DepthNet),
-  // "pose" (PoseNet), "offset" (OffsetNet); empty: all. The others are frozen
-  // (no gradient is computed for them).
+  // "pose" (PoseNet), "offset" (OffsetNet); empty: all. The others are frozen: no
+  // gradient is computed for them and their batch norm stays in eval mode (its running
+  // statistics do not move).
   std::vector<std::string> train_parts;
   // Batch norm keeps its running statistics (eval mode) while training: for online
   // adaptation, where a batch is one window and batch statistics would be noise.
