@@ -7,3 +7,7 @@ target_link_libraries(bench_speed rcvc_depth_core)
 # (docs/speed.md, "Training step").
 add_executable(bench_train_step bench/bench_train_step.cpp)
 target_link_libraries(bench_train_step rcvc_depth_core)
+# pose_diagnosis: what a checkpoint's PoseNet gets wrong (docs/training.md, "PoseNet had
+# learnt no rotation").
+add_executable(pose_diagnosis bench/pose_diagnosis.cpp)
+target_link_libraries(pose_diagnosis rcvc_depth_core)

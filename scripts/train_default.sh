@@ -72,13 +72,14 @@ posenet=build/train/posenet
 "$frozen/rcvc_train" --threads "$threads" --resume --config config/train_posenet.yaml \
   --init "$best_metric" --keep-every 250
 pose_csv="$posenet/val_poses.csv"
-[ -f "$pose_csv" ] || echo "step,rotation_error_deg,translation_error_m" > "$pose_csv"
+[ -f "$pose_csv" ] ||
+  echo "step,rotation_error_deg,translation_error_m,photometric_posenet,photometric_true_pose" > "$pose_csv"
 for f in "$posenet"/steps/step_*.rcvc; do
   step=$((10#$(basename "$f" .rcvc | sed 's/step_//')))
   if cut -d, -f1 "$pose_csv" | grep -qx "$step"; then continue; fi
   "$frozen/rcvc_eval" --poses --model "$f" --data build/data/val --threads 1 \
     --json "$posenet/pose.json" > /dev/null 2>&1
-  /usr/bin/python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('%s,%.4f,%.4f' % (sys.argv[2], d['rotation_error_deg'], d['translation_error_m']))" \
+  /usr/bin/python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('%s,%.4f,%.4f,%.4f,%.4f' % (sys.argv[2], d['rotation_error_deg'], d['translation_error_m'], d['photometric_posenet'], d['photometric_true_pose']))" \
     "$posenet/pose.json" "$step" >> "$pose_csv"
 done
 best_posenet=$(awk -F, 'NR > 1 && (best == "" || $2 < best) {best = $2; step = $1}
