@@ -5,6 +5,8 @@
 //         load MODEL                  DepthModel::load (batch norm folded)
 //         frames FILE                 tensors "frames_<W>x<H>" [N, 3, H, W] (an .rcvc file)
 //         path fast|reference         DepthModel's inference path (set_fast_inference)
+//         kernels onednn|libtorch     inference convolutions on oneDNN directly, or as
+//                                     LibTorch 1.13 chooses (before issue 15)
 //         parity W H OUT              disp_0..3 of every frame at W x H, saved to OUT
 //         forward W H REPS            REPS forwards (one frame each, cycling), ms each
 //         profile W H REPS OUT        the same under LibTorch's profiler: a trace in OUT
@@ -36,6 +38,7 @@
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/losses/vda_loss.h"
 #include "rcvc_depth/core/nets/deform_conv.h"
+#include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/core/trainer.h"
 
@@ -118,6 +121,13 @@ struct Server {
       if (which != "fast" && which != "reference") throw std::runtime_error("path fast|reference");
       model->set_fast_inference(which == "fast");
       reply("\"ok\": true, \"path\": " + json_str(which));
+    } else if (cmd == "kernels") {
+      std::string which;
+      in >> which;
+      if (which != "onednn" && which != "libtorch")
+        throw std::runtime_error("kernels onednn|libtorch");
+      onednn_inference_enabled() = which == "onednn";
+      reply("\"ok\": true, \"kernels\": " + json_str(which));
     } else if (cmd == "parity") {
       int64_t w = 0, h = 0;
       std::string out;

@@ -52,7 +52,7 @@ import torchvision.ops  # noqa: E402
 import monodepth2_arch as arch  # noqa: E402
 from rcvc_checkpoint import read_checkpoint, write_checkpoint  # noqa: E402
 
-SIZES = [(640, 192), (1024, 320)]
+SIZES = [(320, 96), (640, 192), (1024, 320)]  # 320x96: the shipped models
 N_FRAMES = 4
 VDA_FULL_N = 640 * 192
 ROOF = (256, 256, 48, 160, 3)  # Cin, Cout, H, W, k of the roofline convolution
@@ -300,7 +300,16 @@ def main():
                     for s in range(4))
                 entry["parity0_" + path] = float(
                     (torch.from_numpy(got["disp_0"]) - ref[0]).abs().max())
-            entry.update(ours=[], ours_ref=[], torch=[])
+            cpp("kernels", "libtorch")
+            cpp("path", "fast")
+            out = os.path.join(tmp, "disp_libtorch_%dx%d.rcvc" % (w, h))
+            cpp("parity", w, h, out)
+            _, got = read_checkpoint(out)
+            entry["parity_libtorch"] = max(
+                float((torch.from_numpy(got["disp_%d" % s]) - ref[s]).abs().max())
+                for s in range(4))
+            cpp("kernels", "onednn")
+            entry.update(ours=[], ours_ref=[], ours_lt=[], torch=[])
             fwd["%dx%d" % (w, h)] = entry
 
         roof = OrderedDict(nchw=[], cl=[])
@@ -313,6 +322,9 @@ def main():
                 r_ = cpp("forward", w, h, a.reps)
                 e["ours"] += r_["ms"]
                 e.setdefault("ours_faults", []).append(r_["faults"])
+                cpp("kernels", "libtorch")
+                e["ours_lt"] += cpp("forward", w, h, a.reps)["ms"]
+                cpp("kernels", "onednn")
                 cpp("path", "reference")
                 e["ours_ref"] += cpp("forward", w, h, a.reps)["ms"]
                 f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
@@ -334,8 +346,10 @@ def main():
         results["forward"] = fwd
         for key, e in fwd.items():
             ours, ours_ref, theirs = median(e["ours"]), median(e["ours_ref"]), median(e["torch"])
+            ours_lt = median(e["ours_lt"])
             theirs_dm = median(e["torch_default_malloc"]["ms"])
-            e["median_ms"] = OrderedDict(ours=ours, ours_ref=ours_ref, torch=theirs,
+            e["median_ms"] = OrderedDict(ours=ours, ours_ref=ours_ref, ours_libtorch=ours_lt,
+                                         torch=theirs,
                                          torch_default_malloc=theirs_dm)
             gf = e["flops"] / 1e9
             rows.append(("forward", "**DepthNet R18 %s forward**, batch 1 (%.1f GFLOP)" % (key, gf),
@@ -345,6 +359,10 @@ def main():
             rows.append(("forward", "  parity: max abs disp difference (4 scales, %d frames)"
                          % N_FRAMES, "%.1e" % e["parity_fast"], "",
                          "fast path off: %.1e" % e["parity_reference"]))
+            rows.append(("forward", "  ours with LibTorch's own convolution choice (before "
+                         "issue 15; parity %.1e)" % e["parity_libtorch"],
+                         "%.2f FPS (%s)" % (1e3 / ours_lt, fmt_ms(ours_lt)), "",
+                         "%.2fx (oneDNN kernels: %.2fx it)" % (theirs / ours_lt, ours_lt / ours)))
             rows.append(("forward", "  ours without the fast path (the folded forward before)",
                          "%.2f FPS (%s)" % (1e3 / ours_ref, fmt_ms(ours_ref)), "",
                          "%.2fx (fast path: %.2fx it)" % (theirs / ours_ref, ours_ref / ours)))

@@ -44,12 +44,14 @@ target_link_libraries(depth_recorder rcvc_depth_nodelet)
 add_executable(bench_depth_nodelet bench/bench_depth_nodelet.cpp)
 target_link_libraries(bench_depth_nodelet rcvc_depth_nodelet rcvc_depth_ros)
 
-install(TARGETS rcvc_depth_cloud rcvc_depth_nodelet depth_node depth_recorder
+install(TARGETS rcvc_depth_cloud rcvc_depth_nodelet depth_node depth_recorder bench_depth_nodelet
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
-install(DIRECTORY launch config rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+# models/: the launch files' default $(find rcvc_depth)/models/... must exist in an install
+# space too (issue 16).
+install(DIRECTORY launch config rviz models DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 
 if(CATKIN_ENABLE_TESTING)
   find_package(rostest REQUIRED)

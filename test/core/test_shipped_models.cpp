@@ -12,6 +12,8 @@
 
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/metrics.h"
+#include "rcvc_depth/core/nets/pose_net.h"
+#include "rcvc_depth/core/pose.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
 
@@ -49,36 +51,109 @@ TEST(ShippedModels, CardsSayWhatTheyAre) {
   }
 }
 
-// Metres without any scaling, on frames of the unseen town (rcvc_synth --seed 11, drive 1).
-TEST(ShippedModels, MetricModelGivesMetresOnAnUnseenTown) {
-  configure_threads(0);
-  DepthModel model = DepthModel::load(kModels + "default_metric.rcvc");
+namespace {
+
+struct TownScore {
+  DepthMetrics metrics;
+  size_t frames = 0;
+  double saturated = 0;  // worst frame's share of pixels at the floor or ceiling
+};
+
+// Frames 0, 5, .. 35 of the unseen town (rcvc_synth --seed 11, drive 1).
+TownScore score_on_unseen_town(const std::string& name, bool median_scaling) {
+  DepthModel model = DepthModel::load(kModels + name);
   synth::SequenceConfig cfg;
   cfg.seed = 11 * 1000 + 1;
   cfg.frames = 40;
   const synth::Sequence seq(cfg);
   synth::Renderer r(seq.camera());
   synth::RenderedFrame f;
-  EvalOptions metric;
-  metric.median_scaling = false;
+  EvalOptions o;
+  o.median_scaling = median_scaling;
   std::vector<ImageEval> evals;
-  double saturated = 0;
+  TownScore t;
   for (int i = 0; i < seq.size(); i += 5) {
     seq.render(i, &r, &f);
     cv::Mat bgr;
     cv::cvtColor(f.rgb, bgr, cv::COLOR_RGB2BGR);
     const cv::Mat pred = predict(model, bgr);
-    evals.push_back(evaluate_image(f.depth, pred, metric));
-    saturated = std::max(saturated, saturated_share(pred, model.card()));
+    evals.push_back(evaluate_image(f.depth, pred, o));
+    t.saturated = std::max(t.saturated, saturated_share(pred, model.card()));
   }
-  const DepthMetrics m = mean_metrics(evals);
+  t.metrics = mean_metrics(evals);
+  t.frames = evals.size();
   std::printf(
-      "metric model, unseen town, %zu frames, no scaling: abs_rel %.4f, a1 %.3f, "
-      "worst saturated share %.4f\n",
-      evals.size(), m.abs_rel, m.a1, saturated);
-  EXPECT_LT(m.abs_rel, 0.16);  // measured 0.1345
-  EXPECT_GT(m.a1, 0.78);       // measured 0.806
-  EXPECT_LT(saturated, 0.02);
+      "%s, unseen town, %zu frames, median scaling %s: abs_rel %.4f, a1 %.3f, worst "
+      "saturated share %.4f\n",
+      name.c_str(), t.frames, median_scaling ? "on" : "off", t.metrics.abs_rel, t.metrics.a1,
+      t.saturated);
+  return t;
+}
+
+}  // namespace
+
+// Metres without any scaling, on frames of the unseen town.
+TEST(ShippedModels, MetricModelGivesMetresOnAnUnseenTown) {
+  configure_threads(0);
+  const TownScore t = score_on_unseen_town("default_metric.rcvc", false);
+  EXPECT_LT(t.metrics.abs_rel, 0.16);  // measured 0.1345
+  EXPECT_GT(t.metrics.a1, 0.78);       // measured 0.806
+  EXPECT_LT(t.saturated, 0.02);
+}
+
+// The relative model (PoseNet's poses, the paper's setting), median-scaled as any relative
+// model is scored: issue 14's targets (abs_rel <= 0.20, delta < 1.25 >= 0.70, < 2 % saturated).
+TEST(ShippedModels, RelativeModelOnAnUnseenTown) {
+  configure_threads(0);
+  const TownScore t = score_on_unseen_town("default.rcvc", true);
+  EXPECT_LT(t.metrics.abs_rel, 0.20);  // issue 14 target; measured 0.1840
+  EXPECT_GT(t.metrics.a1, 0.70);       // measured 0.740
+  EXPECT_LT(t.saturated, 0.02);
+}
+
+// Both shipped PoseNets see the motion: on consecutive frames of the unseen town their
+// rotation error is below that of assuming no rotation (the metric run's own PoseNet, with
+// the rotation unweighted in its regression, was above it: docs/training.md).
+TEST(ShippedModels, PoseNetsBeatAssumingNoRotation) {
+  configure_threads(0);
+  synth::SequenceConfig cfg;
+  cfg.seed = 11 * 1000 + 1;
+  cfg.frames = 40;
+  const synth::Sequence seq(cfg);
+  synth::Renderer r(seq.camera());
+  std::vector<cv::Mat> frames;
+  synth::RenderedFrame f;
+  for (int i = 0; i < seq.size(); ++i) {
+    seq.render(i, &r, &f);
+    cv::Mat bgr;
+    cv::cvtColor(f.rgb, bgr, cv::COLOR_RGB2BGR);
+    frames.push_back(bgr);
+  }
+  for (const char* name : {"default_metric.rcvc", "default.rcvc"}) {
+    const Checkpoint ckpt = Checkpoint::load(kModels + name);
+    PoseNet pose(ckpt.card.num_layers);
+    load_module_state(*pose->encoder, ckpt, "pose_encoder");
+    load_module_state(*pose->decoder, ckpt, "pose");
+    pose->eval();
+    DepthModel model = DepthModel::load(kModels + name);  // its input preprocessing
+    torch::NoGradGuard no_grad;
+    std::vector<torch::Tensor> est, truth;
+    for (int i = 0; i + 1 < seq.size(); ++i) {
+      est.push_back(pose->transform(model.preprocess(frames[size_t(i)], ColorOrder::kBGR),
+                                    model.preprocess(frames[size_t(i + 1)], ColorOrder::kBGR),
+                                    1)[0]);
+      // Target i -> source i + 1: inv(T_w_{i+1}) T_w_i.
+      const Eigen::Matrix4d T = (seq.camera_pose(i + 1).inverse() * seq.camera_pose(i)).matrix();
+      truth.push_back(
+          torch::from_blob(const_cast<double*>(T.data()), {4, 4}, torch::kFloat64).t().clone());
+    }
+    const PoseErrors e = pose_errors(torch::stack(est), torch::stack(truth));
+    std::printf(
+        "%s PoseNet, unseen town, %zu pairs: rotation error %.4f deg (no rotation: %.4f), "
+        "|t| ratio %.3f\n",
+        name, e.pairs, e.rotation_deg, e.constant_rotation_deg, e.t_ratio);
+    EXPECT_LT(e.rotation_deg, 0.8 * e.constant_rotation_deg) << name;
+  }
 }
 
 // docs/training.md's figures on the real frames (median-scaled, Garg crop), pinned: another
