@@ -3,7 +3,8 @@
 # models/default_metric.rcvc (metric: no scaling, and median-scaled) and models/default.rcvc
 # (median-scaled) on the synthetic test split, the unseen town (rcvc_synth seed 11) and the
 # three real KITTI object frames (Velodyne ground truth, per frame), beside constant depth;
-# then each run's validation curve (build/train/*/val.csv). Renders the data when missing
+# both PoseNets against the drives' poses (rcvc_eval --poses); then each run's validation
+# curve (build/train/*/val.csv, the PoseNet stage's val_poses.csv). Renders the data when missing
 # (the seeds of scripts/train_default.sh). Threads: RCVC_EVAL_THREADS (default all cores).
 set -euo pipefail
 source "$(dirname "$0")/env.sh"
@@ -37,6 +38,21 @@ evaluate "relative model, KITTI object frames, median-scaled" --model models/def
   --data "$kitti" --gt kitti-object --per-frame
 evaluate "constant depth, KITTI object frames" --constant --data "$kitti" --gt kitti-object \
   --per-frame
+[ -f build/data/val/splits/synthetic/test_files.txt ] ||
+  "$bin/rcvc_synth" --out build/data/val --drives 1 --test-drives 1 --frames 60 --seed 7
+for data in build/data/val build/data/unseen; do  # the PoseNets against poses.txt
+  for model in models/default_metric.rcvc models/default.rcvc; do
+    echo "### PoseNet of $model, $data"
+    "$bin/rcvc_eval" --threads "$threads" --poses --model "$model" --data "$data" 2>/dev/null |
+      grep -E "^\| |^\|t_|^photometric" || true
+    echo
+  done
+done
+if [ -f build/train/posenet/val_poses.csv ]; then
+  echo "### PoseNet stage (build/train/posenet), rotation error on the validation town"
+  cat build/train/posenet/val_poses.csv
+  echo
+fi
 for run in build/train/metric build/train/relative; do
   if [ -f "$run/val.csv" ]; then
     echo "### validation curve of $run (validation town, rcvc_synth seed 7)"
