@@ -69,6 +69,7 @@ TEST(Adaptation, GuardRollsBackADivergingUpdate) {
   OnlineAdapter a(fine_tune_config("test_guard", 1.0));  // lr 1: Adam moves every weight by ~1
   const auto frames = synthetic_frames(a, 6);
   const double w0 = weights_sum(a.trainer());
+  const int64_t step0 = a.step();  // the model card's training step: adaptation continues it
 
   const WindowResult h = a.process(frames[0], frames[1], frames[2]);
   EXPECT_TRUE(h.held_out);
@@ -85,7 +86,7 @@ TEST(Adaptation, GuardRollsBackADivergingUpdate) {
   // The diverged weights were worse by more than the threshold (or not finite at all).
   EXPECT_FALSE(u.guard_after <= u.guard_before * 1.05) << u.guard_after;
   EXPECT_EQ(a.rollbacks(), 1);
-  EXPECT_EQ(a.step(), 0);
+  EXPECT_EQ(a.step(), step0);  // no step taken
 
   // The restored weights give the pre-update consistency again, exactly the weights of
   // before, and nothing reached the registry: a depth nodelet never saw the diverged net.
@@ -101,12 +102,13 @@ TEST(Adaptation, AcceptedStepsAreHandedOffAsAnInferenceCopy) {
   OnlineAdapter a(fine_tune_config("test_handoff", 1e-6));
   const auto frames = synthetic_frames(a, 5);
   const double w0 = weights_sum(a.trainer());
+  const int64_t step0 = a.step();
   a.process(frames[0], frames[1], frames[2]);  // held out
   const WindowResult u = a.process(frames[1], frames[2], frames[3]);
   ASSERT_TRUE(u.updated) << u.note;
   EXPECT_FALSE(u.rolled_back);
   EXPECT_TRUE(u.snapshot);
-  EXPECT_EQ(a.step(), 1);
+  EXPECT_EQ(a.step(), step0 + 1);
   EXPECT_NE(weights_sum(a.trainer()), w0);
   EXPECT_LE(u.guard_after, u.guard_before * 1.05);
 
