@@ -1,6 +1,9 @@
 # Parameters of rcvc_depth/DepthNodelet (private namespace). Loaded by launch/depth.launch;
-# the nodelet refuses to start without ~model. Entries marked (dynamic) can also be
-# changed at run time with dynamic_reconfigure (rqt_reconfigure, dynparam).
+# without ~model the nodelet loads the package's models/default_metric.rcvc. Entries
+# marked (dynamic) can also be changed at run time with dynamic_reconfigure, e.g.
+#   rosrun dynamic_reconfigure dynparam set /camera/rcvc_depth scale_factor 2.0
+# (Debian ships dynparam and the Python client dynamic_reconfigure.client, not
+# rqt_reconfigure; both need /usr/bin/python3, i.e. /usr/bin first on PATH).
 
 # --- model and inference -------------------------------------------------------------
 # model: set by the launch file's `model` arg: a .rcvc checkpoint, or
@@ -24,13 +27,16 @@ crop_height: 0
 output_size: model
 
 # --- scale ------------------------------------------------------------------------------
-# none:          the model's own units. A mono-trained model is right only up to an
-#                unknown scale (relative depth, NOT metres) unless its card says metric.
+# depth/image and depth/points are metres (REP 118) and carry nothing else:
+# none:          the model's own units, published only when its card says metric. A
+#                mono-trained (relative) model's depth is right only up to an unknown
+#                scale: with none, depth/image and depth/points stay silent (diagnostics
+#                WARN says why); ask for it by name with publish_relative.
 # fixed:         depth x scale_factor (e.g. 5.4 for a stereo-trained Monodepth2 model).
 # camera_height: fit the road plane (PCL RANSAC) to the lower image part every frame,
 #                scale = camera_height / fitted height, median of the last
-#                ground_window valid fits; until the first valid fit depth stays relative
-#                (diagnostics say so).
+#                ground_window valid fits; until the first valid fit nothing metric is
+#                published (diagnostics WARN says so).
 scale_mode: none
 scale_factor: 1.0           # (dynamic) metres per model unit, scale_mode fixed
 camera_height: 1.65         # (dynamic) optical centre above the road in metres (KITTI: 1.65)
@@ -38,6 +44,8 @@ ground_roi_top: 0.55        # fit rows below this fraction of the image height
 ground_max_tilt_deg: 15.0   # reject planes tilted more than this from the camera's level
 ground_window: 15           # frames in the median smoothing window
 ground_min_inlier_ratio: 0.25  # share of the region's points that must lie on the plane
+publish_relative: false     # true: also depth_relative/image + depth_relative/camera_info,
+                            # 32FC1 in the model's own units before any scale (any scale_mode)
 
 # --- outputs ----------------------------------------------------------------------------
 min_depth: 0.1         # (dynamic) nearer points become NaN in depth/points (0 = off)

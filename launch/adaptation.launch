@@ -11,6 +11,9 @@
   <arg name="image" default="image_raw"/>
   <arg name="model" default="$(find rcvc_depth)/models/default_metric.rcvc"/>  <!-- metres; models/default.rcvc: relative, use scale_mode camera_height -->
   <arg name="depth_config" default="$(find rcvc_depth)/config/depth.yaml"/>
+  <arg name="scale_mode" default="none"/>          <!-- depth nodelet: none | fixed | camera_height -->
+  <arg name="image_transport" default="raw"/>
+  <arg name="device" default="cpu"/>               <!-- both nodelets: cpu | cuda | cuda:N -->
   <arg name="config" default="$(find rcvc_depth)/config/adaptation.yaml"/>
   <arg name="fine_tune" default="false"/>
   <arg name="use_tf_poses" default="false"/>
@@ -33,6 +36,9 @@
       <param name="model" value="$(arg model)"/>
       <param name="num_threads" value="$(arg depth_threads)"/>
       <param name="model_key" value="$(arg manager)/depth"/>
+      <param name="scale_mode" value="$(arg scale_mode)"/>
+      <param name="image_transport" value="$(arg image_transport)"/>
+      <param name="device" value="$(arg device)"/>
       <remap from="image" to="$(arg image)"/>
     </node>
     <node pkg="nodelet" type="nodelet" name="rcvc_adaptation"
@@ -41,6 +47,8 @@
       <param name="model" value="$(arg model)"/>
       <param name="num_threads" value="$(arg adaptation_threads)"/>
       <param name="model_key" value="$(arg manager)/depth"/>
+      <param name="image_transport" value="$(arg image_transport)"/>
+      <param name="device" value="$(arg device)"/>
       <param name="fine_tune" value="$(arg fine_tune)"/>
       <param name="use_tf_poses" value="$(arg use_tf_poses)"/>
       <param name="checkpoint_dir" value="$(arg checkpoint_dir)"/>

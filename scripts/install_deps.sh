@@ -10,6 +10,11 @@ PACKAGES=(
   catkin python3-catkin-pkg python3-empy ros-core ros-core-dev
   python3-roslaunch python3-rosmaster python3-rostest python3-rosbag
   python3-rostopic python3-rosnode python3-rosparam rosout
+  # everyday tools: rosrun/roscd (rosbash); rosservice call .../save_checkpoint and
+  # rostopic echo /diagnostics need the Python service and message modules
+  rosbash python3-rosservice python3-std-srvs python3-diagnostic-msgs
+  # roslib: depth_node's default ~model (ros::package::getPath)
+  libroslib-dev
   # Python message modules of bench/soak_monitor.py
   python3-sensor-msgs python3-rosgraph-msgs python3-std-msgs
   # nodelets, plugins, image transport, conversions

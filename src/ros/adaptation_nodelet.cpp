@@ -10,6 +10,7 @@
 #include "rcvc_depth/core/adaptation.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/camera_subscription.h"
+#include "rcvc_depth/ros/default_model.h"
 #include "rcvc_depth/ros/image_conversions.h"
 
 namespace rcvc_depth {
@@ -64,8 +65,15 @@ void AdaptationNodelet::onInit() {
 
   core::AdaptationConfig cfg;
   if (!pnh.getParam("model", cfg.model_path) || cfg.model_path.empty()) {
-    NODELET_FATAL("parameter ~model is required: the .rcvc checkpoint to adapt");
-    throw std::runtime_error("rcvc_depth adaptation: ~model not set");
+    cfg.model_path = default_model_path();
+    if (cfg.model_path.empty()) {
+      NODELET_FATAL(
+          "parameter ~model is not set and package rcvc_depth (its models/) is not on "
+          "ROS_PACKAGE_PATH: give ~model, the .rcvc checkpoint to adapt");
+      throw std::runtime_error("rcvc_depth adaptation: ~model not set");
+    }
+    NODELET_INFO("no ~model given: adapting the shipped metric default '%s'",
+                 cfg.model_path.c_str());
   }
   try {
     std::string note;

@@ -3,6 +3,8 @@
 #include <pcl/console/print.h>
 #include <tf2_eigen/tf2_eigen.h>
 
+#include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <opencv2/imgproc.hpp>
 #include <pluginlib/class_list_macros.hpp>
@@ -11,6 +13,7 @@
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/camera_subscription.h"
 #include "rcvc_depth/ros/cloud_conversions.h"
+#include "rcvc_depth/ros/default_model.h"
 #include "rcvc_depth/ros/image_conversions.h"
 
 namespace rcvc_depth {
@@ -55,7 +58,7 @@ void DepthNodelet::onInit() {
   std::lock_guard<std::mutex> lock(connect_mutex_);  // connect_cb waits for the publishers
 
   pnh.param("num_threads", num_threads_, 0);
-  pnh.param("queue_size", queue_size_, 1);
+  pnh.param("queue_size", queue_size_, 5);  // as config/depth.yaml: 1 loses image/info pairs
   int cx = 0, cy = 0, cw = 0, ch = 0;
   pnh.param("crop_x", cx, 0);
   pnh.param("crop_y", cy, 0);
@@ -69,6 +72,7 @@ void DepthNodelet::onInit() {
   }
   output_input_size_ = output_size == "input";
   pnh.param("publish_rgb", publish_rgb_, true);
+  pnh.param("publish_relative", publish_relative_, false);
   pnh.param<std::string>("model_key", model_key_, "depth");
   pnh.param<std::string>("target_frame", target_frame_, "");
   pnh.param("tf_timeout", tf_timeout_, 0.1);
@@ -120,14 +124,21 @@ void DepthNodelet::onInit() {
   pub_depth_ = it_->advertiseCamera("depth/image", 1, cb, cb, rcb, rcb);
   pub_color_ = it_->advertise("depth/image_color", 1, cb, cb);
   pub_points_ = nh.advertise<sensor_msgs::PointCloud2>("depth/points", 1, rcb, rcb);
+  if (publish_relative_)
+    pub_relative_ = it_->advertiseCamera("depth_relative/image", 1, cb, cb, rcb, rcb);
 }
 
 void DepthNodelet::load_model(ros::NodeHandle& pnh) {
   if (!pnh.getParam("model", model_path_) || model_path_.empty()) {
-    NODELET_FATAL(
-        "parameter ~model is required: a .rcvc checkpoint (or 'untrained:640x192' for "
-        "a random-weight network, timing only)");
-    throw std::runtime_error("rcvc_depth: ~model not set");
+    model_path_ = default_model_path();
+    if (model_path_.empty()) {
+      NODELET_FATAL(
+          "parameter ~model is not set and package rcvc_depth (its models/) is not on "
+          "ROS_PACKAGE_PATH: give ~model, a .rcvc checkpoint (or 'untrained:640x192' for a "
+          "random-weight network, timing only)");
+      throw std::runtime_error("rcvc_depth: ~model not set");
+    }
+    NODELET_INFO("no ~model given: using the shipped metric default '%s'", model_path_.c_str());
   }
   torch::Device device(torch::kCPU);
   try {
@@ -144,13 +155,16 @@ void DepthNodelet::load_model(ros::NodeHandle& pnh) {
       if (std::sscanf(model_path_.c_str() + std::strlen(kUntrained), "%dx%d", &card.width,
                       &card.height) != 2)
         throw core::CheckpointError("'" + model_path_ + "': expected untrained:WIDTHxHEIGHT");
+      // Its numbers mean nothing in any unit; it stands in for a metric model so that
+      // every output can be timed and tested.
+      card.metric = true;
       torch::manual_seed(0);
       model_ = std::make_shared<core::DepthModel>(card, device);
       model_->eval();
       model_->fold_batch_norm();
       NODELET_WARN(
           "model '%s': UNTRAINED random-weight ResNet-18 at %dx%d; its depth means "
-          "nothing (timing and plumbing only)",
+          "nothing, yet it is published as metres (timing and plumbing only)",
           model_path_.c_str(), card.width, card.height);
     } else {
       model_ = std::make_shared<core::DepthModel>(core::DepthModel::load(model_path_, device));
@@ -169,7 +183,8 @@ void DepthNodelet::load_model(ros::NodeHandle& pnh) {
 void DepthNodelet::connect_cb() {
   std::lock_guard<std::mutex> lock(connect_mutex_);
   const bool wanted = pub_depth_.getNumSubscribers() > 0 || pub_color_.getNumSubscribers() > 0 ||
-                      pub_points_.getNumSubscribers() > 0;
+                      pub_points_.getNumSubscribers() > 0 ||
+                      (publish_relative_ && pub_relative_.getNumSubscribers() > 0);
   if (!wanted) {
     sub_camera_.shutdown();
   } else if (!sub_camera_) {
@@ -293,22 +308,32 @@ void DepthNodelet::process(const Frame& frame) {
     fits_rejected = height_scale_->rejected_fits();
     if (!fit.valid) note = fit.reason;
   }
-  if (scale != 1.0) depth *= scale;
+  // Metres only when they are metres (REP 118): the card says metric, the user gave the
+  // scale, or the ground fit found it. Otherwise depth/image and depth/points stay silent.
+  const bool metric = scale_mode_ == ScaleMode::kFixed ||
+                      (scale_mode_ == ScaleMode::kNone && card_.metric) ||
+                      (scale_mode_ == ScaleMode::kCameraHeight && scale_valid);
   core::invalidate_out_of_range(depth, 0.0, 0.0);  // NaN for anything non-finite
 
   const std_msgs::Header& header = msg.header;  // every output carries the input's header
-  if (pub_depth_.getNumSubscribers() > 0) {
+  auto depth_info = [&] {
     auto info = boost::make_shared<sensor_msgs::CameraInfo>(
         scaled_camera_info(info_in, depth.cols, depth.rows, crop_));
     info->header = header;
-    pub_depth_.publish(depth_image_msg(header, depth), info);
-  }
-  if (pub_color_.getNumSubscribers() > 0) {
+    return info;
+  };
+  if (publish_relative_ && pub_relative_.getNumSubscribers() > 0)
+    pub_relative_.publish(depth_image_msg(header, depth), depth_info());  // before scaling
+  if (scale != 1.0) depth *= scale;
+
+  if (metric && pub_depth_.getNumSubscribers() > 0)
+    pub_depth_.publish(depth_image_msg(header, depth), depth_info());
+  if (pub_color_.getNumSubscribers() > 0) {  // a picture: shown in any unit
     pub_color_.publish(
         bgr8_image_msg(header, core::colorize_inverse_depth(depth, cfg.color_min_depth,
                                                             cfg.color_max_depth, cfg.color_auto)));
   }
-  if (pub_points_.getNumSubscribers() > 0) {
+  if (metric && pub_points_.getNumSubscribers() > 0) {
     const int d = std::max(1, cfg.decimation);
     const cv::Mat xyz = core::backproject(depth, K, d, cfg.min_depth, cfg.max_depth);
     cv::Mat bgr;
@@ -340,8 +365,13 @@ void DepthNodelet::process(const Frame& frame) {
   }
 
   const double latency_ms = (ros::Time::now() - header.stamp).toSec() * 1e3;
+  bool warn_withheld = false;
   std::lock_guard<std::mutex> lock(stats_mutex_);
   ++stats_.out;
+  if (!metric) {
+    ++stats_.withheld;
+    warn_withheld = log_throttle_.should_log("withheld");
+  }
   stats_.infer_ms_sum += infer_ms;
   stats_.latency_ms_sum += latency_ms;
   scale_ = scale;
@@ -349,6 +379,18 @@ void DepthNodelet::process(const Frame& frame) {
   scale_note_ = note;
   fits_valid_ = fits_valid;
   fits_rejected_ = fits_rejected;
+  if (warn_withheld)
+    NODELET_WARN("%s", withheld_reason().c_str());
+}
+
+std::string DepthNodelet::withheld_reason() const {
+  if (scale_mode_ == ScaleMode::kCameraHeight)
+    return "camera_height: no valid ground fit yet, so no metric scale: depth/image and "
+           "depth/points wait for one (last fit: " + scale_note_ + ")";
+  return "model '" + model_path_ +
+         "' gives relative depth (its card says not metric) and scale_mode is none: "
+         "depth/image and depth/points (metres) are not published; set scale_mode to "
+         "camera_height or fixed, or publish_relative: true for depth_relative/image";
 }
 
 void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
@@ -360,31 +402,44 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   const long out = s.out - p.out;
   auto rate = [dt](long n) { return dt > 0.0 ? n / dt : 0.0; };
   const core::ModelCard& card = card_;
+  const bool metric = scale_mode_ == ScaleMode::kFixed ||
+                      (scale_mode_ == ScaleMode::kNone && card.metric) ||
+                      (scale_mode_ == ScaleMode::kCameraHeight && scale_valid_);
   std::string mode;
-  bool metric = true;
   switch (scale_mode_) {
     case ScaleMode::kNone:
-      metric = card.metric;
       mode = card.metric ? "none (model card: metric)"
-                         : "none: relative units of a mono-trained model, NOT metres";
+                         : "none: relative model, depth/image and depth/points not published";
       break;
     case ScaleMode::kFixed:
       mode = "fixed";
       break;
     case ScaleMode::kCameraHeight:
-      metric = scale_valid_;
-      mode =
-          scale_valid_ ? "camera_height" : "camera_height: no valid ground fit yet, relative units";
+      mode = scale_valid_ ? "camera_height"
+                          : "camera_height: no valid ground fit yet, no metric output";
       break;
   }
   stat.add("input rate (Hz)", rate(s.in - p.in));
   stat.add("output rate (Hz)", rate(out));
   stat.add("inference (ms)", out > 0 ? (s.infer_ms_sum - p.infer_ms_sum) / out : 0.0);
-  stat.add("latency now - stamp (ms)", out > 0 ? (s.latency_ms_sum - p.latency_ms_sum) / out : 0.0);
+  const double latency = out > 0 ? (s.latency_ms_sum - p.latency_ms_sum) / out : 0.0;
+  if (std::abs(latency) < 3.6e6) {
+    stat.add("latency now - stamp (ms)", latency);
+  } else {  // an hour or more: the stamps come from another clock, not a slow pipeline
+    char text[160];
+    std::snprintf(text, sizeof text,
+                  "n/a: image stamps are %.3g s from this node's clock (a bag played "
+                  "without /use_sim_time and rosbag play --clock?)",
+                  latency / 1e3);
+    stat.add("latency now - stamp (ms)", std::string(text));
+  }
   stat.add("frames in", s.in);
   stat.add("frames out", s.out);
   stat.add("dropped frames (model busy)", s.dropped);
   stat.add("rejected frames (bad input)", s.rejected);
+  stat.add("frames without metric scale (not on depth/image, depth/points)", s.withheld);
+  stat.add("relative depth", publish_relative_ ? std::string("depth_relative/image")
+                                               : std::string("off (~publish_relative)"));
   stat.add("last error", last_error_);
   stat.add("image transport", transport_note_.empty() ? std::string("as asked") : transport_note_);
   stat.add("scale mode", mode);
@@ -402,11 +457,11 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
     stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, "rejecting frames: " + last_error_);
   else if (!transport_note_.empty())
     stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, transport_note_);
-  else if (!metric && scale_mode_ == ScaleMode::kCameraHeight)
-    stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, mode);
+  else if (!metric)
+    stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, withheld_reason());
   else
     stat.summary(diagnostic_msgs::DiagnosticStatus::OK,
-                 metric ? "depth in metres" : "relative depth (not metres)");
+                 s.out > 0 ? "depth in metres" : "waiting for frames");
   last_stats_ = stats_;
   last_diag_ = now;
 }

@@ -155,11 +155,16 @@ class DepthNodeletTest : public ::testing::Test {
     tmp_ = (fs::temp_directory_path() / ("rcvc_nodelet_" + std::to_string(getpid()))).string();
     fs::create_directories(tmp_);
     model_ = tmp_ + "/random_320x96.rcvc";
+    relative_model_ = tmp_ + "/random_relative_320x96.rcvc";
     rcvc_depth::core::ModelCard card;
     card.width = 320;
     card.height = 96;
+    card.metric = true;  // the plumbing tests read depth/image and depth/points
     torch::manual_seed(1);
     rcvc_depth::core::DepthModel(card).save(model_);
+    card.metric = false;  // a mono-trained model's card: relative units
+    torch::manual_seed(1);
+    rcvc_depth::core::DepthModel(card).save(relative_model_);
     nh_ = new ros::NodeHandle;
     // Node a: model-size output. Node b: crop (a hood), input-size output, fixed scale 2,
     // cloud in a tf target frame.
@@ -232,14 +237,14 @@ class DepthNodeletTest : public ::testing::Test {
     return ros::service::call("/" + ns + "/rcvc_depth/set_parameters", srv);
   }
 
-  static std::string tmp_, model_;
+  static std::string tmp_, model_, relative_model_;
   static pid_t pid_a_, pid_b_;
   static bool up_;
   static ros::NodeHandle* nh_;
   static std::map<std::string, ros::Publisher> pub_image_, pub_info_;
 };
 
-std::string DepthNodeletTest::tmp_, DepthNodeletTest::model_;
+std::string DepthNodeletTest::tmp_, DepthNodeletTest::model_, DepthNodeletTest::relative_model_;
 pid_t DepthNodeletTest::pid_a_ = -1, DepthNodeletTest::pid_b_ = -1;
 bool DepthNodeletTest::up_ = false;
 ros::NodeHandle* DepthNodeletTest::nh_ = nullptr;
@@ -513,7 +518,8 @@ TEST_F(DepthNodeletTest, SlowModelDropsOldFramesServesTheNewestAndCountsDrops) {
   diag.clear();
   ASSERT_TRUE(spin_until([&] { return diag.count("dropped frames (model busy)") > 0; }, 10.0));
   EXPECT_GT(std::stol(diag["dropped frames (model busy)"]), 0);
-  EXPECT_NE(diag["scale mode"].find("relative"), std::string::npos) << diag["scale mode"];
+  EXPECT_EQ(diag["scale mode"], "none (model card: metric)");
+  EXPECT_EQ(diag["frames without metric scale (not on depth/image, depth/points)"], "0");
   EXPECT_GT(std::stod(diag["inference (ms)"]) + std::stod(diag["frames out"]), 0.0);
   for (const char* key : {"input rate (Hz)", "output rate (Hz)", "latency now - stamp (ms)",
                           "scale", "rejected frames (bad input)"})
@@ -523,12 +529,13 @@ TEST_F(DepthNodeletTest, SlowModelDropsOldFramesServesTheNewestAndCountsDrops) {
 // A transport whose plugin is not installed (Debian ships raw only; `compressed` is what
 // users name): image_transport throws from subscribeCamera inside the connection
 // callback, which used to abort the process. Now: a named error, raw instead, depth served.
+// The node is also given no ~model: it loads the shipped metric default from the package.
 TEST_F(DepthNodeletTest, MissingTransportPluginIsNamedAndRawServesTheDepth) {
   const std::string log = tmp_ + "/c.log";
-  const pid_t pid =
-      spawn({"__name:=rcvc_depth", "__ns:=/c", "image:=cam/image_raw", "_model:=" + model_,
-             "_num_threads:=1", "_image_transport:=no_such_transport"},
-            log);
+  ros::param::del("/c/rcvc_depth/model");  // private params outlive a node on the master
+  const pid_t pid = spawn({"__name:=rcvc_depth", "__ns:=/c", "image:=cam/image_raw",
+                           "_num_threads:=1", "_image_transport:=no_such_transport"},
+                          log);
   ros::Publisher image = nh_->advertise<sensor_msgs::Image>("/c/cam/image_raw", 5);
   ros::Publisher info = nh_->advertise<sensor_msgs::CameraInfo>("/c/cam/camera_info", 5);
   Latest<sensor_msgs::Image> depth;
@@ -549,7 +556,133 @@ TEST_F(DepthNodeletTest, MissingTransportPluginIsNamedAndRawServesTheDepth) {
   EXPECT_NE(read_file(log).find("image_transport 'no_such_transport' cannot be loaded"),
             std::string::npos)
       << read_file(log);
-  stop(pid);
+  stop(pid);  // INFO goes to stdout, which a file buffers until the process ends
+  EXPECT_NE(read_file(log).find("no ~model given: using the shipped metric default '"),
+            std::string::npos)
+      << read_file(log);
+  EXPECT_NE(read_file(log).find("/models/default_metric.rcvc'"), std::string::npos)
+      << read_file(log);
+}
+
+// REP 118: 32FC1 depth is metres. A relative model's depth (card: not metric) must not
+// reach depth/image or depth/points: with scale_mode none it goes to depth_relative/image
+// when asked by name, and with camera_height nothing metric leaves before a valid fit.
+TEST_F(DepthNodeletTest, RelativeDepthNeverReachesTheMetricTopics) {
+  struct Node {
+    std::string ns, log;
+    pid_t pid;
+  };
+  std::vector<Node> nodes;
+  nodes.push_back({"d", tmp_ + "/d.log",
+                   spawn({"__name:=rcvc_depth", "__ns:=/d", "image:=cam/image_raw",
+                          "_model:=" + relative_model_, "_num_threads:=1",
+                          "_publish_relative:=true"},
+                         tmp_ + "/d.log")});
+  // A random network's depth is nearly constant: a wall facing the camera, never a road.
+  nodes.push_back({"e", tmp_ + "/e.log",
+                   spawn({"__name:=rcvc_depth", "__ns:=/e", "image:=cam/image_raw",
+                          "_model:=" + relative_model_, "_num_threads:=1",
+                          "_scale_mode:=camera_height"},
+                         tmp_ + "/e.log")});
+  std::map<std::string, std::map<std::string, std::string>> diag;
+  std::map<std::string, std::pair<int, std::string>> summary;
+  ros::Subscriber ds = nh_->subscribe<diagnostic_msgs::DiagnosticArray>(
+      "/diagnostics", 10, [&](const diagnostic_msgs::DiagnosticArrayConstPtr& m) {
+        for (const auto& st : m->status)
+          for (const char* ns : {"d", "e"})
+            if (st.name.rfind(std::string(ns) + "/rcvc_depth: ", 0) == 0) {
+              diag[ns].clear();
+              for (const auto& kv : st.values) diag[ns][kv.key] = kv.value;
+              summary[ns] = {st.level, st.message};
+            }
+      });
+  std::map<std::string, Latest<sensor_msgs::Image>> depth, relative, color;
+  std::map<std::string, Latest<sensor_msgs::PointCloud2>> points;
+  Latest<sensor_msgs::CameraInfo> relative_info;
+  std::map<std::string, ros::Publisher> image, info;
+  for (const auto& n : nodes) {
+    image[n.ns] = nh_->advertise<sensor_msgs::Image>("/" + n.ns + "/cam/image_raw", 5);
+    info[n.ns] = nh_->advertise<sensor_msgs::CameraInfo>("/" + n.ns + "/cam/camera_info", 5);
+    depth[n.ns].listen(*nh_, "/" + n.ns + "/depth/image");
+    points[n.ns].listen(*nh_, "/" + n.ns + "/depth/points");
+    color[n.ns].listen(*nh_, "/" + n.ns + "/depth/image_color");
+  }
+  relative["d"].listen(*nh_, "/d/depth_relative/image");
+  relative_info.listen(*nh_, "/d/depth_relative/camera_info");
+
+  const int kFrames = 3;
+  for (const auto& n : nodes) {
+    ASSERT_TRUE(spin_until(
+        [&] { return image[n.ns].getNumSubscribers() > 0 && info[n.ns].getNumSubscribers() > 0; },
+        90.0))
+        << "node " << n.ns << " never subscribed to the camera:\n"
+        << read_file(n.log);
+  }
+  std::vector<ros::Time> sent;
+  for (int i = 0; i < kFrames; ++i) {
+    const ros::Time t = next_stamp();
+    sent.push_back(t);
+    for (const auto& n : nodes) {
+      info[n.ns].publish(make_info(t));
+      image[n.ns].publish(make_image(t));
+    }
+    // Each frame's colour view (published after the depth would be) says it was processed.
+    ASSERT_TRUE(spin_until(
+        [&] { return color["d"].at(t) && color["e"].at(t) && relative["d"].at(t); }, 60.0))
+        << read_file(nodes[0].log) << read_file(nodes[1].log);
+  }
+  ros::WallDuration(0.5).sleep();
+  ros::spinOnce();
+  for (const auto& n : nodes)
+    for (const auto& t : sent) {
+      EXPECT_EQ(depth[n.ns].at(t), nullptr) << n.ns << ": relative depth on depth/image";
+      EXPECT_EQ(points[n.ns].at(t), nullptr) << n.ns << ": relative depth on depth/points";
+    }
+
+  // depth_relative/image: the model's own units, unscaled, with its camera_info.
+  rcvc_depth::core::DepthModel model = rcvc_depth::core::DepthModel::load(relative_model_);
+  model.eval();
+  const auto in = make_image(sent[0]);
+  cv::Mat rgb(static_cast<int>(in->height), static_cast<int>(in->width), CV_8UC3,
+              const_cast<uint8_t*>(in->data.data()), in->step);
+  torch::Tensor expected;
+  {
+    c10::InferenceMode guard;
+    expected = model.infer(rgb, rcvc_depth::core::ColorOrder::kRGB, false).depth.squeeze();
+  }
+  const auto r = relative["d"].at(sent[0]);
+  ASSERT_EQ(r->encoding, enc::TYPE_32FC1);
+  ASSERT_EQ(r->width, 320u);
+  ASSERT_EQ(r->height, 96u);
+  ASSERT_NE(relative_info.at(sent[0]), nullptr);
+  EXPECT_EQ(relative_info.at(sent[0])->width, 320u);
+  const torch::Tensor got =
+      torch::from_blob(const_cast<uint8_t*>(r->data.data()), {96, 320}, torch::kFloat32).clone();
+  const double err = (got - expected).abs().max().item<double>();
+  std::printf("depth_relative/image vs the model's own inference: max |diff| %.2e (depth %.3f..%.3f)\n",
+              err, got.min().item<double>(), got.max().item<double>());
+  EXPECT_LE(err, 1e-4);
+
+  ASSERT_TRUE(spin_until(
+      [&] {
+        return diag["d"].count("frames out") && std::stol(diag["d"]["frames out"]) >= kFrames &&
+               diag["e"].count("frames out") && std::stol(diag["e"]["frames out"]) >= kFrames;
+      },
+      10.0));
+  const std::string withheld = "frames without metric scale (not on depth/image, depth/points)";
+  EXPECT_EQ(diag["d"][withheld], std::to_string(kFrames));
+  EXPECT_EQ(diag["e"][withheld], std::to_string(kFrames));
+  EXPECT_EQ(diag["d"]["relative depth"], "depth_relative/image");
+  EXPECT_EQ(diag["e"]["ground fits valid"], "0");
+  EXPECT_EQ(summary["d"].first, diagnostic_msgs::DiagnosticStatus::WARN);
+  EXPECT_NE(summary["d"].second.find("publish_relative"), std::string::npos) << summary["d"].second;
+  EXPECT_EQ(summary["e"].first, diagnostic_msgs::DiagnosticStatus::WARN);
+  EXPECT_NE(summary["e"].second.find("no valid ground fit yet"), std::string::npos)
+      << summary["e"].second;
+  EXPECT_NE(read_file(nodes[0].log).find("depth/image and depth/points (metres) are not published"),
+            std::string::npos)
+      << read_file(nodes[0].log);
+  for (const auto& n : nodes) stop(n.pid);
 }
 
 TEST_F(DepthNodeletTest, MissingModelIsAFatalErrorNamingThePath) {

@@ -1,5 +1,8 @@
 // rcvc_depth/DepthNodelet: camera image + camera_info in; depth image (32FC1 metres,
-// REP 118), its camera_info, a colour view and a PCL point cloud out. Inference runs on
+// REP 118), its camera_info, a colour view and a PCL point cloud out. depth/image and
+// depth/points carry metres only: a relative model's depth reaches them once a scale is
+// known (scale_mode fixed, or camera_height after its first valid ground fit); the
+// model's own units are published on depth_relative/image when ~publish_relative asks. Inference runs on
 // a worker thread behind a one-slot latest-frame queue: a slow model drops frames (and
 // counts them), it never builds a backlog. Subscribes to the camera only while an
 // output has a subscriber.
@@ -54,6 +57,7 @@ class DepthNodelet : public nodelet::Nodelet {
   void process(const Frame& frame);
   void reject(const std::string& what, const std_msgs::Header& header);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
+  std::string withheld_reason() const;  // why no metric output (stats_mutex_ held)
 
   // Subscriptions
   std::shared_ptr<image_transport::ImageTransport> it_;
@@ -64,6 +68,7 @@ class DepthNodelet : public nodelet::Nodelet {
   image_transport::CameraPublisher pub_depth_;
   image_transport::Publisher pub_color_;
   ros::Publisher pub_points_;
+  image_transport::CameraPublisher pub_relative_;  // ~publish_relative only
 
   // Fixed parameters (read once in onInit)
   std::string model_path_;
@@ -72,6 +77,7 @@ class DepthNodelet : public nodelet::Nodelet {
   cv::Rect crop_;
   bool output_input_size_ = false;
   bool publish_rgb_ = true;
+  bool publish_relative_ = false;
   std::string target_frame_;
   double tf_timeout_ = 0.1;
   ScaleMode scale_mode_ = ScaleMode::kNone;
@@ -101,6 +107,7 @@ class DepthNodelet : public nodelet::Nodelet {
   std::mutex stats_mutex_;
   struct Stats {
     long in = 0, out = 0, dropped = 0, rejected = 0;
+    long withheld = 0;  // frames whose depth had no metric scale: no depth/image, depth/points
     double infer_ms_sum = 0, latency_ms_sum = 0;
   } stats_, last_stats_;
   ros::WallTime last_diag_ = ros::WallTime(0);
