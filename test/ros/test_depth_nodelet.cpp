@@ -520,6 +520,10 @@ TEST_F(DepthNodeletTest, SlowModelDropsOldFramesServesTheNewestAndCountsDrops) {
   EXPECT_GT(std::stol(diag["dropped frames (model busy)"]), 0);
   EXPECT_EQ(diag["scale mode"], "none (model card: metric)");
   EXPECT_EQ(diag["frames without metric scale (not on depth/image, depth/points)"], "0");
+  // The test's stamps are from 2023 (next_stamp), this node's clock is the wall clock: the
+  // diagnostic says the clocks differ instead of printing a latency of years.
+  EXPECT_EQ(diag["latency now - stamp (ms)"].rfind("n/a: image stamps are ", 0), 0u)
+      << diag["latency now - stamp (ms)"];
   EXPECT_GT(std::stod(diag["inference (ms)"]) + std::stod(diag["frames out"]), 0.0);
   for (const char* key : {"input rate (Hz)", "output rate (Hz)", "latency now - stamp (ms)",
                           "scale", "rejected frames (bad input)"})
