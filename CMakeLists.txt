@@ -1,5 +1,9 @@
 cmake_minimum_required(VERSION 3.16)
 project(rcvc_depth)
+# The repository itself: build/ws/src/rcvc_depth is a folder of links to its entries
+# (scripts/build.sh), and tests and benches find ../shared and build/ beside the repository.
+get_filename_component(RCVC_REPO_DIR "${CMAKE_CURRENT_SOURCE_DIR}/package.xml" REALPATH)
+get_filename_component(RCVC_REPO_DIR "${RCVC_REPO_DIR}" DIRECTORY)
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -110,7 +114,7 @@ add_executable(bench_vda bench/bench_vda.cpp)
 target_link_libraries(bench_vda rcvc_depth_core)
 add_executable(bench_adaptation bench/bench_adaptation.cpp)
 target_link_libraries(bench_adaptation rcvc_depth_core)
-target_compile_definitions(bench_adaptation PRIVATE RCVC_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+target_compile_definitions(bench_adaptation PRIVATE RCVC_SOURCE_DIR="${RCVC_REPO_DIR}")
 
 install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train rcvc_adapt rcvc_eval
   rcvc_infer
@@ -125,7 +129,7 @@ install(PROGRAMS scripts/import_monodepth2.py scripts/rcvc_checkpoint.py scripts
 if(CATKIN_ENABLE_TESTING)
   # Paths the tests need: the source tree (scripts, shared data) and Python.
   set(RCVC_TEST_DEFS
-    RCVC_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
+    RCVC_SOURCE_DIR="${RCVC_REPO_DIR}"
     RCVC_PYTHON="/usr/bin/python3")
 
   catkin_add_gtest(test_core_geometry test/core/test_geometry.cpp)
@@ -136,51 +140,51 @@ if(CATKIN_ENABLE_TESTING)
   target_compile_definitions(test_core_nets PRIVATE ${RCVC_TEST_DEFS})
 
   catkin_add_gtest(test_core_checkpoint test/core/test_checkpoint.cpp
-    TIMEOUT 300)
+   )
   target_link_libraries(test_core_checkpoint rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_checkpoint PRIVATE ${RCVC_TEST_DEFS})
 
-  catkin_add_gtest(test_core_deform_conv test/core/test_deform_conv.cpp TIMEOUT 300)
+  catkin_add_gtest(test_core_deform_conv test/core/test_deform_conv.cpp)
   target_link_libraries(test_core_deform_conv rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_deform_conv PRIVATE ${RCVC_TEST_DEFS})
 
-  catkin_add_gtest(test_core_losses test/core/test_losses.cpp TIMEOUT 300)
+  catkin_add_gtest(test_core_losses test/core/test_losses.cpp)
   target_link_libraries(test_core_losses rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_losses PRIVATE ${RCVC_TEST_DEFS})
 
-  catkin_add_gtest(test_core_offset_net test/core/test_offset_net.cpp TIMEOUT 600)
+  catkin_add_gtest(test_core_offset_net test/core/test_offset_net.cpp)
   target_link_libraries(test_core_offset_net rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_offset_net PRIVATE ${RCVC_TEST_DEFS})
 
-  catkin_add_gtest(test_core_objective test/core/test_objective.cpp TIMEOUT 300)
+  catkin_add_gtest(test_core_objective test/core/test_objective.cpp)
   target_link_libraries(test_core_objective rcvc_depth_core gtest_main)
 
   catkin_add_gtest(test_core_metrics test/core/test_metrics.cpp)
   target_link_libraries(test_core_metrics rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_metrics PRIVATE ${RCVC_TEST_DEFS})
 
-  catkin_add_gtest(test_core_shipped_models test/core/test_shipped_models.cpp TIMEOUT 300)
+  catkin_add_gtest(test_core_shipped_models test/core/test_shipped_models.cpp)
   target_link_libraries(test_core_shipped_models rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_shipped_models PRIVATE ${RCVC_TEST_DEFS})
 
-  catkin_add_gtest(test_core_trainer test/core/test_trainer.cpp TIMEOUT 600)
+  catkin_add_gtest(test_core_trainer test/core/test_trainer.cpp)
   target_link_libraries(test_core_trainer rcvc_depth_core gtest_main)
 
-  catkin_add_gtest(test_core_distributed test/core/test_distributed.cpp TIMEOUT 900)
+  catkin_add_gtest(test_core_distributed test/core/test_distributed.cpp)
   target_link_libraries(test_core_distributed rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_distributed PRIVATE ${RCVC_TEST_DEFS}
     RCVC_TRAIN_BIN="$<TARGET_FILE:rcvc_train>" RCVC_SYNTH_BIN="$<TARGET_FILE:rcvc_synth>")
   add_dependencies(test_core_distributed rcvc_train rcvc_synth)
 
-  catkin_add_gtest(test_core_adaptation test/core/test_adaptation.cpp TIMEOUT 600)
+  catkin_add_gtest(test_core_adaptation test/core/test_adaptation.cpp)
   target_link_libraries(test_core_adaptation rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_adaptation PRIVATE ${RCVC_TEST_DEFS})
 
-  catkin_add_gtest(test_core_synth test/core/test_synth.cpp TIMEOUT 300)
+  catkin_add_gtest(test_core_synth test/core/test_synth.cpp)
   target_link_libraries(test_core_synth rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_synth PRIVATE ${RCVC_TEST_DEFS})
 
-  catkin_add_gtest(test_ros_synth_bag test/ros/test_synth_bag.cpp TIMEOUT 300)
+  catkin_add_gtest(test_ros_synth_bag test/ros/test_synth_bag.cpp)
   target_link_libraries(test_ros_synth_bag rcvc_depth_ros gtest_main)
   target_compile_definitions(test_ros_synth_bag PRIVATE ${RCVC_TEST_DEFS})
 

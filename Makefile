@@ -1,6 +1,6 @@
 # The two commands of the README: `make demo` and `make test`.
 # Both install missing Debian packages, then build in build/ws (a catkin
-# workspace whose src/rcvc_depth links back to this folder).
+# workspace whose src/rcvc_depth is a folder of links to this one's entries).
 .PHONY: all deps build test demo clean
 
 all: build

@@ -57,18 +57,24 @@ if(CATKIN_ENABLE_TESTING)
   find_package(rostest REQUIRED)
   # RCVC_TEST_DEFS is set after this file is included: the same definitions, here.
   set(_rcvc_depth_test_defs
-    RCVC_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
+    RCVC_SOURCE_DIR="${RCVC_REPO_DIR}"
     RCVC_DEPTH_NODE="$<TARGET_FILE:depth_node>")
 
   # Core helpers without ROS: intrinsics, back-projection, camera-height scale
   # (synthetic ground truth and real KITTI LiDAR depth).
-  catkin_add_gtest(test_depth_image test/ros/test_depth_image.cpp TIMEOUT 300)
+  catkin_add_gtest(test_depth_image test/ros/test_depth_image.cpp)
   target_link_libraries(test_depth_image rcvc_depth_cloud gtest_main)
   target_compile_definitions(test_depth_image PRIVATE ${_rcvc_depth_test_defs})
 
   # Message conversions without a master.
   catkin_add_gtest(test_depth_conversions test/ros/test_depth_conversions.cpp)
   target_link_libraries(test_depth_conversions rcvc_depth_nodelet gtest_main)
+
+  # The workspace: roslaunch / rosrun by package name (no master needed).
+  catkin_add_gtest(test_workspace test/ros/test_workspace.cpp)
+  target_link_libraries(test_workspace gtest_main)
+  target_compile_definitions(test_workspace PRIVATE RCVC_WS_PACKAGE="${CMAKE_CURRENT_SOURCE_DIR}")
+  add_dependencies(test_workspace rcvc_info)
 
   # The nodelet through a real roscore.
   add_rostest_gtest(test_depth_nodelet test/ros/depth_nodelet.test test/ros/test_depth_nodelet.cpp)

@@ -3,7 +3,19 @@
 set -euo pipefail
 source "$(dirname "$0")/env.sh"
 mkdir -p "$RCVC_WS/src"
-ln -sfn "$RCVC_ROOT" "$RCVC_WS/src/rcvc_depth"
+# The workspace's package is a folder of links to the repository's top-level entries, all
+# but build/: a link to the repository itself would contain build/ws/src/rcvc_depth again,
+# and roslaunch's and rosrun's walk of the package would loop ("multiple files named
+# depth.launch", 40 paths through the loop).
+pkg="$RCVC_WS/src/rcvc_depth"
+if [ -L "$pkg" ]; then rm "$pkg"; fi
+mkdir -p "$pkg"
+for f in "$pkg"/*; do
+  if [ -L "$f" ] && [ ! -e "$f" ]; then rm "$f"; fi  # an entry the repository no longer has
+done
+for f in "$RCVC_ROOT"/*; do
+  [ "$(basename "$f")" = build ] || ln -sfn "$f" "$pkg/$(basename "$f")"
+done
 jobs="${RCVC_JOBS:-$(nproc)}"
 catkin_make -C "$RCVC_WS" -j"$jobs" \
   -DPYTHON_EXECUTABLE=/usr/bin/python3 \

@@ -44,8 +44,7 @@ if [ ! -x /usr/lib/nodelet/nodelet ]; then  # Debian's libnodeletlib-tools
 fi
 rm -rf "$out"
 mkdir -p "$out"
-# Full paths: build/ws/src/rcvc_depth links back here, so "roslaunch rcvc_depth x.launch"
-# would find the file twice. The launch ends when depth_recorder has written the summary;
+# The launch ends when depth_recorder has written the summary;
 # its full log goes to roslaunch.log, warnings and errors are shown here.
 roslaunch -p "${RCVC_DEMO_PORT:-11311}" "$RCVC_ROOT/launch/play_bag.launch" \
   bag:="$bag" model:="$model" model_note:="$note" \
