@@ -26,10 +26,15 @@ find_package(Eigen3 REQUIRED)
 add_message_files(FILES Consistency.msg)
 generate_messages(DEPENDENCIES std_msgs)
 
+# Downstream packages (find_package(catkin COMPONENTS rcvc_depth)) get all four libraries
+# and the include folders and libraries of LibTorch, OpenCV, PCL and Eigen that our
+# headers need (cmake/exports.cmake; test/downstream builds against devel and install).
+include(cmake/exports.cmake)
 catkin_package(
   INCLUDE_DIRS include
-  LIBRARIES rcvc_depth_core rcvc_depth_ros
+  LIBRARIES rcvc_depth_core rcvc_depth_cloud rcvc_depth_ros rcvc_depth_nodelet
   CATKIN_DEPENDS ${RCVC_CATKIN_COMPONENTS} message_runtime
+  DEPENDS RCVC_TORCH RCVC_OPENCV RCVC_PCL RCVC_EIGEN
 )
 
 # ---------------------------------------------------------------------------

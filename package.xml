@@ -17,7 +17,7 @@
   <!-- core library: LibTorch, OpenCV, Eigen (no ROS) -->
   <depend>libtorch-dev</depend>
   <depend>libopencv-dev</depend>
-  <build_depend>eigen</build_depend>
+  <depend>eigen</depend>
 
   <!-- ROS layer -->
   <depend>roscpp</depend>
@@ -41,6 +41,7 @@
   <depend>std_srvs</depend>
   <depend>roslib</depend>
   <build_depend>message_generation</build_depend>
+  <build_export_depend>message_runtime</build_export_depend>
   <exec_depend>message_runtime</exec_depend>
 
   <!-- tests and the Monodepth2 checkpoint importer -->

@@ -51,7 +51,10 @@ install(TARGETS rcvc_depth_cloud rcvc_depth_nodelet depth_node depth_recorder be
 install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 # models/: the launch files' default $(find rcvc_depth)/models/... must exist in an install
 # space too (issue 16).
-install(DIRECTORY launch config rviz models DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+# "dir/": the contents, also where dir is a link (build/ws/src/rcvc_depth is links).
+foreach(dir launch config rviz models)
+  install(DIRECTORY ${dir}/ DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}/${dir})
+endforeach()
 
 if(CATKIN_ENABLE_TESTING)
   find_package(rostest REQUIRED)
@@ -75,6 +78,13 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_workspace gtest_main)
   target_compile_definitions(test_workspace PRIVATE RCVC_WS_PACKAGE="${CMAKE_CURRENT_SOURCE_DIR}")
   add_dependencies(test_workspace rcvc_info)
+
+  # Downstream builds against devel and install, and the install space launched by package
+  # name (needs `catkin_make install` first: scripts/run_tests.sh).
+  catkin_add_gtest(test_install test/ros/test_install.cpp)
+  target_link_libraries(test_install gtest_main)
+  target_compile_definitions(test_install PRIVATE RCVC_SOURCE_DIR="${RCVC_REPO_DIR}"
+    RCVC_DEVEL_DIR="${CATKIN_DEVEL_PREFIX}" RCVC_INSTALL_DIR="${CMAKE_INSTALL_PREFIX}")
 
   # The nodelet through a real roscore.
   add_rostest_gtest(test_depth_nodelet test/ros/depth_nodelet.test test/ros/test_depth_nodelet.cpp)
