@@ -286,6 +286,15 @@ void AdaptationNodelet::process(const Window& w) {
   if (publish_error_image_ && pub_error_.getNumSubscribers() > 0)
     pub_error_.publish(depth_image_msg(w[1].image->header, to_mat(r.terms.error_map)));
 
+  // use_tf_poses, yet PoseNet's poses were used: say so (a window without TF for a frame, or
+  // TF that shows no motion, so the translation's scale cannot come from it).
+  std::string fallback;
+  if (use_tf_poses_ && r.pose_source != "given") {
+    fallback = (w[0].pose && w[1].pose && w[2].pose)
+                   ? "TF shows no motion across the window: PoseNet's poses used instead"
+                   : "no TF " + odom_frame_ + " -> camera for a frame of the window: PoseNet's "
+                                              "poses used instead";
+  }
   if (r.rolled_back) NODELET_WARN("adaptation: %s", r.note.c_str());
   if (r.snapshot)
     NODELET_INFO("adaptation: weights version %lu (step %ld) handed to the depth nodelet",
@@ -299,6 +308,13 @@ void AdaptationNodelet::process(const Window& w) {
   stats_.weights_version = r.weights_version;
   if (r.updated) ++stats_.updates;
   if (r.rolled_back) ++stats_.rollbacks;
+  if (!fallback.empty()) {
+    ++stats_.posenet_fallback;
+    last_fallback_ = fallback;
+    if (log_throttle_.should_log(fallback))
+      NODELET_WARN("adaptation: window at stamp %.3f: %s", msg->header.stamp.toSec(),
+                   fallback.c_str());
+  }
   const bool bad = !std::isfinite(msg->total) || msg->total > warn_threshold_;
   stats_.bad_windows_in_row = bad ? stats_.bad_windows_in_row + 1 : 0;
   pose_source_ = msg->pose_source;
@@ -352,6 +368,10 @@ void AdaptationNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& st
   stat.add("seconds per window", s.windows > 0 ? s.step_s_sum / s.windows : 0.0);
   stat.add("pose source", pose_source_);
   stat.add("frames without TF", s.no_tf);
+  if (use_tf_poses_) {
+    stat.add("windows on PoseNet instead of TF", s.posenet_fallback);
+    stat.add("last PoseNet fallback", last_fallback_);
+  }
   stat.add("fine-tuning steps", s.steps);
   stat.add("updates kept", s.updates);
   stat.add("rollbacks", s.rollbacks);
@@ -365,10 +385,13 @@ void AdaptationNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& st
                      " windows: depth not to be trusted now");
   else if (s.rejected > rejected_at_last_diag_)
     stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, "rejecting frames: " + last_error_);
+  else if (s.posenet_fallback > fallback_at_last_diag_)
+    stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, last_fallback_);
   else
     stat.summary(diagnostic_msgs::DiagnosticStatus::OK,
                  s.windows > 0 ? "consistent" : "waiting for three frames");
   rejected_at_last_diag_ = s.rejected;
+  fallback_at_last_diag_ = s.posenet_fallback;
 }
 
 }  // namespace ros_layer

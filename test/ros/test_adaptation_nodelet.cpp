@@ -38,6 +38,7 @@ struct Listener {
   std::vector<sensor_msgs::ImageConstPtr> depth;
   std::vector<rcvc_depth::ConsistencyConstPtr> consistency;
   long depth_weights_version = -1;
+  std::map<std::string, std::string> adaptation_diag;  // the adaptation nodelet's last status
   ros::Subscriber s1, s2, s3;
 
   Listener() {
@@ -50,9 +51,12 @@ struct Listener {
     s3 = nh.subscribe<diagnostic_msgs::DiagnosticArray>(
         "/diagnostics", 100, [this](const diagnostic_msgs::DiagnosticArrayConstPtr& m) {
           for (const auto& st : m->status) {
-            if (st.name.find("rcvc_depth") == std::string::npos ||
-                st.name.find("adaptation") != std::string::npos)
+            if (st.name.find("adaptation") != std::string::npos) {
+              adaptation_diag.clear();
+              for (const auto& kv : st.values) adaptation_diag[kv.key] = kv.value;
               continue;
+            }
+            if (st.name.find("rcvc_depth") == std::string::npos) continue;
             for (const auto& kv : st.values)
               if (kv.key == "weights version") depth_weights_version = std::stol(kv.value);
           }
@@ -241,11 +245,14 @@ TEST(AdaptationNodelet, KittiFramesWithTfPoses) {
   ros::WallDuration(2.0).sleep();  // the depth nodelet subscribes after our depth/image
   const ros::Time start = ros::Time::now();
   std::vector<ros::Time> stamps;
-  for (int i = 0; i < 6; ++i) {
-    double m[12];
-    for (double& v : m) poses_in >> v;
+  // Frames 6-8 repeat frame 5's image without TF (odometry stopped): windows 4-6 have a frame
+  // without a pose and run on PoseNet's poses, which the nodelet says (log, diagnostics).
+  double m[12];
+  for (int i = 0; i < 9; ++i) {
+    if (i < 6)
+      for (double& v : m) poses_in >> v;
     char name[32];
-    std::snprintf(name, sizeof(name), "/image_0/%06d.png", i);
+    std::snprintf(name, sizeof(name), "/image_0/%06d.png", std::min(i, 5));
     const cv::Mat gray = cv::imread(root + name, cv::IMREAD_GRAYSCALE);
     ASSERT_FALSE(gray.empty());
     const ros::Time stamp = start + ros::Duration(0.1 * i);
@@ -264,7 +271,7 @@ TEST(AdaptationNodelet, KittiFramesWithTfPoses) {
     T.transform.rotation.x = q.x();
     T.transform.rotation.y = q.y();
     T.transform.rotation.z = q.z();
-    tf.sendTransform(T);
+    if (i < 6) tf.sendTransform(T);
     ros::WallDuration(0.05).sleep();  // TF before the image it belongs to
 
     sensor_msgs::Image im;
@@ -287,7 +294,18 @@ TEST(AdaptationNodelet, KittiFramesWithTfPoses) {
     if (i >= 2)
       ASSERT_TRUE(L.wait([&] { return L.consistency.size() == size_t(i - 1); }, 60.0)) << i;
   }
-  ASSERT_EQ(L.consistency.size(), 4u);
+  ASSERT_EQ(L.consistency.size(), 7u);
+  for (size_t j = 4; j < 7; ++j) EXPECT_EQ(L.consistency[j]->pose_source, "posenet") << j;
+  ASSERT_TRUE(L.wait(
+      [&] {
+        return L.adaptation_diag.count("windows on PoseNet instead of TF") &&
+               std::stol(L.adaptation_diag["windows on PoseNet instead of TF"]) == 3;
+      },
+      10.0));
+  EXPECT_EQ(L.adaptation_diag["frames without TF"], "3");
+  EXPECT_NE(L.adaptation_diag["last PoseNet fallback"].find("no TF odom -> camera"),
+            std::string::npos)
+      << L.adaptation_diag["last PoseNet fallback"];
   for (size_t j = 0; j < 4; ++j) {
     const auto& c = *L.consistency[j];
     EXPECT_TRUE(finite_msg(c));

@@ -101,14 +101,17 @@ class AdaptationNodelet : public nodelet::Nodelet {
   struct Stats {
     long frames = 0, accepted = 0, windows = 0, skipped = 0, rejected = 0, updates = 0,
          rollbacks = 0, no_tf = 0, bad_windows_in_row = 0;
+    long posenet_fallback = 0;  // windows on PoseNet although use_tf_poses
     double last_total = 0, total_sum = 0, step_s_sum = 0;
     long steps = 0;
     uint64_t weights_version = 0;
   } stats_;
   std::string last_error_, last_note_, last_checkpoint_, pose_source_;
+  std::string last_fallback_;  // why the last PoseNet fallback happened
   LogThrottle log_throttle_;  // per-message, guarded by stats_mutex_
   long saved_at_step_ = 0;  // stats_mutex_ (the worker and the service write it)
   long rejected_at_last_diag_ = 0;  // WARN only while frames are being rejected
+  long fallback_at_last_diag_ = 0;  // WARN only while windows fall back to PoseNet
 };
 
 }  // namespace ros_layer
