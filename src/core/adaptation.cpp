@@ -46,15 +46,13 @@ long long step_of(const std::string& name) {
 OnlineAdapter::OnlineAdapter(const AdaptationConfig& config) : config_(config) {
   if (config_.steps_per_window < 1) throw std::invalid_argument("steps_per_window must be >= 1");
   if (config_.guard_threshold < 0) throw std::invalid_argument("guard_threshold must be >= 0");
-  std::string path = config_.model_path;
+  Checkpoint ckpt;
   if (config_.resume) {
     if (config_.checkpoint_dir.empty())
       throw std::invalid_argument("resume needs a checkpoint directory");
-    std::vector<std::string> skipped;
-    const std::string latest = latest_checkpoint(config_.checkpoint_dir, &skipped);
-    if (!latest.empty()) path = resumed_from_ = latest;
+    resumed_from_ = latest_checkpoint(config_.checkpoint_dir, &resume_skipped_, &ckpt);
   }
-  const Checkpoint ckpt = Checkpoint::load(path);  // CheckpointError names the file
+  if (resumed_from_.empty()) ckpt = Checkpoint::load(config_.model_path);  // names the file
   TrainerConfig tc;
   tc.card = ckpt.card;
   tc.card.extra.clear();
@@ -265,7 +263,8 @@ std::string OnlineAdapter::save_checkpoint() {
 }
 
 std::string OnlineAdapter::latest_checkpoint(const std::string& dir,
-                                             std::vector<std::string>* skipped) {
+                                             std::vector<std::string>* skipped,
+                                             Checkpoint* loaded) {
   std::vector<std::pair<long long, std::string>> found;
   std::error_code ec;
   for (const auto& e : fs::directory_iterator(dir, ec)) {
@@ -276,7 +275,8 @@ std::string OnlineAdapter::latest_checkpoint(const std::string& dir,
   std::sort(found.begin(), found.end(), std::greater<>());
   for (const auto& f : found) {
     try {
-      Checkpoint::load(f.second);
+      Checkpoint c = Checkpoint::load(f.second);
+      if (loaded) *loaded = std::move(c);
       return f.second;
     } catch (const std::exception& e) {
       if (skipped) skipped->push_back(f.second + ": " + e.what());

@@ -131,6 +131,8 @@ void AdaptationNodelet::onInit() {
         "adaptation: '%s' has no PoseNet; PoseNet starts from random weights, so "
         "consistency is meaningless until it learns: set use_tf_poses",
         cfg.model_path.c_str());
+  for (const std::string& bad : adapter_->resume_skipped())
+    NODELET_WARN("adaptation: resume passed over a damaged checkpoint: %s", bad.c_str());
   NODELET_INFO(
       "adaptation: %s%s, %dx%d, fine_tune %s, poses from %s", cfg.model_path.c_str(),
       adapter_->resumed_from().empty() ? "" : (" resumed from " + adapter_->resumed_from()).c_str(),

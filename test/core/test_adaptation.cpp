@@ -237,6 +237,47 @@ TEST(Adaptation, CheckpointKilledMidWriteLeavesThePreviousLoadable) {
   fs::remove_all(dir);
 }
 
+// Resume takes the newest checkpoint that loads, names the newer damaged ones it passed
+// over, and starts from the weights that were saved (not the ~model file's).
+TEST(Adaptation, ResumeSkipsADamagedNewerCheckpointNamesItAndLoadsTheSavedWeights) {
+  const fs::path dir = fs::temp_directory_path() / ("rcvc_adapt_resume_" + std::to_string(getpid()));
+  fs::remove_all(dir);
+  AdaptationConfig c;
+  c.model_path = kModel;
+  c.checkpoint_dir = dir.string();
+  OnlineAdapter a(c);
+  {
+    torch::NoGradGuard no_grad;  // weights no model file has
+    for (auto& p : a.trainer().depth().decoder()->parameters()) p.mul_(1.05);
+  }
+  const std::string saved = a.save_checkpoint();
+  const std::string damaged = (dir / "adapt_step99999999_20261215T000000Z.rcvc").string();
+  {
+    std::ofstream f(damaged, std::ios::binary);
+    f << "not a checkpoint";
+  }
+  c.resume = true;
+  OnlineAdapter resumed(c);
+  EXPECT_EQ(resumed.resumed_from(), saved);
+  ASSERT_EQ(resumed.resume_skipped().size(), 1u);
+  EXPECT_EQ(resumed.resume_skipped()[0].rfind(damaged + ": ", 0), 0u) << resumed.resume_skipped()[0];
+  // The same weights as the adapter that saved them, unlike the model file's.
+  const torch::Tensor image = torch::rand({1, 3, 96, 320}, torch::TensorOptions().dtype(torch::kFloat32));
+  torch::Tensor d_saved, d_resumed, d_file;
+  {
+    c10::InferenceMode guard;
+    d_saved = a.snapshot()->infer(image).depth;
+    d_resumed = resumed.snapshot()->infer(image).depth;
+    d_file = DepthModel::load(kModel).infer(image).depth;
+  }
+  const double same = (d_saved - d_resumed).abs().max().item<double>();
+  const double moved = (d_saved - d_file).abs().max().item<double>();
+  std::printf("resumed vs saved weights: max |depth diff| %.2e; vs the model file %.2e\n", same, moved);
+  EXPECT_LE(same, 1e-3);  // the checkpoint is fp32; the snapshot folds batch norm
+  EXPECT_GT(moved, 100 * std::max(same, 1e-6));
+  fs::remove_all(dir);
+}
+
 // Six consecutive real KITTI frames with their ground-truth poses: consistency is finite,
 // and the VDA term between frames is lower with the true poses than with a wrong one.
 TEST(Adaptation, RealKittiVdaPrefersTruePoses) {

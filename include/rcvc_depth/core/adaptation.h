@@ -93,9 +93,10 @@ class OnlineAdapter {
   // <checkpoint_dir>/adapt_step<step>_<UTC time>.rcvc, atomically; returns the path.
   std::string save_checkpoint();
   // The newest adapt_step*.rcvc in `dir` that loads; "" when none. `skipped` lists the
-  // ones that did not load and why.
+  // newer ones that did not load and why; `loaded` (optional) receives the checkpoint read.
   static std::string latest_checkpoint(const std::string& dir,
-                                       std::vector<std::string>* skipped = nullptr);
+                                       std::vector<std::string>* skipped = nullptr,
+                                       Checkpoint* loaded = nullptr);
 
   // A read-only inference copy of the current DepthNet (eval, batch norm folded).
   std::shared_ptr<DepthModel> snapshot() const;
@@ -105,6 +106,8 @@ class OnlineAdapter {
   // The factor in use on given translations (NaN before the first automatic estimate).
   double pose_scale() const;
   const std::string& resumed_from() const { return resumed_from_; }
+  // With resume: the newer checkpoints that were damaged and passed over, each with why.
+  const std::vector<std::string>& resume_skipped() const { return resume_skipped_; }
   int64_t step() const { return trainer_->global_step(); }
   long rollbacks() const { return rollbacks_; }
   uint64_t weights_version() const { return weights_version_; }
@@ -126,6 +129,7 @@ class OnlineAdapter {
   std::unique_ptr<Trainer> trainer_;
   std::vector<std::string> loaded_;
   std::string resumed_from_;
+  std::vector<std::string> resume_skipped_;
   TrainerState last_good_;
   std::optional<Window> holdout_;
   double holdout_value_ = std::nan("");  // objective on holdout_ at last_good_
