@@ -30,6 +30,8 @@ generate_messages(DEPENDENCIES std_msgs)
 # and the include folders and libraries of LibTorch, OpenCV, PCL and Eigen that our
 # headers need (cmake/exports.cmake; test/downstream builds against devel and install).
 include(cmake/exports.cmake)
+# catkin_lint cannot see through rcvc_flatten: RCVC_*_INCLUDE_DIRS / _LIBRARIES are set.
+#catkin_lint: ignore_once unconfigured_system_depend
 catkin_package(
   INCLUDE_DIRS include
   LIBRARIES rcvc_depth_core rcvc_depth_cloud rcvc_depth_ros rcvc_depth_nodelet
@@ -67,6 +69,9 @@ add_library(rcvc_depth_core
   src/core/synth/sequence.cpp
   src/core/synth/kitti_writer.cpp
 )
+# PUBLIC on purpose: the core headers include OpenCV and Eigen; target-scoped, so core
+# stays free of ROS include paths.
+#catkin_lint: ignore_once external_interface_path
 target_include_directories(rcvc_depth_core PUBLIC
   ${CMAKE_CURRENT_SOURCE_DIR}/include
   ${OpenCV_INCLUDE_DIRS}
@@ -92,7 +97,8 @@ target_compile_options(rcvc_depth_core PUBLIC ${TORCH_CXX_FLAGS})
 add_library(rcvc_depth_ros
   src/ros/synth_bag_writer.cpp
 )
-target_include_directories(rcvc_depth_ros PUBLIC ${catkin_INCLUDE_DIRS})
+#catkin_lint: ignore_once external_interface_path
+target_include_directories(rcvc_depth_ros PUBLIC ${catkin_INCLUDE_DIRS})  # its headers use ROS
 target_link_libraries(rcvc_depth_ros PUBLIC rcvc_depth_core ${catkin_LIBRARIES})
 add_dependencies(rcvc_depth_ros ${catkin_EXPORTED_TARGETS})
 
@@ -113,6 +119,9 @@ add_executable(rcvc_infer src/tools/rcvc_infer.cpp)
 target_link_libraries(rcvc_infer rcvc_depth_cloud)
 add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
 target_link_libraries(rcvc_synth rcvc_depth_ros)
+# Benchmarks run from the devel space (bench/*.sh), they are not installed (bench_depth_nodelet
+# is, for launch/bench.launch).
+#catkin_lint: ignore uninstalled_target
 add_executable(bench_synth bench/bench_synth.cpp)
 target_link_libraries(bench_synth rcvc_depth_core)
 add_executable(bench_vda bench/bench_vda.cpp)
@@ -193,7 +202,6 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_ros_synth_bag rcvc_depth_ros gtest_main)
   target_compile_definitions(test_ros_synth_bag PRIVATE ${RCVC_TEST_DEFS})
 
-  find_package(rostest REQUIRED)
   add_rostest_gtest(test_synth_bag_play test/ros/synth_bag_play.test test/ros/test_synth_bag_play.cpp)
   target_link_libraries(test_synth_bag_play rcvc_depth_ros ${GTEST_LIBRARIES})
 

@@ -16,7 +16,8 @@ add_library(rcvc_depth_cloud
   src/core/depth_image.cpp
   src/core/camera_height_scale.cpp
 )
-target_include_directories(rcvc_depth_cloud PUBLIC ${PCL_INCLUDE_DIRS})
+#catkin_lint: ignore_once external_interface_path
+target_include_directories(rcvc_depth_cloud PUBLIC ${PCL_INCLUDE_DIRS})  # its headers use PCL
 target_compile_definitions(rcvc_depth_cloud PUBLIC ${PCL_DEFINITIONS})
 target_link_libraries(rcvc_depth_cloud PUBLIC rcvc_depth_core ${PCL_LIBRARIES})
 
@@ -27,6 +28,8 @@ add_library(rcvc_depth_nodelet SHARED
   src/ros/depth_nodelet.cpp
   src/ros/adaptation_nodelet.cpp
 )
+# The generated headers (Consistency.h, DepthConfig.h) are in the devel include folder.
+#catkin_lint: ignore_once external_interface_path external_directory
 target_include_directories(rcvc_depth_nodelet PUBLIC
   ${catkin_INCLUDE_DIRS} ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
 target_link_libraries(rcvc_depth_nodelet PUBLIC rcvc_depth_cloud rcvc_depth_core ${catkin_LIBRARIES})
@@ -96,6 +99,7 @@ if(CATKIN_ENABLE_TESTING)
   # drive with fine-tuning and hand-off, and real KITTI frames with TF poses.
   add_rostest_gtest(test_adaptation_nodelet test/ros/adaptation_synthetic.test
     test/ros/test_adaptation_nodelet.cpp)
+  #catkin_lint: ignore_once external_directory
   target_include_directories(test_adaptation_nodelet PRIVATE
     ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
   target_link_libraries(test_adaptation_nodelet rcvc_depth_ros ${GTEST_LIBRARIES})

@@ -61,3 +61,11 @@ TEST(Workspace, RosrunFindsTheToolsByPackageName) {
   EXPECT_EQ(r.out.rfind("usage: rcvc_info", 0), 0u) << r.out;
   EXPECT_EQ(r.out.find("loop"), std::string::npos) << r.out;
 }
+
+// catkin_lint (warnings and errors): none left unless ignored in CMakeLists.txt with a
+// pragma and the reason beside it.
+TEST(Workspace, CatkinLintFindsNoProblems) {
+  const Result r = run("catkin_lint -W1 " + std::string(RCVC_WS_PACKAGE));
+  EXPECT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("checked 1 packages and found 0 problems"), std::string::npos) << r.out;
+}
