@@ -23,6 +23,7 @@
        manager + nodelet; needs no nodelet binary (Debian: libnodeletlib-tools). -->
   <arg name="standalone" default="false"/>
   <arg name="rviz" default="false"/>
+  <arg name="rviz_config" default="$(find rcvc_depth)/rviz/depth.rviz"/>
 
   <!-- LibTorch's OpenMP threads spin at every barrier by default; when the cores are
        shared with other work (any ROS graph) that made inference 3-6x slower here
@@ -70,6 +71,7 @@
     </node>
   </group>
 
-  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" output="screen"
-        args="-d $(find rcvc_depth)/rviz/depth.rviz"/>
+  <!-- In the camera's namespace: the config's topics are relative (depth/points, ...). -->
+  <node if="$(arg rviz)" ns="$(arg camera)" pkg="rviz" type="rviz" name="rviz" output="screen"
+        args="-d $(arg rviz_config)"/>
 </launch>

@@ -11,6 +11,7 @@
   <arg name="output_size" default="model"/>
   <arg name="num_threads" default="0"/>
   <arg name="rviz" default="false"/>
+  <arg name="rviz_config" default="$(find rcvc_depth)/rviz/depth.rviz"/>
   <arg name="standalone" default="false"/>         <!-- depth_node instead of a manager -->
   <arg name="record_dir" default=""/>
   <arg name="groundtruth_dir" default=""/>        <!-- KITTI depth PNGs of the bag's frames -->
@@ -25,6 +26,7 @@
     <arg name="output_size" value="$(arg output_size)"/>
     <arg name="num_threads" value="$(arg num_threads)"/>
     <arg name="rviz" value="$(arg rviz)"/>
+    <arg name="rviz_config" value="$(arg rviz_config)"/>
     <arg name="standalone" value="$(arg standalone)"/>
   </include>
 
