@@ -69,3 +69,14 @@ TEST(Workspace, CatkinLintFindsNoProblems) {
   EXPECT_EQ(r.rc, 0) << r.out;
   EXPECT_NE(r.out.find("checked 1 packages and found 0 problems"), std::string::npos) << r.out;
 }
+
+// The everyday tools on a machine set up by scripts/install_deps.sh: `rosservice call
+// .../save_checkpoint` needs std_srvs' Python module, `rostopic echo /diagnostics`
+// diagnostic_msgs', rosrun rosbash (above), dynparam the dynamic_reconfigure client.
+TEST(Workspace, TheToolsPythonModulesAreInstalled) {
+  const Result r = run(
+      "/usr/bin/python3 -c 'import std_srvs.srv, diagnostic_msgs.msg, rosservice, "
+      "dynamic_reconfigure.client; print(\"modules ok\")'");
+  EXPECT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("modules ok"), std::string::npos) << r.out;
+}
