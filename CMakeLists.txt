@@ -178,7 +178,7 @@ if(CATKIN_ENABLE_TESTING)
   target_compile_definitions(test_core_metrics PRIVATE ${RCVC_TEST_DEFS})
 
   catkin_add_gtest(test_core_shipped_models test/core/test_shipped_models.cpp)
-  target_link_libraries(test_core_shipped_models rcvc_depth_core gtest_main)
+  target_link_libraries(test_core_shipped_models rcvc_depth_cloud gtest_main)  # + camera_height
   target_compile_definitions(test_core_shipped_models PRIVATE ${RCVC_TEST_DEFS})
 
   catkin_add_gtest(test_core_trainer test/core/test_trainer.cpp)

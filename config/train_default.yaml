@@ -12,7 +12,7 @@ width: 320
 height: 96
 num_layers: 18
 batch_size: 4
-learning_rate: 5e-5
+learning_rate: 2e-5     # at 5e-5 the scale drifted faster (PoseNet t / true t 0.47 vs 0.76 over steps 201-250) and val abs_rel was 0.153 at best
 lr_step_epochs: 100     # no drop within the session's budget
 lr_decay: 0.1
 epochs: 40

@@ -11,7 +11,7 @@
 # interruption); runs keep a checkpoint every 250 steps, scored on the validation town by
 # scripts/val_curve.sh into <run>/val.csv (PoseNet stage: rcvc_eval --poses), and the best
 # one is exported.
-# Steps: RCVC_METRIC_STEPS (default 2250), RCVC_RELATIVE_STEPS (default 1000).
+# Steps: RCVC_METRIC_STEPS (default 2250), RCVC_RELATIVE_STEPS (default 750).
 # Threads: RCVC_TRAIN_THREADS (default: all cores). Binaries: a frozen copy in
 # build/frozen (a rebuild during training does not change the running recipe).
 set -euo pipefail
@@ -90,7 +90,7 @@ export_model "$best_posenet" models/default_metric.rcvc config/train_metric.yaml
 # The relative model: PoseNet's poses warp the sources (the paper's setting).
 relative=build/train/relative
 # (--init is ignored once the run has a checkpoint to resume.)
-train "$relative" "${RCVC_RELATIVE_STEPS:-1000}" --config config/train_default.yaml --init "$best_posenet"
+train "$relative" "${RCVC_RELATIVE_STEPS:-750}" --config config/train_default.yaml --init "$best_posenet"
 best_relative=$(best_of "$relative" 5)  # median-scaled validation abs_rel
 echo "train_default: relative model from $best_relative"
 cp "$best_relative" "$relative/best.rcvc"

@@ -94,6 +94,20 @@ ImageEval evaluate_image(const cv::Mat& gt, const cv::Mat& pred_depth, const Eva
   return r;
 }
 
+RatioSummary summarize_ratios(std::vector<double> r) {
+  RatioSummary out;
+  if (r.empty()) return out;
+  std::sort(r.begin(), r.end());
+  const size_t n = r.size();
+  out.median = n % 2 ? r[n / 2] : 0.5 * (r[n / 2 - 1] + r[n / 2]);
+  double mean = 0, var = 0;
+  for (double x : r) mean += x / out.median;
+  mean /= n;
+  for (double x : r) var += (x / out.median - mean) * (x / out.median - mean);
+  out.spread = std::sqrt(var / n);
+  return out;
+}
+
 DepthMetrics mean_metrics(const std::vector<ImageEval>& images) {
   DepthMetrics m;
   size_t n = 0;

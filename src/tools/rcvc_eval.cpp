@@ -400,18 +400,15 @@ int main(int argc, char** argv) {
       json << ",\n  \"p95_p5_pred\": " << spread_pred / spread_n
            << ",\n  \"p95_p5_gt\": " << spread_gt / spread_n;
     }
+    if (opt.median_scaling && !ratios.empty()) {
+      const RatioSummary rs = summarize_ratios(ratios);
+      json << ",\n  \"median_ratio\": " << rs.median << ",\n  \"ratio_spread\": " << rs.spread;
+    }
     json << "\n}\n";
     if (opt.median_scaling && !ratios.empty()) {
-      std::vector<double> r = ratios;
-      std::sort(r.begin(), r.end());
-      std::printf("\nmedian scaling ratio: median %.3f, spread (std/mean) %.3f\n", r[r.size() / 2],
-                  [&] {
-                    double m = 0, s = 0;
-                    for (double x : r) m += x;
-                    m /= r.size();
-                    for (double x : r) s += (x - m) * (x - m);
-                    return std::sqrt(s / r.size()) / m;
-                  }());
+      const RatioSummary rs = summarize_ratios(ratios);  // as Monodepth2 prints them
+      std::printf("\nmedian scaling ratio: median %.3f, std(ratios / median) %.3f\n", rs.median,
+                  rs.spread);
     }
     if (per_frame) {
       std::printf("\n| frame | abs_rel | a1 | median-scaling ratio |\n|---|---|---|---|\n%s",

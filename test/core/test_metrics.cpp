@@ -2,7 +2,11 @@
 // Velodyne ground truth on the real KITTI object frames.
 #include <gtest/gtest.h>
 
+#include <array>
 #include <cmath>
+#include <cstdio>
+#include <random>
+#include <string>
 #include <opencv2/imgcodecs.hpp>
 
 #include "rcvc_depth/core/metrics.h"
@@ -97,4 +101,35 @@ TEST(Metrics, VelodyneScanProjectsOntoRealKittiImages) {
     EXPECT_GT(matched, checked * 0.8) << id;  // most sampled points are their pixel's nearest
     // Camera z of a point is its forward distance: close to the LiDAR x (offset < 0.5 m).
   }
+}
+
+// The printed median-scaling ratio and its spread as Monodepth2 prints them, against numpy
+// (np.median, np.std(r / med)) on the same numbers, even and odd counts.
+TEST(Metrics, RatioSummaryMatchesNumpy) {
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(20.0, 200.0);
+  for (int n : {14, 15, 2, 1}) {
+    std::vector<double> r(n);
+    std::string list;
+    for (double& x : r) {
+      x = u(rng);
+      char b[32];
+      std::snprintf(b, sizeof b, "%.17g,", x);
+      list += b;
+    }
+    const RatioSummary s = summarize_ratios(r);
+    const std::string cmd = std::string(RCVC_PYTHON) +
+                            " -c 'import numpy as np; r = np.array([" + list +
+                            "]); m = np.median(r); print(\"%.17g %.17g\" % (m, np.std(r / m)))'";
+    FILE* p = popen(cmd.c_str(), "r");
+    ASSERT_NE(p, nullptr);
+    double med = -1, spread = -1;
+    ASSERT_EQ(std::fscanf(p, "%lf %lf", &med, &spread), 2) << cmd;
+    pclose(p);
+    std::printf("%d ratios: median %.6f (numpy %.6f), spread %.6f (numpy %.6f)\n", n, s.median,
+                med, s.spread, spread);
+    EXPECT_NEAR(s.median, med, 1e-9 * med) << n;
+    EXPECT_NEAR(s.spread, spread, 1e-9) << n;
+  }
+  EXPECT_EQ(summarize_ratios({}).median, 0.0);
 }

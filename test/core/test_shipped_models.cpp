@@ -10,6 +10,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "rcvc_depth/core/camera_height_scale.h"
+#include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/metrics.h"
 #include "rcvc_depth/core/nets/pose_net.h"
@@ -109,6 +111,73 @@ TEST(ShippedModels, RelativeModelOnAnUnseenTown) {
   EXPECT_LT(t.metrics.abs_rel, 0.20);  // issue 14 target; measured 0.1840
   EXPECT_GT(t.metrics.a1, 0.70);       // measured 0.740
   EXPECT_LT(t.saturated, 0.02);
+}
+
+namespace {
+
+struct GroundScore {
+  long valid = 0, rejected = 0;
+  double scale = 0, truth = 0;  // camera_height's (window median) and the depth's true one
+};
+
+// scale_mode camera_height as the nodelet runs it (default GroundPlaneConfig, camera 1.65 m
+// above the road as rcvc_synth renders it) on the first 40 frames of the unseen town,
+// against the true scale: the median over frames of median(ground truth / prediction).
+GroundScore camera_height_on_unseen_town(const std::string& name) {
+  DepthModel model = DepthModel::load(kModels + name);
+  synth::SequenceConfig cfg;
+  cfg.seed = 11 * 1000 + 1;
+  cfg.frames = 40;
+  const synth::Sequence seq(cfg);
+  synth::Renderer r(seq.camera());
+  synth::RenderedFrame f;
+  PinholeIntrinsics cam;
+  cam.width = seq.camera().width;
+  cam.height = seq.camera().height;
+  cam.fx = seq.camera().fx;
+  cam.fy = seq.camera().fy;
+  cam.cx = seq.camera().cx;
+  cam.cy = seq.camera().cy;
+  const PinholeIntrinsics K = crop_and_resize(cam, cv::Rect(), model.card().width, model.card().height);
+  CameraHeightScale height;
+  std::vector<double> truth;
+  for (int i = 0; i < seq.size(); ++i) {
+    seq.render(i, &r, &f);
+    cv::Mat bgr, gt;
+    cv::cvtColor(f.rgb, bgr, cv::COLOR_RGB2BGR);
+    const cv::Mat pred = predict(model, bgr);
+    height.update(pred, K);
+    cv::resize(f.depth, gt, pred.size(), 0, 0, cv::INTER_NEAREST);
+    std::vector<double> ratios;
+    for (int v = 0; v < gt.rows; ++v)
+      for (int u = 0; u < gt.cols; ++u)
+        if (gt.at<float>(v, u) > 0) ratios.push_back(gt.at<float>(v, u) / pred.at<float>(v, u));
+    std::nth_element(ratios.begin(), ratios.begin() + ratios.size() / 2, ratios.end());
+    truth.push_back(ratios[ratios.size() / 2]);
+  }
+  std::nth_element(truth.begin(), truth.begin() + truth.size() / 2, truth.end());
+  GroundScore g;
+  g.valid = height.valid_fits();
+  g.rejected = height.rejected_fits();
+  g.scale = height.scale();
+  g.truth = truth[truth.size() / 2];
+  std::printf("%s, unseen town, camera_height: %ld fits accepted, %ld rejected, scale %.4f, "
+              "true scale %.4f (%+.1f %%)\n",
+              name.c_str(), g.valid, g.rejected, g.scale, g.truth, 100 * (g.scale / g.truth - 1));
+  return g;
+}
+
+}  // namespace
+
+// scale_mode camera_height makes metres of either model: issue 14's targets (a ground plane
+// accepted on >= 80 % of the frames, the scale within 10 % of the truth).
+TEST(ShippedModels, CameraHeightScaleOnAnUnseenTown) {
+  configure_threads(0);
+  for (const char* name : {"default.rcvc", "default_metric.rcvc"}) {
+    const GroundScore g = camera_height_on_unseen_town(name);
+    EXPECT_GE(g.valid, 0.8 * (g.valid + g.rejected)) << name;
+    EXPECT_LT(std::abs(g.scale / g.truth - 1), 0.10) << name;
+  }
 }
 
 // Both shipped PoseNets see the motion: on consecutive frames of the unseen town their

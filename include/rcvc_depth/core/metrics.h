@@ -44,6 +44,13 @@ ImageEval evaluate_image(const cv::Mat& gt, const cv::Mat& pred_depth, const Eva
 // Mean of per-image metrics (Monodepth2 averages images, not pixels).
 DepthMetrics mean_metrics(const std::vector<ImageEval>& images);
 
+// Monodepth2's printed "Scaling ratios | med | std": np.median(ratios) (the mean of the two
+// middle values for an even count) and np.std(ratios / med) (population std).
+struct RatioSummary {
+  double median = 0, spread = 0;
+};
+RatioSummary summarize_ratios(std::vector<double> ratios);  // {0, 0} when empty
+
 // The 95th / 5th percentile ratio of the positive, finite values of a one-channel depth
 // map (any depth type; a collapsed prediction gives ~1), -1 when fewer than 20 are valid.
 double depth_spread(const cv::Mat& depth);
