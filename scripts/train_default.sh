@@ -91,7 +91,22 @@ export_model "$best_posenet" models/default_metric.rcvc config/train_metric.yaml
 relative=build/train/relative
 # (--init is ignored once the run has a checkpoint to resume.)
 train "$relative" "${RCVC_RELATIVE_STEPS:-750}" --config config/train_default.yaml --init "$best_posenet"
-best_relative=$(best_of "$relative" 5)  # median-scaled validation abs_rel
+# The relative model is shipped for scale_mode camera_height: the kept checkpoint whose
+# ground fits are accepted on the most validation frames (rcvc_eval --camera-height, the
+# nodelet's fit), the lower median-scaled validation abs_rel among equals.
+ground_csv="$relative/val_ground.csv"
+[ -f "$ground_csv" ] ||
+  echo "step,ground_fits_accepted,ground_fits,camera_height_scale,median_ratio,abs_rel_median_scaled" > "$ground_csv"
+for f in "$relative"/steps/step_*.rcvc; do
+  step=$((10#$(basename "$f" .rcvc | sed 's/step_//')))
+  if cut -d, -f1 "$ground_csv" | grep -qx "$step"; then continue; fi
+  "$frozen/rcvc_eval" --model "$f" --data build/data/val --threads 1 --median-scaling on \
+    --camera-height 1.65 --json "$relative/ground.json" > /dev/null 2>&1
+  /usr/bin/python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('%s,%d,%d,%.4f,%.4f,%.4f' % (sys.argv[2], d['ground_fits_accepted'], d['ground_fits'], d['camera_height_scale'], d['median_ratio'], d['subsets']['all']['abs_rel']))" \
+    "$relative/ground.json" "$step" >> "$ground_csv"
+done
+best_relative=$(awk -F, 'NR > 1 && (best == "" || $2 > best || ($2 == best && $6 < rel)) {best = $2; rel = $6; step = $1}
+  END {printf "%s/steps/step_%06d.rcvc\n", run, step}' run="$relative" "$ground_csv")
 echo "train_default: relative model from $best_relative"
 cp "$best_relative" "$relative/best.rcvc"
 export_model "$best_relative" models/default.rcvc config/train_default.yaml

@@ -14,6 +14,7 @@
 #include <string>
 
 #include "rcvc_depth/core/camera.h"
+#include "rcvc_depth/core/camera_height_scale.h"
 #include "rcvc_depth/core/dataset.h"
 #include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/depth_model.h"
@@ -47,6 +48,9 @@ void usage() {
       "  --scale S          fixed factor on predictions before scaling (default 1)\n"
       "  --crop auto|garg|none          auto: Garg crop for KITTI-size (>= 1000 px wide) ground "
       "truth\n"
+      "  --camera-height H  also run the nodelet's scale_mode camera_height (camera H m above\n"
+      "                     the road, default ground-fit settings) on the model's depth of\n"
+      "                     every frame: fits accepted and the scale against the true one\n"
       "  --json FILE        write the results as JSON (default: none)\n"
       "  --save-images DIR  write colour depth next to each input image\n"
       "  --threads N        torch threads (default all cores)\n"
@@ -191,7 +195,7 @@ int main(int argc, char** argv) {
   prepare_process(argv);
   std::string model_path, root, split = "splits/synthetic/test_files.txt", gt_kind = "png";
   std::string median = "auto", crop = "auto", json_path, save_dir;
-  double scale = 1.0;
+  double scale = 1.0, camera_height = 0.0;
   int threads = 0;
   bool constant = false, per_frame = false, poses = false;
   try {
@@ -222,6 +226,8 @@ int main(int argc, char** argv) {
         median = next();
       } else if (a == "--scale") {
         scale = std::stod(next());
+      } else if (a == "--camera-height") {
+        camera_height = std::stod(next());
       } else if (a == "--crop") {
         crop = next();
       } else if (a == "--json") {
@@ -284,6 +290,14 @@ int main(int argc, char** argv) {
     if (median == "off") opt.median_scaling = false;
     if (!save_dir.empty()) fs::create_directories(save_dir);
 
+    std::unique_ptr<CameraHeightScale> height;
+    PinholeIntrinsics height_K;
+    if (camera_height > 0) {
+      if (object) throw std::invalid_argument("--camera-height needs a KITTI raw layout (--data)");
+      GroundPlaneConfig g;
+      g.camera_height = camera_height;
+      height = std::make_unique<CameraHeightScale>(g);
+    }
     std::map<std::string, std::vector<ImageEval>> groups;
     std::string frame_lines;
     bool any_garg = false;
@@ -340,6 +354,20 @@ int main(int argc, char** argv) {
           spread_gt += sg;
           ++spread_n;
         }
+      }
+      if (height && !constant) {  // the model's own depth, at its size, as the nodelet fits it
+        if (!height_K.valid()) {
+          const std::string date = e.folder.substr(0, e.folder.find('/'));
+          const torch::Tensor Kn = read_normalised_intrinsics(
+              root + "/" + date + "/calib_cam_to_cam.txt", e.side == 'r' ? 'r' : 'l');
+          height_K.width = pred.cols;
+          height_K.height = pred.rows;
+          height_K.fx = Kn[0][0].item<double>() * pred.cols;
+          height_K.cx = Kn[0][2].item<double>() * pred.cols;
+          height_K.fy = Kn[1][1].item<double>() * pred.rows;
+          height_K.cy = Kn[1][2].item<double>() * pred.rows;
+        }
+        height->update(pred, height_K);
       }
       const ImageEval r = evaluate_image(gt, pred, opt);
       groups["all"].push_back(r);
@@ -404,11 +432,24 @@ int main(int argc, char** argv) {
       const RatioSummary rs = summarize_ratios(ratios);
       json << ",\n  \"median_ratio\": " << rs.median << ",\n  \"ratio_spread\": " << rs.spread;
     }
+    if (height)
+      json << ",\n  \"ground_fits_accepted\": " << height->valid_fits()
+           << ",\n  \"ground_fits\": " << height->valid_fits() + height->rejected_fits()
+           << ",\n  \"camera_height_scale\": " << height->scale();
     json << "\n}\n";
     if (opt.median_scaling && !ratios.empty()) {
       const RatioSummary rs = summarize_ratios(ratios);  // as Monodepth2 prints them
       std::printf("\nmedian scaling ratio: median %.3f, std(ratios / median) %.3f\n", rs.median,
                   rs.spread);
+    }
+    if (height) {
+      const long n = height->valid_fits() + height->rejected_fits();
+      const double truth = summarize_ratios(ratios).median;  // median scaling's ratio
+      std::printf(
+          "\ncamera_height %.2f m: ground fits accepted %ld of %ld (%.1f %%), scale %.4f (median "
+          "of the last %d valid fits) against the true %.4f (%+.1f %%)\n",
+          camera_height, height->valid_fits(), n, n > 0 ? 100.0 * height->valid_fits() / n : 0.0,
+          height->scale(), height->config().window, truth, 100.0 * (height->scale() / truth - 1));
     }
     if (per_frame) {
       std::printf("\n| frame | abs_rel | a1 | median-scaling ratio |\n|---|---|---|---|\n%s",
