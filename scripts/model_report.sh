@@ -20,14 +20,15 @@ evaluate() {  # title, rcvc_eval arguments...
   echo "### $1"
   shift
   "$bin/rcvc_eval" --threads "$threads" "$@" 2>/dev/null |
-    grep -E "^\| |^depth |^median scaling|^rcvc_eval:" || true
+    grep -E "^\| |^depth |^median scaling|^camera_height|^rcvc_eval:" || true
   echo
 }
 for data in build/data/synth build/data/unseen; do
   evaluate "metric model, $data, no scaling" --model models/default_metric.rcvc --data "$data"
   evaluate "metric model, $data, median-scaled" --model models/default_metric.rcvc --data "$data" \
     --median-scaling on
-  evaluate "relative model, $data, median-scaled" --model models/default.rcvc --data "$data"
+  evaluate "relative model, $data, median-scaled (+ scale_mode camera_height's fit)" \
+    --model models/default.rcvc --data "$data" --camera-height 1.65
   evaluate "constant depth, $data" --constant --data "$data"
 done
 evaluate "metric model, KITTI object frames, no scaling" --model models/default_metric.rcvc \
