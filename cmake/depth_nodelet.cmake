@@ -76,17 +76,14 @@ if(CATKIN_ENABLE_TESTING)
   catkin_add_gtest(test_depth_conversions test/ros/test_depth_conversions.cpp)
   target_link_libraries(test_depth_conversions rcvc_depth_nodelet gtest_main)
 
-  # The workspace: roslaunch / rosrun by package name (no master needed).
-  catkin_add_gtest(test_workspace test/ros/test_workspace.cpp)
-  target_link_libraries(test_workspace gtest_main)
-  target_compile_definitions(test_workspace PRIVATE RCVC_WS_PACKAGE="${CMAKE_CURRENT_SOURCE_DIR}")
-  add_dependencies(test_workspace rcvc_info)
-
-  # Downstream builds against devel and install, and the install space launched by package
-  # name (needs `catkin_make install` first: scripts/run_tests.sh).
+  # The workspace (roslaunch / rosrun by package name, catkin_lint), downstream builds
+  # against devel and install, and the install space launched by package name (needs
+  # `catkin_make install` first: scripts/run_tests.sh).
   catkin_add_gtest(test_install test/ros/test_install.cpp)
   target_link_libraries(test_install gtest_main)
+  add_dependencies(test_install rcvc_info)
   target_compile_definitions(test_install PRIVATE RCVC_SOURCE_DIR="${RCVC_REPO_DIR}"
+    RCVC_WS_PACKAGE="${CMAKE_CURRENT_SOURCE_DIR}"
     RCVC_DEVEL_DIR="${CATKIN_DEVEL_PREFIX}" RCVC_INSTALL_DIR="${CMAKE_INSTALL_PREFIX}")
 
   # The nodelet through a real roscore.

@@ -61,13 +61,18 @@ struct TownScore {
   double saturated = 0;  // worst frame's share of pixels at the floor or ceiling
 };
 
-// Frames 0, 5, .. 35 of the unseen town (rcvc_synth --seed 11, drive 1).
-TownScore score_on_unseen_town(const std::string& name, bool median_scaling) {
-  DepthModel model = DepthModel::load(kModels + name);
+// The first 40 frames of the unseen town (rcvc_synth --seed 11, drive 1).
+synth::Sequence unseen_town() {
   synth::SequenceConfig cfg;
   cfg.seed = 11 * 1000 + 1;
   cfg.frames = 40;
-  const synth::Sequence seq(cfg);
+  return synth::Sequence(cfg);
+}
+
+// Frames 0, 5, .. 35 of the unseen town.
+TownScore score_on_unseen_town(const std::string& name, bool median_scaling) {
+  DepthModel model = DepthModel::load(kModels + name);
+  const synth::Sequence seq = unseen_town();
   synth::Renderer r(seq.camera());
   synth::RenderedFrame f;
   EvalOptions o;
@@ -125,10 +130,7 @@ struct GroundScore {
 // against the true scale: the median over frames of median(ground truth / prediction).
 GroundScore camera_height_on_unseen_town(const std::string& name) {
   DepthModel model = DepthModel::load(kModels + name);
-  synth::SequenceConfig cfg;
-  cfg.seed = 11 * 1000 + 1;
-  cfg.frames = 40;
-  const synth::Sequence seq(cfg);
+  const synth::Sequence seq = unseen_town();
   synth::Renderer r(seq.camera());
   synth::RenderedFrame f;
   PinholeIntrinsics cam;

@@ -1,4 +1,8 @@
-// What a ROS user does with the package beyond its own workspace:
+// What a ROS user does with the package: in the README's workspace, `roslaunch rcvc_depth
+// <file>` and `rosrun rcvc_depth <tool>` resolve by package name, once each (when the
+// workspace's src/rcvc_depth was a link back to the repository, the package contained
+// itself and roslaunch found every launch file through 40 paths and refused), catkin_lint
+// is clean and the everyday tools' Python modules are there. Beyond its own workspace:
 //  - builds a package of their own against it (test/downstream: find_package(catkin
 //    COMPONENTS rcvc_depth), LibTorch model + PCL ground fit), from the devel space and
 //    from the install space (catkin_make install, run by scripts/run_tests.sh first);
@@ -14,13 +18,16 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <array>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <regex>
+#include <set>
 #include <sstream>
 #include <string>
+#include <vector>
 
 namespace fs = std::filesystem;
 
@@ -64,6 +71,14 @@ int free_port() {
   const int port = ntohs(a.sin_port);
   close(s);
   return port;
+}
+
+std::vector<std::string> lines(const std::string& text) {
+  std::vector<std::string> v;
+  std::istringstream in(text);
+  for (std::string l; std::getline(in, l);)
+    if (!l.empty()) v.push_back(l);
+  return v;
 }
 
 std::string read_file(const std::string& path) {
@@ -154,4 +169,43 @@ TEST_F(Install, InstallSpaceLaunchesByPackageNameAndPublishesMetricDepth) {
       << summary;
   // Metres without any scaling: the metric model's abs_rel on an unseen town is ~0.13.
   EXPECT_LT(std::stod(m[1]), 0.25) << summary;
+}
+
+TEST(Workspace, RoslaunchFindsEachLaunchFileOnceByPackageName) {
+  for (const std::string file : {"depth.launch", "adaptation.launch", "play_bag.launch bag:=x"}) {
+    const Result r = run("roslaunch --files rcvc_depth " + file);
+    EXPECT_EQ(r.rc, 0) << file << ":\n" << r.out;
+    const auto l = lines(r.out);  // the file and what it includes, each once
+    const std::string name = file.substr(0, file.find(' '));
+    const std::string path = std::string(RCVC_WS_PACKAGE) + "/launch/" + name;
+    EXPECT_EQ(std::count(l.begin(), l.end(), path), 1) << r.out;
+    EXPECT_EQ(std::set<std::string>(l.begin(), l.end()).size(), l.size()) << r.out;
+    EXPECT_EQ(r.out.find("multiple files"), std::string::npos) << r.out;
+  }
+}
+
+TEST(Workspace, RosrunFindsTheToolsByPackageName) {
+  const Result r = run("rosrun rcvc_depth rcvc_info --help");
+  EXPECT_EQ(r.rc, 0) << r.out;
+  EXPECT_EQ(r.out.rfind("usage: rcvc_info", 0), 0u) << r.out;
+  EXPECT_EQ(r.out.find("loop"), std::string::npos) << r.out;
+}
+
+// catkin_lint (warnings and errors): none left unless ignored in CMakeLists.txt with a
+// pragma and the reason beside it.
+TEST(Workspace, CatkinLintFindsNoProblems) {
+  const Result r = run("catkin_lint -W1 " + std::string(RCVC_WS_PACKAGE));
+  EXPECT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("checked 1 packages and found 0 problems"), std::string::npos) << r.out;
+}
+
+// The everyday tools on a machine set up by scripts/install_deps.sh: `rosservice call
+// .../save_checkpoint` needs std_srvs' Python module, `rostopic echo /diagnostics`
+// diagnostic_msgs', rosrun rosbash (above), dynparam the dynamic_reconfigure client.
+TEST(Workspace, TheToolsPythonModulesAreInstalled) {
+  const Result r = run(
+      "/usr/bin/python3 -c 'import std_srvs.srv, diagnostic_msgs.msg, rosservice, "
+      "dynamic_reconfigure.client; print(\"modules ok\")'");
+  EXPECT_EQ(r.rc, 0) << r.out;
+  EXPECT_NE(r.out.find("modules ok"), std::string::npos) << r.out;
 }
