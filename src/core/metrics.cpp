@@ -76,7 +76,7 @@ ImageEval evaluate_image(const cv::Mat& gt, const cv::Mat& pred_depth, const Eva
     const float* gr = gt.ptr<float>(v);
     const float* pr = pred.ptr<float>(v);
     for (int u = u0; u < u1; ++u) {
-      if (gr[u] > o.min_depth && gr[u] < o.max_depth) {
+      if (o.range_mask ? (gr[u] > o.min_depth && gr[u] < o.max_depth) : gr[u] > 0) {
         g.push_back(gr[u]);
         p.push_back(double(pr[u]) * o.scale);
       }

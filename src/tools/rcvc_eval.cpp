@@ -51,6 +51,10 @@ void usage() {
       "  --camera-height H  also run the nodelet's scale_mode camera_height (camera H m above\n"
       "                     the road, default ground-fit settings) on the model's depth of\n"
       "                     every frame: fits accepted and the scale against the true one\n"
+      "  --protocol plain|eigen|kitti-depth  which pixels count, by Monodepth2's rules: eigen\n"
+      "                     (gt in 1e-3..80 m, Garg crop on every frame), kitti-depth (its\n"
+      "                     other splits: gt > 0, no crop), plain (gt in 1e-3..80 m, --crop)\n"
+      "                     (default plain)\n"
       "  --json FILE        write the results as JSON (default: none)\n"
       "  --save-images DIR  write colour depth next to each input image\n"
       "  --threads N        torch threads (default all cores)\n"
@@ -194,7 +198,7 @@ int evaluate_poses(const std::string& model_path, const std::string& root,
 int main(int argc, char** argv) {
   prepare_process(argv);
   std::string model_path, root, split = "splits/synthetic/test_files.txt", gt_kind = "png";
-  std::string median = "auto", crop = "auto", json_path, save_dir;
+  std::string median = "auto", crop = "auto", protocol = "plain", json_path, save_dir;
   double scale = 1.0, camera_height = 0.0;
   int threads = 0;
   bool constant = false, per_frame = false, poses = false;
@@ -230,6 +234,8 @@ int main(int argc, char** argv) {
         camera_height = std::stod(next());
       } else if (a == "--crop") {
         crop = next();
+      } else if (a == "--protocol") {
+        protocol = next();
       } else if (a == "--json") {
         json_path = next();
       } else if (a == "--save-images") {
@@ -249,6 +255,10 @@ int main(int argc, char** argv) {
       throw std::invalid_argument("--median-scaling auto|on|off, not '" + median + "'");
     if (crop != "auto" && crop != "garg" && crop != "none")
       throw std::invalid_argument("--crop auto|garg|none, not '" + crop + "'");
+    if (protocol != "plain" && protocol != "eigen" && protocol != "kitti-depth")
+      throw std::invalid_argument("--protocol plain|eigen|kitti-depth, not '" + protocol + "'");
+    if (protocol != "plain" && crop != "auto")
+      throw std::invalid_argument("--crop is --protocol plain's; " + protocol + " sets its own");
     if (gt_kind != "png" && gt_kind != "velodyne" && gt_kind != "kitti-object")
       throw std::invalid_argument("--gt png|velodyne|kitti-object, not '" + gt_kind + "'");
   } catch (const std::exception& e) {
@@ -335,7 +345,14 @@ int main(int argc, char** argv) {
             raw_calib(root + "/" + date), image.cols, image.rows);
       }
       // Per image: a KITTI-size frame does not turn the crop on for the frames after it.
-      opt.garg_crop = crop == "garg" || (crop == "auto" && gt.cols >= 1000);
+      if (protocol == "eigen") {  // Monodepth2's eigen split: 1e-3..80 m and the Garg crop
+        opt.garg_crop = true;
+      } else if (protocol == "kitti-depth") {  // its other splits: gt > 0, no crop
+        opt.garg_crop = false;
+        opt.range_mask = false;
+      } else {
+        opt.garg_crop = crop == "garg" || (crop == "auto" && gt.cols >= 1000);
+      }
       any_garg = any_garg || opt.garg_crop;
       cv::Mat pred;
       if (constant) {
@@ -390,13 +407,18 @@ int main(int argc, char** argv) {
     }
     std::fprintf(stderr, "\n");
     const std::string what = constant ? std::string("constant depth") : model_path;
-    std::printf("rcvc_eval: %s on %s (%zu frames), median scaling %s, crop %s\n\n", what.c_str(),
-                split_file.c_str(), entries.size(), opt.median_scaling ? "on" : "off",
-                crop == "garg" ? "garg" : (any_garg ? "garg (KITTI-size frames)" : "none"));
+    const char* crop_note = protocol == "eigen" || crop == "garg"
+                                ? "garg"
+                                : (any_garg ? "garg (KITTI-size frames)" : "none");
+    const char* mask_note = protocol == "kitti-depth" ? "gt > 0" : "gt in (1e-3, 80) m";
+    std::printf("rcvc_eval: %s on %s (%zu frames), median scaling %s, protocol %s (%s, crop %s)\n\n",
+                what.c_str(), split_file.c_str(), entries.size(),
+                opt.median_scaling ? "on" : "off", protocol.c_str(), mask_note, crop_note);
     std::printf("| subset | frames | abs_rel | sq_rel | rmse | rmse_log | a1 | a2 | a3 |\n");
     std::printf("|---|---|---|---|---|---|---|---|---|\n");
     std::ostringstream json;
     json << "{\n  \"model\": \"" << what << "\",\n  \"split\": \"" << split_file << "\",\n"
+         << "  \"protocol\": \"" << protocol << "\",\n"
          << "  \"median_scaling\": " << (opt.median_scaling ? "true" : "false")
          << ",\n  \"subsets\": {";
     bool first = true;

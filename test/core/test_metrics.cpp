@@ -40,12 +40,20 @@ TEST(Metrics, MedianScalingCapAndCropFollowMonodepth2) {
   }
   gt.at<float>(0, 0) = 0.0f;   // no value: ignored
   gt.at<float>(0, 1) = 90.0f;  // beyond 80 m: ignored
+  pred.at<float>(0, 1) = 45.0f;  // half of it, as everywhere
   EvalOptions o;
   ImageEval r = evaluate_image(gt, pred, o);
   EXPECT_EQ(r.pixels, 14u);
   EXPECT_NEAR(r.ratio, 2.0, 1e-6);
   EXPECT_NEAR(r.metrics.abs_rel, 0.0, 1e-6);
   EXPECT_NEAR(r.metrics.a1, 1.0, 1e-12);
+  // Monodepth2's other splits (rcvc_eval --protocol kitti-depth): every gt > 0 counts, the
+  // 90 m pixel too; its prediction 45 x 2 = 90 is capped to 80: error 10 / 90 there.
+  EvalOptions any_gt;
+  any_gt.range_mask = false;
+  const ImageEval all = evaluate_image(gt, pred, any_gt);
+  EXPECT_EQ(all.pixels, 15u);
+  EXPECT_NEAR(all.metrics.abs_rel, (10.0 / 90.0) / 15, 1e-6);
   // Without median scaling the factor 2 shows: abs_rel = 0.5 exactly.
   o.median_scaling = false;
   r = evaluate_image(gt, pred, o);

@@ -28,6 +28,10 @@ struct EvalOptions {
   bool median_scaling = true;  // mono models: scale each prediction by median(gt)/median(pred)
   double scale = 1.0;          // fixed factor applied first (5.4 for stereo Monodepth2)
   bool garg_crop = false;      // KITTI Eigen-split crop
+  // Ground truth counted: in (min_depth, max_depth) (Monodepth2's eigen split), or any
+  // gt > 0 (its other splits, e.g. eigen_benchmark on KITTI depth). Predictions are capped
+  // to [min_depth, max_depth] either way.
+  bool range_mask = true;
   double min_depth = kEvalMinDepth, max_depth = kEvalMaxDepth;
 };
 
