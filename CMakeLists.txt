@@ -153,8 +153,7 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_core_nets rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_nets PRIVATE ${RCVC_TEST_DEFS})
 
-  catkin_add_gtest(test_core_checkpoint test/core/test_checkpoint.cpp
-   )
+  catkin_add_gtest(test_core_checkpoint test/core/test_checkpoint.cpp)
   target_link_libraries(test_core_checkpoint rcvc_depth_core gtest_main)
   target_compile_definitions(test_core_checkpoint PRIVATE ${RCVC_TEST_DEFS})
 

@@ -32,7 +32,7 @@ PACKAGES=(
   libtorch-dev libopencv-dev libeigen3-dev
   # distributed training (c10d ProcessGroupGloo needs the gloo headers)
   libgloo-dev
-  # tests: catkin_lint (test_workspace), gtest/gmock, the Python reference side (torch, torchvision, numpy)
+  # tests: catkin_lint (test_install), gtest/gmock, the Python reference side (torch, torchvision, numpy)
   catkin-lint googletest libgtest-dev libgmock-dev python3-torch python3-torchvision python3-numpy
 )
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Checks that rviz shows the depth: plays the demo bag through the depth nodelet (the
-# launch files' default, metric model) with rviz under Xvfb, camera namespace "cam" (the
-# config's topics are relative), saves a screenshot outside the repository and fails when
+# launch files' default, metric model) with rviz under Xvfb (rviz in the camera's
+# namespace: the config's topics are relative), saves a screenshot outside the repository and fails when
 # rviz logs an error or dies, or when no point of the cloud is drawn in the 3-D view: the
 # check runs a copy of rviz/depth.rviz whose cloud is flat magenta and counts magenta
 # pixels. Installs rviz and Xvfb on demand (apt, as root / sudo).

@@ -49,6 +49,24 @@ train() {  # run dir, steps, rcvc_train flags... (a later --keep-every wins)
   scripts/val_curve.sh "$run" build/data/val
 }
 
+# Scores each kept checkpoint of a run once on the validation town with rcvc_eval and appends
+# "step,<fields>" to a CSV (resumable: scored steps are skipped).
+#   score_steps RUN CSV HEADER FIELDS rcvc_eval-args...   FIELDS: a Python expression of the
+#   JSON `d` giving the CSV fields after the step.
+score_steps() {
+  local run="$1" csv="$2" header="$3" fields="$4" f step
+  shift 4
+  [ -f "$csv" ] || echo "$header" > "$csv"
+  for f in "$run"/steps/step_*.rcvc; do
+    step=$((10#$(basename "$f" .rcvc | sed 's/step_//')))
+    if cut -d, -f1 "$csv" | grep -qx "$step"; then continue; fi
+    "$frozen/rcvc_eval" --model "$f" --data build/data/val --threads 1 "$@" \
+      --json "$run/score.json" > /dev/null 2>&1
+    /usr/bin/python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print(sys.argv[2] + ',' + ($fields))" \
+      "$run/score.json" "$step" >> "$csv"
+  done
+}
+
 metric=build/train/metric
 # Steps 1-836 with w_df = 0.005; from 837 L_DF at the paper's beta (--df-weight -1), which
 # branches from steps 650 and 750 showed stable once the depth was trained, while gamma
@@ -72,16 +90,10 @@ posenet=build/train/posenet
 "$frozen/rcvc_train" --threads "$threads" --resume --config config/train_posenet.yaml \
   --init "$best_metric" --keep-every 250
 pose_csv="$posenet/val_poses.csv"
-[ -f "$pose_csv" ] ||
-  echo "step,rotation_error_deg,translation_error_m,photometric_posenet,photometric_true_pose" > "$pose_csv"
-for f in "$posenet"/steps/step_*.rcvc; do
-  step=$((10#$(basename "$f" .rcvc | sed 's/step_//')))
-  if cut -d, -f1 "$pose_csv" | grep -qx "$step"; then continue; fi
-  "$frozen/rcvc_eval" --poses --model "$f" --data build/data/val --threads 1 \
-    --json "$posenet/pose.json" > /dev/null 2>&1
-  /usr/bin/python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('%s,%.4f,%.4f,%.4f,%.4f' % (sys.argv[2], d['rotation_error_deg'], d['translation_error_m'], d['photometric_posenet'], d['photometric_true_pose']))" \
-    "$posenet/pose.json" "$step" >> "$pose_csv"
-done
+score_steps "$posenet" "$pose_csv" \
+  "step,rotation_error_deg,translation_error_m,photometric_posenet,photometric_true_pose" \
+  "'%.4f,%.4f,%.4f,%.4f' % (d['rotation_error_deg'], d['translation_error_m'], d['photometric_posenet'], d['photometric_true_pose'])" \
+  --poses
 best_posenet=$(awk -F, 'NR > 1 && (best == "" || $2 < best) {best = $2; step = $1}
   END {printf "%s/steps/step_%06d.rcvc\n", run, step}' run="$posenet" "$pose_csv")
 echo "train_default: PoseNet from $best_posenet"
@@ -95,16 +107,10 @@ train "$relative" "${RCVC_RELATIVE_STEPS:-750}" --config config/train_default.ya
 # ground fits are accepted on the most validation frames (rcvc_eval --camera-height, the
 # nodelet's fit), the lower median-scaled validation abs_rel among equals.
 ground_csv="$relative/val_ground.csv"
-[ -f "$ground_csv" ] ||
-  echo "step,ground_fits_accepted,ground_fits,camera_height_scale,median_ratio,abs_rel_median_scaled" > "$ground_csv"
-for f in "$relative"/steps/step_*.rcvc; do
-  step=$((10#$(basename "$f" .rcvc | sed 's/step_//')))
-  if cut -d, -f1 "$ground_csv" | grep -qx "$step"; then continue; fi
-  "$frozen/rcvc_eval" --model "$f" --data build/data/val --threads 1 --median-scaling on \
-    --camera-height 1.65 --json "$relative/ground.json" > /dev/null 2>&1
-  /usr/bin/python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print('%s,%d,%d,%.4f,%.4f,%.4f' % (sys.argv[2], d['ground_fits_accepted'], d['ground_fits'], d['camera_height_scale'], d['median_ratio'], d['subsets']['all']['abs_rel']))" \
-    "$relative/ground.json" "$step" >> "$ground_csv"
-done
+score_steps "$relative" "$ground_csv" \
+  "step,ground_fits_accepted,ground_fits,camera_height_scale,median_ratio,abs_rel_median_scaled" \
+  "'%d,%d,%.4f,%.4f,%.4f' % (d['ground_fits_accepted'], d['ground_fits'], d['camera_height_scale'], d['median_ratio'], d['subsets']['all']['abs_rel'])" \
+  --median-scaling on --camera-height 1.65
 best_relative=$(awk -F, 'NR > 1 && (best == "" || $2 > best || ($2 == best && $6 < rel)) {best = $2; rel = $6; step = $1}
   END {printf "%s/steps/step_%06d.rcvc\n", run, step}' run="$relative" "$ground_csv")
 echo "train_default: relative model from $best_relative"

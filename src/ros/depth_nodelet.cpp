@@ -310,9 +310,7 @@ void DepthNodelet::process(const Frame& frame) {
   }
   // Metres only when they are metres (REP 118): the card says metric, the user gave the
   // scale, or the ground fit found it. Otherwise depth/image and depth/points stay silent.
-  const bool metric = scale_mode_ == ScaleMode::kFixed ||
-                      (scale_mode_ == ScaleMode::kNone && card_.metric) ||
-                      (scale_mode_ == ScaleMode::kCameraHeight && scale_valid);
+  const bool metric = has_metric_scale(card_, scale_valid);
   core::invalidate_out_of_range(depth, 0.0, 0.0);  // NaN for anything non-finite
 
   const std_msgs::Header& header = msg.header;  // every output carries the input's header
@@ -383,6 +381,11 @@ void DepthNodelet::process(const Frame& frame) {
     NODELET_WARN("%s", withheld_reason().c_str());
 }
 
+bool DepthNodelet::has_metric_scale(const core::ModelCard& card, bool scale_valid) const {
+  return scale_mode_ == ScaleMode::kFixed || (scale_mode_ == ScaleMode::kNone && card.metric) ||
+         (scale_mode_ == ScaleMode::kCameraHeight && scale_valid);
+}
+
 std::string DepthNodelet::withheld_reason() const {
   if (scale_mode_ == ScaleMode::kCameraHeight)
     return "camera_height: no valid ground fit yet, so no metric scale: depth/image and "
@@ -402,9 +405,7 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   const long out = s.out - p.out;
   auto rate = [dt](long n) { return dt > 0.0 ? n / dt : 0.0; };
   const core::ModelCard& card = card_;
-  const bool metric = scale_mode_ == ScaleMode::kFixed ||
-                      (scale_mode_ == ScaleMode::kNone && card.metric) ||
-                      (scale_mode_ == ScaleMode::kCameraHeight && scale_valid_);
+  const bool metric = has_metric_scale(card, scale_valid_);
   std::string mode;
   switch (scale_mode_) {
     case ScaleMode::kNone:

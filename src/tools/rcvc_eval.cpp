@@ -450,23 +450,21 @@ int main(int argc, char** argv) {
       json << ",\n  \"p95_p5_pred\": " << spread_pred / spread_n
            << ",\n  \"p95_p5_gt\": " << spread_gt / spread_n;
     }
-    if (opt.median_scaling && !ratios.empty()) {
-      const RatioSummary rs = summarize_ratios(ratios);
+    const RatioSummary rs = summarize_ratios(ratios);  // as Monodepth2 prints them
+    if (opt.median_scaling && !ratios.empty())
       json << ",\n  \"median_ratio\": " << rs.median << ",\n  \"ratio_spread\": " << rs.spread;
-    }
     if (height)
       json << ",\n  \"ground_fits_accepted\": " << height->valid_fits()
            << ",\n  \"ground_fits\": " << height->valid_fits() + height->rejected_fits()
            << ",\n  \"camera_height_scale\": " << height->scale();
     json << "\n}\n";
     if (opt.median_scaling && !ratios.empty()) {
-      const RatioSummary rs = summarize_ratios(ratios);  // as Monodepth2 prints them
       std::printf("\nmedian scaling ratio: median %.3f, std(ratios / median) %.3f\n", rs.median,
                   rs.spread);
     }
     if (height) {
       const long n = height->valid_fits() + height->rejected_fits();
-      const double truth = summarize_ratios(ratios).median;  // median scaling's ratio
+      const double truth = rs.median;  // median scaling's ratio
       std::printf(
           "\ncamera_height %.2f m: ground fits accepted %ld of %ld (%.1f %%), scale %.4f (median "
           "of the last %d valid fits) against the true %.4f (%+.1f %%)\n",

@@ -2,8 +2,8 @@
 // REP 118), its camera_info, a colour view and a PCL point cloud out. depth/image and
 // depth/points carry metres only: a relative model's depth reaches them once a scale is
 // known (scale_mode fixed, or camera_height after its first valid ground fit); the
-// model's own units are published on depth_relative/image when ~publish_relative asks. Inference runs on
-// a worker thread behind a one-slot latest-frame queue: a slow model drops frames (and
+// model's own units are published on depth_relative/image when ~publish_relative asks.
+// Inference runs on a worker thread behind a one-slot latest-frame queue: a slow model drops frames (and
 // counts them), it never builds a backlog. Subscribes to the camera only while an
 // output has a subscriber.
 #pragma once
@@ -57,6 +57,9 @@ class DepthNodelet : public nodelet::Nodelet {
   void process(const Frame& frame);
   void reject(const std::string& what, const std_msgs::Header& header);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
+  // Whether the depth of weights with `card` is in metres under scale_mode_ (camera_height:
+  // once `scale_valid`); only then do depth/image and depth/points carry it.
+  bool has_metric_scale(const core::ModelCard& card, bool scale_valid) const;
   std::string withheld_reason() const;  // why no metric output (stats_mutex_ held)
 
   // Subscriptions
