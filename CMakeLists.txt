@@ -19,7 +19,7 @@ set(RCVC_CATKIN_COMPONENTS
 find_package(catkin REQUIRED COMPONENTS ${RCVC_CATKIN_COMPONENTS} message_generation)
 find_package(PCL REQUIRED COMPONENTS common filters sample_consensus segmentation io)
 find_package(Torch REQUIRED)
-find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs calib3d)
 find_package(Eigen3 REQUIRED)
 
 # The adaptation nodelet's consistency message.
@@ -96,10 +96,12 @@ target_compile_options(rcvc_depth_core PUBLIC ${TORCH_CXX_FLAGS})
 # rcvc_depth_ros: the ROS layer (messages, bags) over core.
 add_library(rcvc_depth_ros
   src/ros/synth_bag_writer.cpp
+  src/ros/image_conversions.cpp
+  src/ros/bag_extract.cpp
 )
 #catkin_lint: ignore_once external_interface_path
 target_include_directories(rcvc_depth_ros PUBLIC ${catkin_INCLUDE_DIRS})  # its headers use ROS
-target_link_libraries(rcvc_depth_ros PUBLIC rcvc_depth_core ${catkin_LIBRARIES})
+target_link_libraries(rcvc_depth_ros PUBLIC rcvc_depth_cloud rcvc_depth_core ${catkin_LIBRARIES})
 add_dependencies(rcvc_depth_ros ${catkin_EXPORTED_TARGETS})
 
 # The depth nodelet, its tests and benchmark (ROS layer).
@@ -119,6 +121,8 @@ add_executable(rcvc_infer src/tools/rcvc_infer.cpp)
 target_link_libraries(rcvc_infer rcvc_depth_cloud)
 add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
 target_link_libraries(rcvc_synth rcvc_depth_ros)
+add_executable(rcvc_bag_extract src/tools/rcvc_bag_extract.cpp)
+target_link_libraries(rcvc_bag_extract rcvc_depth_ros)
 # Benchmarks run from the devel space (bench/*.sh), they are not installed (bench_depth_nodelet
 # is, for launch/bench.launch).
 #catkin_lint: ignore uninstalled_target
@@ -131,7 +135,7 @@ target_link_libraries(bench_adaptation rcvc_depth_core)
 target_compile_definitions(bench_adaptation PRIVATE RCVC_SOURCE_DIR="${RCVC_REPO_DIR}")
 
 install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train rcvc_adapt rcvc_eval
-  rcvc_infer
+  rcvc_infer rcvc_bag_extract
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})

@@ -23,7 +23,6 @@ target_link_libraries(rcvc_depth_cloud PUBLIC rcvc_depth_core ${PCL_LIBRARIES})
 
 # The nodelet plugin (nodelet_plugins.xml names lib/librcvc_depth_nodelet).
 add_library(rcvc_depth_nodelet SHARED
-  src/ros/image_conversions.cpp
   src/ros/cloud_conversions.cpp
   src/ros/depth_nodelet.cpp
   src/ros/adaptation_nodelet.cpp
@@ -32,7 +31,8 @@ add_library(rcvc_depth_nodelet SHARED
 #catkin_lint: ignore_once external_interface_path external_directory
 target_include_directories(rcvc_depth_nodelet PUBLIC
   ${catkin_INCLUDE_DIRS} ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
-target_link_libraries(rcvc_depth_nodelet PUBLIC rcvc_depth_cloud rcvc_depth_core ${catkin_LIBRARIES})
+target_link_libraries(rcvc_depth_nodelet PUBLIC rcvc_depth_ros rcvc_depth_cloud rcvc_depth_core
+  ${catkin_LIBRARIES})
 add_dependencies(rcvc_depth_nodelet ${PROJECT_NAME}_gencfg ${PROJECT_NAME}_generate_messages_cpp
   ${catkin_EXPORTED_TARGETS})
 

@@ -19,12 +19,6 @@ namespace fs = std::filesystem;
 
 namespace {
 
-std::string frame_name(int index) {
-  char buf[32];
-  std::snprintf(buf, sizeof(buf), "%010d.png", index);
-  return buf;
-}
-
 std::string tmp_name(const std::string& path, const std::string& ext) {
   return path + ".tmp" + std::to_string(::getpid()) + ext;
 }
@@ -45,6 +39,59 @@ void write_text_atomic(const std::string& path, const std::string& text) {
     if (!out) throw std::runtime_error("cannot write " + path);
   }
   fs::rename(tmp, path);
+}
+
+std::string kitti_frame_name(int index) {
+  char buf[32];
+  std::snprintf(buf, sizeof(buf), "%010d.png", index);
+  return buf;
+}
+
+std::string kitti_drive_folder(const std::string& date, int drive_number) {
+  char drive[64];
+  std::snprintf(drive, sizeof(drive), "%s_drive_%04d_sync", date.c_str(), drive_number);
+  return date + "/" + drive;
+}
+
+std::string kitti_pose_line(const Eigen::Isometry3d& T_world_cam) {
+  std::ostringstream pose;
+  pose.precision(9);
+  pose << std::scientific;
+  const Eigen::Matrix<double, 3, 4> M = T_world_cam.matrix().topRows<3>();
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 4; ++c) pose << (r || c ? " " : "") << M(r, c);
+  }
+  return pose.str();
+}
+
+std::string kitti_timestamp(const std::string& date, double seconds_of_day) {
+  const double sec = seconds_of_day;
+  const int h = int(sec / 3600), m = int(std::fmod(sec, 3600.0) / 60);
+  char stamp[64];
+  std::snprintf(stamp, sizeof(stamp), "%s %02d:%02d:%012.9f", date.c_str(), h, m,
+                std::fmod(sec, 60.0));
+  std::string s = stamp;
+  for (char& ch : s) ch = ch == '_' ? '-' : ch;
+  return s;
+}
+
+std::string kitti_calib_text(const std::string& date, const PinholeCamera& c,
+                             const std::string& note) {
+  std::ostringstream calib;
+  calib.precision(9);
+  calib << std::scientific;
+  calib << "calib_time: " << date << " " << note << "\n"
+        << "corner_dist: 0.000000e+00\n"
+        << "S_02: " << double(c.width) << " " << double(c.height) << "\n"
+        << "K_02: " << c.fx << " 0 " << c.cx << " 0 " << c.fy << " " << c.cy << " 0 0 1\n"
+        << "D_02: 0 0 0 0 0\n"
+        << "R_02: 1 0 0 0 1 0 0 0 1\n"
+        << "T_02: 0 0 0\n"
+        << "S_rect_02: " << double(c.width) << " " << double(c.height) << "\n"
+        << "R_rect_02: 1 0 0 0 1 0 0 0 1\n"
+        << "P_rect_02: " << c.fx << " 0 " << c.cx << " 0 0 " << c.fy << " " << c.cy
+        << " 0 0 0 1 0\n";
+  return calib.str();
 }
 
 cv::Mat depth_to_kitti_png(const cv::Mat& depth) {
@@ -69,9 +116,7 @@ cv::Mat kitti_png_to_depth(const cv::Mat& png) {
 KittiDriveWriter::KittiDriveWriter(const std::string& root, const std::string& date,
                                    int drive_number, const PinholeCamera& camera)
     : root_(root), date_(date), camera_(camera) {
-  char drive[64];
-  std::snprintf(drive, sizeof(drive), "%s_drive_%04d_sync", date.c_str(), drive_number);
-  record_.folder = date + "/" + drive;
+  record_.folder = kitti_drive_folder(date, drive_number);
   drive_dir_ = (fs::path(root) / record_.folder).string();
   for (const char* sub :
        {"image_02/data", "proj_depth/groundtruth/image_02", "motion_mask/image_02"}) {
@@ -84,31 +129,17 @@ void KittiDriveWriter::add(int index, double time, const Eigen::Isometry3d& T_wo
   const fs::path d(drive_dir_);
   cv::Mat bgr;
   cv::cvtColor(frame.rgb, bgr, cv::COLOR_RGB2BGR);
-  write_png_atomic((d / "image_02/data" / frame_name(index)).string(), bgr);
-  write_png_atomic((d / "proj_depth/groundtruth/image_02" / frame_name(index)).string(),
+  write_png_atomic((d / "image_02/data" / kitti_frame_name(index)).string(), bgr);
+  write_png_atomic((d / "proj_depth/groundtruth/image_02" / kitti_frame_name(index)).string(),
                    depth_to_kitti_png(frame.depth));
-  write_png_atomic((d / "motion_mask/image_02" / frame_name(index)).string(), frame.moving);
+  write_png_atomic((d / "motion_mask/image_02" / kitti_frame_name(index)).string(), frame.moving);
   const double moving = cv::countNonZero(frame.moving) / double(frame.moving.total());
   if (static_cast<int>(record_.motion.size()) <= index) record_.motion.resize(index + 1, false);
   record_.motion[index] = moving >= kMotionPixelFraction;
 
-  // KITTI timestamps: a fixed synthetic day, nanosecond digits.
-  const double sec = 12 * 3600.0 + time;
-  char stamp[64];
-  const int h = int(sec / 3600), m = int(std::fmod(sec, 3600.0) / 60);
-  std::snprintf(stamp, sizeof(stamp), "%s %02d:%02d:%012.9f", date_.c_str(), h, m,
-                std::fmod(sec, 60.0));
-  std::string s = stamp;
-  s[4] = '-';
-  s[7] = '-';
-  stamps_.push_back(s);
-  std::ostringstream pose;
-  pose.precision(9);
-  const Eigen::Matrix<double, 3, 4> M = T_world_cam.matrix().topRows<3>();
-  for (int r = 0; r < 3; ++r) {
-    for (int c = 0; c < 4; ++c) pose << (r || c ? " " : "") << std::scientific << M(r, c);
-  }
-  poses_.push_back(pose.str());
+  // KITTI timestamps: a fixed synthetic day.
+  stamps_.push_back(kitti_timestamp(date_, 12 * 3600.0 + time));
+  poses_.push_back(kitti_pose_line(T_world_cam));
 }
 
 DriveRecord KittiDriveWriter::finish() {
@@ -119,22 +150,8 @@ DriveRecord KittiDriveWriter::finish() {
   write_text_atomic((d / "image_02/timestamps.txt").string(), stamps);
   write_text_atomic((d / "poses.txt").string(), poses);
 
-  const PinholeCamera& c = camera_;
-  std::ostringstream calib;
-  calib.precision(9);
-  calib << std::scientific;
-  calib << "calib_time: " << date_ << " synthetic\n"
-        << "corner_dist: 0.000000e+00\n"
-        << "S_02: " << double(c.width) << " " << double(c.height) << "\n"
-        << "K_02: " << c.fx << " 0 " << c.cx << " 0 " << c.fy << " " << c.cy << " 0 0 1\n"
-        << "D_02: 0 0 0 0 0\n"
-        << "R_02: 1 0 0 0 1 0 0 0 1\n"
-        << "T_02: 0 0 0\n"
-        << "S_rect_02: " << double(c.width) << " " << double(c.height) << "\n"
-        << "R_rect_02: 1 0 0 0 1 0 0 0 1\n"
-        << "P_rect_02: " << c.fx << " 0 " << c.cx << " 0 0 " << c.fy << " " << c.cy
-        << " 0 0 0 1 0\n";
-  write_text_atomic((fs::path(root_) / date_ / "calib_cam_to_cam.txt").string(), calib.str());
+  write_text_atomic((fs::path(root_) / date_ / "calib_cam_to_cam.txt").string(),
+                    kitti_calib_text(date_, camera_, "synthetic"));
   return record_;
 }
 

@@ -53,6 +53,20 @@ void write_png_atomic(const std::string& path, const cv::Mat& image);
 // Writes text the same way.
 void write_text_atomic(const std::string& path, const std::string& text);
 
+// The text of the layout's files, shared with rcvc_bag_extract's writer:
+// an image's file name, "%010d.png";
+std::string kitti_frame_name(int index);
+// a drive's folder, "<date>/<date>_drive_<NNNN>_sync";
+std::string kitti_drive_folder(const std::string& date, int drive_number);
+// one poses.txt line (the camera-to-world pose's top 3x4, row-major);
+std::string kitti_pose_line(const Eigen::Isometry3d& T_world_cam);
+// one timestamps.txt line, "YYYY-MM-DD HH:MM:SS.nnnnnnnnn", from a "YYYY_MM_DD" date and
+// the seconds since that day's midnight;
+std::string kitti_timestamp(const std::string& date, double seconds_of_day);
+// calib_cam_to_cam.txt for one rectified camera as image_02 (`note` follows calib_time).
+std::string kitti_calib_text(const std::string& date, const PinholeCamera& camera,
+                             const std::string& note);
+
 // KITTI depth PNG: uint16 metres x 256, 0 where depth <= 0 or not representable.
 cv::Mat depth_to_kitti_png(const cv::Mat& depth);
 cv::Mat kitti_png_to_depth(const cv::Mat& png);
