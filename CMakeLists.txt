@@ -205,6 +205,13 @@ if(CATKIN_ENABLE_TESTING)
   target_link_libraries(test_ros_synth_bag rcvc_depth_ros gtest_main)
   target_compile_definitions(test_ros_synth_bag PRIVATE ${RCVC_TEST_DEFS})
 
+  catkin_add_gtest(test_ros_bag_extract test/ros/test_bag_extract.cpp)
+  target_link_libraries(test_ros_bag_extract rcvc_depth_ros gtest_main)
+  target_compile_definitions(test_ros_bag_extract PRIVATE ${RCVC_TEST_DEFS}
+    RCVC_TRAIN_BIN="$<TARGET_FILE:rcvc_train>" RCVC_SYNTH_BIN="$<TARGET_FILE:rcvc_synth>"
+    RCVC_BAG_EXTRACT_BIN="$<TARGET_FILE:rcvc_bag_extract>" RCVC_INFO_BIN="$<TARGET_FILE:rcvc_info>")
+  add_dependencies(test_ros_bag_extract rcvc_train rcvc_synth rcvc_bag_extract rcvc_info)
+
   add_rostest_gtest(test_synth_bag_play test/ros/synth_bag_play.test test/ros/test_synth_bag_play.cpp)
   target_link_libraries(test_synth_bag_play rcvc_depth_ros ${GTEST_LIBRARIES})
 
