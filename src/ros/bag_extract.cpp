@@ -422,6 +422,7 @@ BagExtractSummary extract_into(const BagExtractOptions& o, const std::string& ro
         try {
           if (frame.empty()) throw tf2::LookupException("the image has no frame_id");
           T_world_cam = tf2::transformToEigen(tf[b]->lookupTransform(fixed_frame, frame, stamp));
+          if (s.camera_frame.empty()) s.camera_frame = frame;
         } catch (const tf2::TransformException& e) {
           if (o.skip_missing_tf) {
             ++s.no_tf;

@@ -609,7 +609,7 @@ TEST_F(BagExtract, RealKittiFramesExtractAndFineTuneWithTheLossGoingDown) {
                     " --split splits/bag/train_files.txt --init " + RCVC_SOURCE_DIR +
                     "/models/default_metric.rcvc --pose-source dataset --batch-size 2 --workers 1"
                     " --max-steps 24 --log-every 1 --learning-rate 1e-4 --threads 2 --out " +
-                    out.string(),
+                    out.string() + " --export " + (out / "mine.rcvc").string() + " --export-all",
                 &log),
             0)
       << log;
@@ -632,8 +632,9 @@ TEST_F(BagExtract, RealKittiFramesExtractAndFineTuneWithTheLossGoingDown) {
   }
   std::printf("photometric loss: first 6 steps %.4f, last 6 steps %.4f\n", first, last);
   EXPECT_LT(last, first * 0.97);
-  // The fine-tuned model keeps the shipped one's input size and says it is metric.
-  ASSERT_EQ(run(std::string(RCVC_INFO_BIN) + " --model " + (out / "checkpoint.rcvc").string(), &log), 0)
+  // The exported model (what the nodelet loads) keeps the shipped one's input size and
+  // says it is metric.
+  ASSERT_EQ(run(std::string(RCVC_INFO_BIN) + " --model " + (out / "mine.rcvc").string(), &log), 0)
       << log;
   EXPECT_NE(log.find("ResNet-18, input 320x96, depth 0.1..100, metric (scale 1)"), std::string::npos)
       << log;

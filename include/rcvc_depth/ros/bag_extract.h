@@ -58,6 +58,7 @@ struct BagExtractSummary {
   double gap = 0;  // seconds, as used
   size_t train_entries = 0, val_entries = 0;
   std::string date, train_split, val_split;  // split paths relative to out
+  std::string camera_frame;                  // the TF frame of the first pose
 };
 
 // Throws BagExtractError (bag, camera_info, encoding, size, TF, distortion problems).
