@@ -68,8 +68,7 @@ std::unique_ptr<rosbag::Bag> open_bag(const std::string& path) {
 // The camera model of the written images: intrinsics after rectification, and the
 // rectification maps when the camera is distorted.
 struct Calibration {
-  int width = 0, height = 0;
-  double fx = 0, fy = 0, cx = 0, cy = 0;
+  synth::PinholeCamera camera;
   cv::Mat map1, map2;  // empty: the images are written as they are
 };
 
@@ -88,16 +87,16 @@ Calibration calibration_from(const sensor_msgs::CameraInfo& info, const sensor_m
                           "supported (record the camera without binning / ROI)");
   }
   Calibration c;
-  c.width = int(img.width);
-  c.height = int(img.height);
+  c.camera.width = int(img.width);
+  c.camera.height = int(img.height);
   const bool distorted =
       std::any_of(info.D.begin(), info.D.end(), [](double d) { return d != 0.0; });
   if (!distorted) {
     const core::PinholeIntrinsics k = intrinsics_from(info);
-    c.fx = k.fx;
-    c.fy = k.fy;
-    c.cx = k.cx;
-    c.cy = k.cy;
+    c.camera.fx = k.fx;
+    c.camera.fy = k.fy;
+    c.camera.cx = k.cx;
+    c.camera.cy = k.cy;
     return c;
   }
   std::ostringstream d;
@@ -115,7 +114,7 @@ Calibration calibration_from(const sensor_msgs::CameraInfo& info, const sensor_m
     P = (cv::Mat_<double>(3, 3) << info.P[0], info.P[1], info.P[2], info.P[4], info.P[5],
          info.P[6], info.P[8], info.P[9], info.P[10]);
   }
-  const cv::Size size(c.width, c.height);
+  const cv::Size size(c.camera.width, c.camera.height);
   const std::string& m = info.distortion_model;
   if ((m == "plumb_bob" || m == "rational_polynomial") &&
       (info.D.size() == 4 || info.D.size() == 5 || info.D.size() == 8 || info.D.size() == 12 ||
@@ -129,10 +128,10 @@ Calibration calibration_from(const sensor_msgs::CameraInfo& info, const sensor_m
                           "rational_polynomial with 4, 5, 8, 12 or 14 coefficients, equidistant "
                           "with 4)");
   }
-  c.fx = P.at<double>(0, 0);
-  c.fy = P.at<double>(1, 1);
-  c.cx = P.at<double>(0, 2);
-  c.cy = P.at<double>(1, 2);
+  c.camera.fx = P.at<double>(0, 0);
+  c.camera.fy = P.at<double>(1, 1);
+  c.camera.cx = P.at<double>(0, 2);
+  c.camera.cy = P.at<double>(1, 2);
   return c;
 }
 
@@ -383,9 +382,10 @@ BagExtractSummary extract_into(const BagExtractOptions& o, const std::string& ro
       core::ColorOrder order;
       const std::string bad = image_to_mat(*img, &mat, &order);
       if (!bad.empty()) throw BagExtractError(where + ": " + bad);
-      if (s.width && (int(img->width) != s.width || int(img->height) != s.height)) {
-        throw BagExtractError(where + ": the image size changed from " + std::to_string(s.width) +
-                              "x" + std::to_string(s.height) + " to " +
+      const synth::PinholeCamera& cam = s.camera;
+      if (cam.width && (int(img->width) != cam.width || int(img->height) != cam.height)) {
+        throw BagExtractError(where + ": the image size changed from " + std::to_string(cam.width) +
+                              "x" + std::to_string(cam.height) + " to " +
                               std::to_string(img->width) + "x" + std::to_string(img->height) +
                               " (one camera size per extraction: split the recording)");
       }
@@ -395,23 +395,19 @@ BagExtractSummary extract_into(const BagExtractOptions& o, const std::string& ro
         throw BagExtractError("camera_info on " + at(info_topic, info->header.stamp) + ": " + info_bad);
       if (!calibrated_info || !same_info(*info, *calibrated_info)) {
         const Calibration c = calibration_from(*info, *img, o.rectify, at(info_topic, info->header.stamp));
-        if (calibrated_info && (c.fx != calib.fx || c.fy != calib.fy || c.cx != calib.cx ||
-                                c.cy != calib.cy)) {
+        const synth::PinholeCamera& a = cam;
+        const synth::PinholeCamera& n = c.camera;
+        if (calibrated_info && (a.fx != n.fx || a.fy != n.fy || a.cx != n.cx || a.cy != n.cy)) {
           std::ostringstream msg;
           msg << "camera_info on " << at(info_topic, info->header.stamp)
-              << ": the calibration changed (fx fy cx cy " << calib.fx << " " << calib.fy << " "
-              << calib.cx << " " << calib.cy << " -> " << c.fx << " " << c.fy << " " << c.cx
-              << " " << c.cy << "); one calibration per extraction: split the recording";
+              << ": the calibration changed (fx fy cx cy " << a.fx << " " << a.fy << " " << a.cx
+              << " " << a.cy << " -> " << n.fx << " " << n.fy << " " << n.cx << " " << n.cy
+              << "); one calibration per extraction: split the recording";
           throw BagExtractError(msg.str());
         }
         calib = c;
         calibrated_info = info;
-        s.width = c.width;
-        s.height = c.height;
-        s.fx = c.fx;
-        s.fy = c.fy;
-        s.cx = c.cx;
-        s.cy = c.cy;
+        s.camera = c.camera;
         s.rectified = !c.map1.empty();
       }
 
@@ -459,15 +455,8 @@ BagExtractSummary extract_into(const BagExtractOptions& o, const std::string& ro
         << s.gap << " s)";
     throw BagExtractError(msg.str());
   }
-  synth::PinholeCamera camera;
-  camera.width = s.width;
-  camera.height = s.height;
-  camera.fx = s.fx;
-  camera.fy = s.fy;
-  camera.cx = s.cx;
-  camera.cy = s.cy;
   synth::write_text_atomic((fs::path(root) / s.date / "calib_cam_to_cam.txt").string(),
-                           synth::kitti_calib_text(s.date, camera,
+                           synth::kitti_calib_text(s.date, s.camera,
                                                    s.rectified ? "from camera_info, rectified"
                                                                : "from camera_info"));
   writer.finish_splits();

@@ -11,10 +11,9 @@
 
 namespace rcvc_depth {
 namespace ros_layer {
-namespace {
 
-geometry_msgs::TransformStamped to_msg(const Eigen::Isometry3d& T, const ros::Time& stamp,
-                                       const std::string& parent, const std::string& child) {
+geometry_msgs::TransformStamped transform_msg(const Eigen::Isometry3d& T, const ros::Time& stamp,
+                                              const std::string& parent, const std::string& child) {
   geometry_msgs::TransformStamped m;
   m.header.stamp = stamp;
   m.header.frame_id = parent;
@@ -29,8 +28,6 @@ geometry_msgs::TransformStamped to_msg(const Eigen::Isometry3d& T, const ros::Ti
   m.transform.rotation.w = q.w();
   return m;
 }
-
-}  // namespace
 
 SynthBagWriter::SynthBagWriter(const std::string& path, const core::synth::PinholeCamera& camera,
                                const Eigen::Isometry3d& T_base_cam, SynthBagTopics topics)
@@ -77,8 +74,8 @@ void SynthBagWriter::add(double time, const Eigen::Isometry3d& T_odom_base,
   info.P = {camera_.fx, 0, camera_.cx, 0, 0, camera_.fy, camera_.cy, 0, 0, 0, 1, 0};
 
   tf2_msgs::TFMessage tf;
-  tf.transforms.push_back(to_msg(T_odom_base, stamp, topics_.odom_frame, topics_.base_frame));
-  tf.transforms.push_back(to_msg(T_base_cam_, stamp, topics_.base_frame, topics_.camera_frame));
+  tf.transforms.push_back(transform_msg(T_odom_base, stamp, topics_.odom_frame, topics_.base_frame));
+  tf.transforms.push_back(transform_msg(T_base_cam_, stamp, topics_.base_frame, topics_.camera_frame));
 
   bag_.write(topics_.tf, stamp, tf);
   bag_.write(topics_.image, stamp, img);

@@ -138,8 +138,8 @@ int main(int argc, char** argv) {
         "  poses: %s\n"
         "  splits: %s (%zu snippets), %s (%zu)\n",
         s.images_read, s.frames_written, s.drives, o.out.c_str(), sec, s.outside_range,
-        s.not_every, s.too_close, s.no_tf, s.dropped_short_drive_frames, s.gap, s.width, s.height,
-        s.fx, s.fy, s.cx, s.cy, s.rectified ? " (rectified from camera_info)" : "",
+        s.not_every, s.too_close, s.no_tf, s.dropped_short_drive_frames, s.gap, s.camera.width,
+        s.camera.height, s.camera.fx, s.camera.fy, s.camera.cx, s.camera.cy, s.rectified ? " (rectified from camera_info)" : "",
         s.poses ? ("from TF, " + o.fixed_frame + " -> " + s.camera_frame).c_str()
                 : "none (no /tf in the bags, or --no-tf)",
         s.train_split.c_str(), s.train_entries, s.val_split.c_str(), s.val_entries);

@@ -27,12 +27,14 @@
 #include <vector>
 
 #include "rcvc_depth/ros/bag_extract.h"
+#include "rcvc_depth/ros/synth_bag_writer.h"
 
 namespace fs = std::filesystem;
 using rcvc_depth::ros_layer::BagExtractError;
 using rcvc_depth::ros_layer::BagExtractOptions;
 using rcvc_depth::ros_layer::BagExtractSummary;
 using rcvc_depth::ros_layer::extract_bags;
+using rcvc_depth::ros_layer::transform_msg;
 
 namespace {
 
@@ -131,22 +133,6 @@ sensor_msgs::CameraInfo camera_info(const ros::Time& stamp, int w, int h, double
   return info;
 }
 
-geometry_msgs::TransformStamped transform(const ros::Time& stamp, const Eigen::Isometry3d& T,
-                                          const std::string& parent, const std::string& child) {
-  geometry_msgs::TransformStamped m;
-  m.header.stamp = stamp;
-  m.header.frame_id = parent;
-  m.child_frame_id = child;
-  m.transform.translation.x = T.translation().x();
-  m.transform.translation.y = T.translation().y();
-  m.transform.translation.z = T.translation().z();
-  const Eigen::Quaterniond q(T.rotation());
-  m.transform.rotation.x = q.x();
-  m.transform.rotation.y = q.y();
-  m.transform.rotation.z = q.z();
-  m.transform.rotation.w = q.w();
-  return m;
-}
 
 // A small bag on /camera/image_raw + /camera/camera_info + /tf (odom -> cam, 1 m a frame
 // along z): the test of each bad input changes one thing.
@@ -167,7 +153,7 @@ void write_bag(const fs::path& path, const std::vector<Frame>& frames) {
       tf2_msgs::TFMessage tf;
       Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
       T.translation() = Eigen::Vector3d(0, 0, f.t * 10);
-      tf.transforms.push_back(transform(stamp, T, "odom", "cam"));
+      tf.transforms.push_back(transform_msg(T, stamp, "odom", "cam"));
       bag.write("/tf", stamp, tf);
     }
     bag.write("/camera/image_raw", stamp, img);
@@ -377,7 +363,7 @@ TEST_F(BagExtract, ADistortedCameraIsRectifiedOntoItsPinholeProjection) {
   const BagExtractSummary s = extract_bags(o);
   EXPECT_TRUE(s.rectified);
   EXPECT_FALSE(s.poses);
-  EXPECT_DOUBLE_EQ(s.fx, fx);
+  EXPECT_DOUBLE_EQ(s.camera.fx, fx);
   const cv::Mat out = cv::imread(
       (kRoot / "rectified" / s.date / (s.date + "_drive_0001_sync") / "image_02/data/0000000000.png")
           .string(),
@@ -546,7 +532,7 @@ TEST_F(BagExtract, RealKittiFramesExtractAndFineTuneWithTheLossGoingDown) {
   {
     rosbag::Bag bag((kRoot / "kitti.bag").string(), rosbag::bagmode::Write);
     tf2_msgs::TFMessage statics;  // base_link -> camera: identity, as /tf_static
-    statics.transforms.push_back(transform(stamp_at(0), Eigen::Isometry3d::Identity(),
+    statics.transforms.push_back(transform_msg(Eigen::Isometry3d::Identity(), stamp_at(0),
                                            "base_link", "camera_gray_left"));
     bag.write("/tf_static", stamp_at(0), statics);
     for (size_t i = 0; i < 6; ++i) {
@@ -560,7 +546,7 @@ TEST_F(BagExtract, RealKittiFramesExtractAndFineTuneWithTheLossGoingDown) {
       for (int r = 0; r < 3; ++r)
         for (int c = 0; c < 4; ++c) T.matrix()(r, c) = poses[i][r * 4 + c];
       tf2_msgs::TFMessage tf;
-      tf.transforms.push_back(transform(stamp, T, "odom", "base_link"));
+      tf.transforms.push_back(transform_msg(T, stamp, "odom", "base_link"));
       bag.write("/tf", stamp, tf);
       sensor_msgs::Image m;
       m.header.stamp = stamp;

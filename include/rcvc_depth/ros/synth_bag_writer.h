@@ -2,6 +2,7 @@
 // camera_info with identical stamps, and /tf odom -> base_link -> camera optical frame.
 #pragma once
 
+#include <geometry_msgs/TransformStamped.h>
 #include <rosbag/bag.h>
 
 #include <Eigen/Geometry>
@@ -20,6 +21,10 @@ struct SynthBagTopics {
   std::string base_frame = "base_link";
   std::string camera_frame = "camera_optical_frame";
 };
+
+// A TF message for T (parent <- child: p_parent = T p_child).
+geometry_msgs::TransformStamped transform_msg(const Eigen::Isometry3d& T, const ros::Time& stamp,
+                                              const std::string& parent, const std::string& child);
 
 // Bag stamps start here (seconds since the epoch) so they are valid ROS times.
 constexpr double kSynthBagEpoch = 1700000000.0;
