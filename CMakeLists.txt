@@ -68,6 +68,7 @@ add_library(rcvc_depth_core
   src/core/synth/renderer.cpp
   src/core/synth/sequence.cpp
   src/core/synth/kitti_writer.cpp
+  src/core/cli.cpp
 )
 # PUBLIC on purpose: the core headers include OpenCV and Eigen; target-scoped, so core
 # stays free of ROS include paths.
@@ -214,6 +215,16 @@ if(CATKIN_ENABLE_TESTING)
 
   add_rostest_gtest(test_synth_bag_play test/ros/synth_bag_play.test test/ros/test_synth_bag_play.cpp)
   target_link_libraries(test_synth_bag_play rcvc_depth_ros ${GTEST_LIBRARIES})
+
+  catkin_add_gtest(test_core_cli test/core/test_cli.cpp)
+  target_link_libraries(test_core_cli rcvc_depth_core gtest_main)
+  set(rcvc_cli_tools rcvc_info rcvc_infer rcvc_eval rcvc_adapt rcvc_synth rcvc_train rcvc_bag_extract)
+  foreach(tool ${rcvc_cli_tools})
+    string(TOUPPER ${tool} tool_upper)
+    target_compile_definitions(test_core_cli PRIVATE
+      "${tool_upper}_BIN=\"$<TARGET_FILE:${tool}>\"")
+  endforeach()
+  add_dependencies(test_core_cli ${rcvc_cli_tools})
 
   catkin_add_gtest(test_core_ros_free test/core/test_ros_free.cpp)
   target_link_libraries(test_core_ros_free gtest_main)

@@ -12,6 +12,7 @@
 #include <string>
 
 #include "rcvc_depth/core/adaptation.h"
+#include "rcvc_depth/core/cli.h"
 #include "rcvc_depth/core/dataset.h"
 #include "rcvc_depth/core/threads.h"
 
@@ -29,31 +30,6 @@ struct Options {
   std::string export_path;
 };
 
-void usage() {
-  const AdaptationConfig d;
-  std::printf(
-      "usage: rcvc_adapt --model FILE.rcvc --drive DIR [options]\n"
-      "  --model FILE          checkpoint to start from (DepthNet; PoseNet, OffsetNet if present)\n"
-      "  --drive DIR           a drive folder of KITTI raw layout (image_02/data/*.png)\n"
-      "  --calib FILE          calib_cam_to_cam.txt (default DIR/../calib_cam_to_cam.txt)\n"
-      "  --frames A:B          frame range, B inclusive (default all)\n"
-      "  --stride N            frames between window members (default 1)\n"
-      "  --passes P            feed the frames P times, as a longer stream (default 1)\n"
-      "  --gt-poses            poses from DIR/poses.txt (camera to world) instead of PoseNet\n"
-      "  --fine-tune           take optimiser steps (otherwise consistency only)\n"
-      "  --lr X                learning rate (default %g)\n"
-      "  --train-parts LIST    comma list of encoder,decoder,pose,offset (default "
-      "encoder,decoder,pose)\n"
-      "  --steps-per-window N  (default %d)\n"
-      "  --holdout-every N     guard windows (default %d)\n"
-      "  --guard X             relative worsening that rolls back (default %g)\n"
-      "  --checkpoint-dir DIR  checkpoints (with --checkpoint-every N steps, and at the end)\n"
-      "  --checkpoint-every N  (default 0: only at the end)\n"
-      "  --export FILE         write the adapted DepthNet (fp16) here at the end\n"
-      "  --threads N           torch threads (default all cores)\n",
-      d.learning_rate, d.steps_per_window, d.holdout_every, d.guard_threshold);
-}
-
 std::vector<std::string> split_list(const std::string& s) {
   std::vector<std::string> out;
   size_t start = 0;
@@ -68,66 +44,37 @@ std::vector<std::string> split_list(const std::string& s) {
   return out;
 }
 
-bool parse(int argc, char** argv, Options* o) {
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    auto value = [&]() -> std::string {
-      if (i + 1 >= argc) throw std::invalid_argument(a + " needs a value");
-      return argv[++i];
-    };
-    if (a == "--help" || a == "-h") return false;
-    if (a == "--model")
-      o->adapt.model_path = value();
-    else if (a == "--drive")
-      o->drive = value();
-    else if (a == "--calib")
-      o->calib = value();
-    else if (a == "--frames") {
-      const std::string v = value();
-      const size_t c = v.find(':');
-      if (c == std::string::npos) throw std::invalid_argument("--frames wants A:B");
-      o->first = std::stoi(v.substr(0, c));
-      o->last = std::stoi(v.substr(c + 1));
-    } else if (a == "--stride")
-      o->stride = std::stoi(value());
-    else if (a == "--passes")
-      o->passes = std::stoi(value());
-    else if (a == "--gt-poses")
-      o->gt_poses = true;
-    else if (a == "--fine-tune")
-      o->adapt.fine_tune = true;
-    else if (a == "--lr")
-      o->adapt.learning_rate = std::stod(value());
-    else if (a == "--train-parts")
-      o->adapt.train_parts = split_list(value());
-    else if (a == "--steps-per-window")
-      o->adapt.steps_per_window = std::stoi(value());
-    else if (a == "--holdout-every")
-      o->adapt.holdout_every = std::stoi(value());
-    else if (a == "--guard")
-      o->adapt.guard_threshold = std::stod(value());
-    else if (a == "--checkpoint-dir")
-      o->adapt.checkpoint_dir = value();
-    else if (a == "--checkpoint-every")
-      o->adapt.checkpoint_every = std::stoi(value());
-    else if (a == "--export")
-      o->export_path = value();
-    else if (a == "--threads")
-      o->threads = std::stoi(value());
-    else {
-      std::fprintf(stderr, "rcvc_adapt: unknown argument '%s'\n", a.c_str());
-      return false;
-    }
-  }
-  if (o->adapt.model_path.empty() || o->drive.empty()) {
-    std::fprintf(stderr, "rcvc_adapt: --model and --drive are required\n");
-    return false;
-  }
-  if (o->stride < 1 || o->passes < 1) {
-    std::fprintf(stderr, "rcvc_adapt: --stride and --passes must be >= 1\n");
-    return false;
-  }
-  return true;
+// The option table; the checks across options are main's.
+void add_options(cli::Parser& p, Options* o) {
+  AdaptationConfig& a = o->adapt;
+  p.text("model", &a.model_path,
+         "checkpoint to start from (DepthNet; PoseNet, OffsetNet if present) [required]", "FILE")
+      .text("drive", &o->drive, "a drive folder of KITTI raw layout (image_02/data/*.png) [required]",
+            "DIR")
+      .text("calib", &o->calib, "calib_cam_to_cam.txt (default DIR/../calib_cam_to_cam.txt)", "FILE")
+      .custom("frames", "A:B", "frame range, B inclusive", "all",
+              [o](const std::string& v) {
+                const size_t c = v.find(':');
+                if (c == std::string::npos) throw std::invalid_argument("wants A:B, not '" + v + "'");
+                o->first = std::stoi(v.substr(0, c));
+                o->last = std::stoi(v.substr(c + 1));
+              })
+      .number("stride", &o->stride, "frames between window members")
+      .number("passes", &o->passes, "feed the frames P times, as a longer stream", "P")
+      .flag("gt-poses", &o->gt_poses, "poses from DIR/poses.txt (camera to world) instead of PoseNet")
+      .flag("fine-tune", &a.fine_tune, "take optimiser steps (otherwise consistency only)")
+      .number("lr", &a.learning_rate, "learning rate")
+      .custom("train-parts", "LIST", "comma list of encoder,decoder,pose,offset",
+              "encoder,decoder,pose",
+              [o](const std::string& v) { o->adapt.train_parts = split_list(v); })
+      .number("steps-per-window", &a.steps_per_window, "optimiser steps per window")
+      .number("holdout-every", &a.holdout_every, "every N-th window is held out for the guard")
+      .number("guard", &a.guard_threshold, "relative worsening that rolls back")
+      .text("checkpoint-dir", &a.checkpoint_dir,
+            "checkpoints (with --checkpoint-every N steps, and at the end)", "DIR")
+      .number("checkpoint-every", &a.checkpoint_every, "accepted steps between checkpoints (0: only at the end)")
+      .text("export", &o->export_path, "write the adapted DepthNet (fp16) here at the end", "FILE")
+      .number("threads", &o->threads, "torch threads (0: all cores)");
 }
 
 // The drive's camera-to-world poses (core::read_poses, one reader for training and here).
@@ -154,11 +101,15 @@ double median(std::vector<double> v) {
 int main(int argc, char** argv) {
   prepare_process(argv);
   Options opt;
+  cli::Parser cli("rcvc_adapt", "--model FILE.rcvc --drive DIR [options]",
+                  "Online adaptation over a recorded drive, offline: the adaptation nodelet's "
+                  "windows and guard.");
+  add_options(cli, &opt);
+  if (const int rc = cli.parse(argc, argv); rc >= 0) return rc;
+  if (opt.adapt.model_path.empty() || opt.drive.empty())
+    return cli.usage_error("--model and --drive are required");
+  if (opt.stride < 1 || opt.passes < 1) return cli.usage_error("--stride and --passes must be >= 1");
   try {
-    if (!parse(argc, argv, &opt)) {
-      usage();
-      return 2;
-    }
     configure_threads(opt.threads);
     const fs::path images = fs::path(opt.drive) / "image_02" / "data";
     std::vector<std::string> files;

@@ -7,13 +7,13 @@
 #include <chrono>
 #include <csignal>
 #include <cstdio>
-#include <functional>
-#include <sstream>
 #include <string>
 #include <vector>
 
+#include "rcvc_depth/core/cli.h"
 #include "rcvc_depth/ros/bag_extract.h"
 
+namespace cli = rcvc_depth::core::cli;
 using rcvc_depth::ros_layer::BagExtractOptions;
 using rcvc_depth::ros_layer::BagExtractSummary;
 
@@ -22,58 +22,32 @@ namespace {
 std::atomic<bool> g_stop{false};
 void on_signal(int) { g_stop = true; }
 
-struct Option {
-  std::string name, value_name, help;
-  std::function<void(const std::string&)> set;  // flags get ""
-};
-
-std::vector<Option> options(BagExtractOptions& o) {
-  auto str = [](std::string* p) { return [p](const std::string& v) { *p = v; }; };
-  auto num = [](auto* p, const std::string& name) {
-    return [p, name](const std::string& v) {
-      std::istringstream is(v);
-      if (!(is >> *p) || !is.eof())
-        throw std::invalid_argument("--" + name + ": not a number: '" + v + "'");
-    };
-  };
-  return {
-      {"out", "DIR", "dataset root to create (must not exist) [required]", str(&o.out)},
-      {"image-topic", "T", "sensor_msgs/Image topic (default " + o.image_topic + ")",
-       str(&o.image_topic)},
-      {"camera-info-topic", "T", "CameraInfo topic (default: the image topic's namespace + /camera_info)",
-       str(&o.camera_info_topic)},
-      {"fixed-frame", "F", "TF frame the camera poses are given in (default " + o.fixed_frame + ")",
-       str(&o.fixed_frame)},
-      {"camera-frame", "F", "the camera's TF frame (default: each image's header.frame_id)",
-       str(&o.camera_frame)},
-      {"no-tf", "", "ignore /tf: no poses.txt (train with --pose-source posenet)",
-       [&o](const std::string&) { o.use_tf = false; }},
-      {"skip-missing-tf", "", "drop frames without a transform instead of stopping",
-       [&o](const std::string&) { o.skip_missing_tf = true; }},
-      {"every", "N", "keep every N-th image (default 1)", num(&o.every, "every")},
-      {"start", "S", "skip the first S seconds after the first image", num(&o.start, "start")},
-      {"end", "S", "stop S seconds after the first image (default: the end)", num(&o.end, "end")},
-      {"min-distance", "M",
-       "skip frames until the camera moved M metres (stationary frames teach nothing; needs TF)",
-       num(&o.min_distance, "min-distance")},
-      {"gap", "S", "a pause over S seconds starts a new drive (default: 3x the median period)",
-       num(&o.gap, "gap")},
-      {"val-fraction", "F", "last share of each drive held out as splits/<split>/val_files.txt (default 0.1)",
-       num(&o.val_fraction, "val-fraction")},
-      {"no-rectify", "", "refuse distorted cameras instead of rectifying them",
-       [&o](const std::string&) { o.rectify = false; }},
-      {"date", "D", "date folder name YYYY_MM_DD (default: the first image's UTC date)",
-       str(&o.date)},
-      {"split", "NAME", "split folder under splits/ (default " + o.split + ")", str(&o.split)},
-  };
-}
-
-void usage(const std::vector<Option>& opts) {
-  std::printf("usage: rcvc_bag_extract --out DIR [options] BAG [BAG ...]\n");
-  for (const auto& op : opts) {
-    const std::string left = "--" + op.name + (op.value_name.empty() ? "" : " " + op.value_name);
-    std::printf("  %-24s %s\n", left.c_str(), op.help.c_str());
-  }
+void add_options(cli::Parser& p, BagExtractOptions& o) {
+  p.text("out", &o.out, "dataset root to create (must not exist) [required]", "DIR")
+      .text("image-topic", &o.image_topic, "sensor_msgs/Image topic", "T")
+      .text("camera-info-topic", &o.camera_info_topic,
+            "CameraInfo topic (default: the image topic's namespace + /camera_info)", "T")
+      .text("fixed-frame", &o.fixed_frame, "TF frame the camera poses are given in", "F")
+      .text("camera-frame", &o.camera_frame,
+            "the camera's TF frame (default: each image's header.frame_id)", "F")
+      .flag("no-tf", &o.use_tf, "ignore /tf: no poses.txt (train with --pose-source posenet)",
+            false)
+      .flag("skip-missing-tf", &o.skip_missing_tf, "drop frames without a transform instead of stopping")
+      .number("every", &o.every, "keep every N-th image")
+      .number("start", &o.start, "skip the first S seconds after the first image", "S")
+      .number("end", &o.end, "stop S seconds after the first image (-1: the end)", "S")
+      .number("min-distance", &o.min_distance,
+              "skip frames until the camera moved M metres (stationary frames teach nothing; "
+              "needs TF)",
+              "M")
+      .number("gap", &o.gap, "a pause over S seconds starts a new drive (0: 3x the median period)",
+              "S")
+      .number("val-fraction", &o.val_fraction,
+              "last share of each drive held out as splits/<split>/val_files.txt", "F")
+      .flag("no-rectify", &o.rectify, "refuse distorted cameras instead of rectifying them", false)
+      .text("date", &o.date, "date folder name YYYY_MM_DD (default: the first image's UTC date)", "D")
+      .text("split", &o.split, "split folder under splits/", "NAME")
+      .positional("BAG", &o.bags);
 }
 
 void progress_bar(size_t done, size_t total) {
@@ -92,35 +66,13 @@ void progress_bar(size_t done, size_t total) {
 
 int main(int argc, char** argv) {
   BagExtractOptions o;
-  const std::vector<Option> opts = options(o);
-  try {
-    for (int i = 1; i < argc; ++i) {
-      const std::string a = argv[i];
-      if (a == "--help" || a == "-h") {
-        usage(opts);
-        return 0;
-      }
-      if (a.rfind("--", 0) != 0) {
-        o.bags.push_back(a);
-        continue;
-      }
-      const std::string name = a.substr(2);
-      const Option* op = nullptr;
-      for (const auto& x : opts) op = x.name == name ? &x : op;
-      if (!op) throw std::invalid_argument("unknown option --" + name);
-      if (op->value_name.empty()) {
-        op->set("");
-      } else {
-        if (i + 1 >= argc) throw std::invalid_argument("--" + name + " needs a value");
-        op->set(argv[++i]);
-      }
-    }
-    if (o.out.empty()) throw std::invalid_argument("--out is required");
-    if (o.bags.empty()) throw std::invalid_argument("no bag given");
-  } catch (const std::exception& e) {
-    std::fprintf(stderr, "rcvc_bag_extract: %s (--help lists the options)\n", e.what());
-    return 2;
-  }
+  cli::Parser cli("rcvc_bag_extract", "--out DIR [options] BAG [BAG ...]",
+                  "rosbags (Image + CameraInfo, optional /tf + /tf_static) -> the KITTI raw layout "
+                  "rcvc_train reads.");
+  add_options(cli, o);
+  if (const int rc = cli.parse(argc, argv); rc >= 0) return rc;
+  if (o.out.empty()) return cli.usage_error("--out is required");
+  if (o.bags.empty()) return cli.usage_error("no bag given");
 
   std::signal(SIGINT, on_signal);
   std::signal(SIGTERM, on_signal);

@@ -15,6 +15,7 @@
 
 #include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/camera_height_scale.h"
+#include "rcvc_depth/core/cli.h"
 #include "rcvc_depth/core/dataset.h"
 #include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/depth_model.h"
@@ -29,39 +30,6 @@ using namespace rcvc_depth::core;
 namespace fs = std::filesystem;
 
 namespace {
-
-void usage() {
-  std::printf(
-      "usage: rcvc_eval (--model FILE.rcvc | --constant) --data ROOT [options]\n"
-      "  --model FILE       checkpoint to evaluate\n"
-      "  --constant         score a constant-depth predictor instead (a floor to beat)\n"
-      "  --data ROOT        dataset root in KITTI raw layout\n"
-      "  --split FILE       split list, relative to ROOT or absolute\n"
-      "                     (default splits/synthetic/test_files.txt)\n"
-      "  --gt png|velodyne|kitti-object  ground truth: proj_depth/groundtruth PNGs (ours, KITTI\n"
-      "                     depth), Velodyne scans projected through the raw calibration, or a\n"
-      "                     KITTI object folder as ROOT (image_2/, velodyne/, calib/: every "
-      "image,\n"
-      "                     no split) (default png)\n"
-      "  --per-frame        also print abs_rel and a1 of every frame\n"
-      "  --median-scaling auto|on|off   auto: on unless the model card says metric (default auto)\n"
-      "  --scale S          fixed factor on predictions before scaling (default 1)\n"
-      "  --crop auto|garg|none          auto: Garg crop for KITTI-size (>= 1000 px wide) ground "
-      "truth\n"
-      "  --camera-height H  also run the nodelet's scale_mode camera_height (camera H m above\n"
-      "                     the road, default ground-fit settings) on the model's depth of\n"
-      "                     every frame: fits accepted and the scale against the true one\n"
-      "  --protocol plain|eigen|kitti-depth  which pixels count, by Monodepth2's rules: eigen\n"
-      "                     (gt in 1e-3..80 m, Garg crop on every frame), kitti-depth (its\n"
-      "                     other splits: gt > 0, no crop), plain (gt in 1e-3..80 m, --crop)\n"
-      "                     (default plain)\n"
-      "  --json FILE        write the results as JSON (default: none)\n"
-      "  --save-images DIR  write colour depth next to each input image\n"
-      "  --threads N        torch threads (default all cores)\n"
-      "  --poses            instead of depth: PoseNet's motion from each split frame to the\n"
-      "                     next against the drive's poses.txt (rotation error in degrees,\n"
-      "                     translation error in metres, beside a constant-motion guess)\n");
-}
 
 std::string frame_file(int frame, const char* ext) {
   char name[32];
@@ -202,69 +170,50 @@ int main(int argc, char** argv) {
   double scale = 1.0, camera_height = 0.0;
   int threads = 0;
   bool constant = false, per_frame = false, poses = false;
+  cli::Parser cli("rcvc_eval", "(--model FILE.rcvc | --constant) --data ROOT [options]",
+                  "The seven depth metrics over a split, as Monodepth2 computes them (all / motion / "
+                  "static).");
+  cli.text("model", &model_path, "checkpoint to evaluate", "FILE")
+      .flag("constant", &constant, "score a constant-depth predictor instead (a floor to beat)")
+      .text("data", &root, "dataset root in KITTI raw layout [required]", "ROOT")
+      .text("split", &split, "split list, relative to ROOT or absolute", "FILE")
+      .choice("gt", &gt_kind, {"png", "velodyne", "kitti-object"},
+              "ground truth: proj_depth/groundtruth PNGs (ours, KITTI depth), Velodyne scans "
+              "projected through the raw calibration, or a KITTI object folder as ROOT (image_2/, "
+              "velodyne/, calib/: every image, no split)")
+      .flag("per-frame", &per_frame, "also print abs_rel and a1 of every frame")
+      .choice("median-scaling", &median, {"auto", "on", "off"},
+              "auto: on unless the model card says metric")
+      .number("scale", &scale, "fixed factor on predictions before scaling", "S")
+      .choice("crop", &crop, {"auto", "garg", "none"},
+              "auto: Garg crop for KITTI-size (>= 1000 px wide) ground truth")
+      .number("camera-height", &camera_height,
+              "also run the nodelet's scale_mode camera_height (camera H m above the road, default "
+              "ground-fit settings) on every frame's depth: fits accepted and the scale against "
+              "the true one (0: off)",
+              "H")
+      .choice("protocol", &protocol, {"plain", "eigen", "kitti-depth"},
+              "which pixels count, by Monodepth2's rules: eigen (gt in 1e-3..80 m, Garg crop on "
+              "every frame), kitti-depth (its other splits: gt > 0, no crop), plain (gt in "
+              "1e-3..80 m, --crop)")
+      .text("json", &json_path, "write the results as JSON", "FILE")
+      .text("save-images", &save_dir, "write colour depth next to each input image", "DIR")
+      .number("threads", &threads, "torch threads (0: all cores)")
+      .flag("poses", &poses,
+            "instead of depth: PoseNet's motion from each split frame to the next against the "
+            "drive's poses.txt (rotation error in degrees, translation error in metres, beside a "
+            "constant-motion guess)");
+  if (const int rc = cli.parse(argc, argv); rc >= 0) return rc;
   try {
-    for (int i = 1; i < argc; ++i) {
-      const std::string a = argv[i];
-      auto next = [&]() -> std::string {
-        if (i + 1 >= argc) throw std::invalid_argument(a + " needs a value");
-        return argv[++i];
-      };
-      if (a == "--help" || a == "-h") {
-        usage();
-        return 0;
-      } else if (a == "--model") {
-        model_path = next();
-      } else if (a == "--constant") {
-        constant = true;
-      } else if (a == "--per-frame") {
-        per_frame = true;
-      } else if (a == "--poses") {
-        poses = true;
-      } else if (a == "--data") {
-        root = next();
-      } else if (a == "--split") {
-        split = next();
-      } else if (a == "--gt") {
-        gt_kind = next();
-      } else if (a == "--median-scaling") {
-        median = next();
-      } else if (a == "--scale") {
-        scale = std::stod(next());
-      } else if (a == "--camera-height") {
-        camera_height = std::stod(next());
-      } else if (a == "--crop") {
-        crop = next();
-      } else if (a == "--protocol") {
-        protocol = next();
-      } else if (a == "--json") {
-        json_path = next();
-      } else if (a == "--save-images") {
-        save_dir = next();
-      } else if (a == "--threads") {
-        threads = std::stoi(next());
-      } else {
-        throw std::invalid_argument("unknown argument " + a);
-      }
-    }
     if (root.empty() || (model_path.empty() && !constant)) {
       throw std::invalid_argument("need --data and --model (or --constant)");
     }
     if (poses && (constant || model_path.empty()))
       throw std::invalid_argument("--poses needs --model (a checkpoint with PoseNet)");
-    if (median != "auto" && median != "on" && median != "off")
-      throw std::invalid_argument("--median-scaling auto|on|off, not '" + median + "'");
-    if (crop != "auto" && crop != "garg" && crop != "none")
-      throw std::invalid_argument("--crop auto|garg|none, not '" + crop + "'");
-    if (protocol != "plain" && protocol != "eigen" && protocol != "kitti-depth")
-      throw std::invalid_argument("--protocol plain|eigen|kitti-depth, not '" + protocol + "'");
     if (protocol != "plain" && crop != "auto")
       throw std::invalid_argument("--crop is --protocol plain's; " + protocol + " sets its own");
-    if (gt_kind != "png" && gt_kind != "velodyne" && gt_kind != "kitti-object")
-      throw std::invalid_argument("--gt png|velodyne|kitti-object, not '" + gt_kind + "'");
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "rcvc_eval: %s\n", e.what());
-    usage();
-    return 2;
+    return cli.usage_error(e.what());
   }
   try {
     configure_threads(threads);

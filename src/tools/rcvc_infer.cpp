@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "rcvc_depth/core/cli.h"
 #include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
@@ -18,19 +19,6 @@ using namespace rcvc_depth::core;
 namespace fs = std::filesystem;
 
 namespace {
-
-void usage() {
-  std::printf(
-      "usage: rcvc_infer --model FILE.rcvc [options] IMAGE|FOLDER ...\n"
-      "  --out DIR      where to write (default: next to each image)\n"
-      "  --npy          also write <name>_depth.npy (float32 metres, H x W)\n"
-      "  --ply          also write <name>.ply (coloured points)\n"
-      "  --fx F --fy F --cx C --cy C   intrinsics in pixels of the input image for --ply\n"
-      "                 (default KITTI's normalised 0.58 W, 1.92 H, centre)\n"
-      "  --max-depth D  PLY points beyond D metres are left out (default 80)\n"
-      "  --threads N    torch threads (default all cores)\n"
-      "Depth is the model's: relative for mono-trained models (model card 'metric: false').\n");
-}
 
 void write_npy(const std::string& path, const cv::Mat& depth) {
   std::string header = "{'descr': '<f4', 'fortran_order': False, 'shape': (" +
@@ -80,48 +68,27 @@ int main(int argc, char** argv) {
   bool npy = false, ply = false;
   double fx = 0, fy = 0, cx = -1, cy = -1, max_depth = 80;
   int threads = 0;
+  cli::Parser cli("rcvc_infer", "--model FILE.rcvc [options] IMAGE|FOLDER ...",
+                   "Depth for image files or folders: a colour view, a 16-bit depth PNG (metres x "
+                   "256),\noptionally .npy and a PLY cloud.");
+  cli.text("model", &model_path, "checkpoint to run [required]", "FILE")
+      .text("out", &out_dir, "where to write (default: next to each image)", "DIR")
+      .flag("npy", &npy, "also write <name>_depth.npy (float32 metres, H x W)")
+      .flag("ply", &ply, "also write <name>.ply (coloured points)")
+      .number("fx", &fx, "intrinsics in pixels of the input image for --ply (0: KITTI's 0.58 W)", "F")
+      .number("fy", &fy, "(0: KITTI's 1.92 H)", "F")
+      .number("cx", &cx, "(-1: the image centre)", "C")
+      .number("cy", &cy, "(-1: the image centre)", "C")
+      .number("max-depth", &max_depth, "PLY points beyond this many metres are left out", "D")
+      .number("threads", &threads, "torch threads (0: all cores)")
+      .positional("IMAGE|FOLDER", &inputs)
+      .epilog("Depth is the model's: relative for mono-trained models (model card 'metric: false').");
   try {
-    for (int i = 1; i < argc; ++i) {
-      const std::string a = argv[i];
-      auto next = [&]() -> std::string {
-        if (i + 1 >= argc) throw std::invalid_argument(a + " needs a value");
-        return argv[++i];
-      };
-      if (a == "--help" || a == "-h") {
-        usage();
-        return 0;
-      } else if (a == "--model") {
-        model_path = next();
-      } else if (a == "--out") {
-        out_dir = next();
-      } else if (a == "--npy") {
-        npy = true;
-      } else if (a == "--ply") {
-        ply = true;
-      } else if (a == "--fx") {
-        fx = std::stod(next());
-      } else if (a == "--fy") {
-        fy = std::stod(next());
-      } else if (a == "--cx") {
-        cx = std::stod(next());
-      } else if (a == "--cy") {
-        cy = std::stod(next());
-      } else if (a == "--max-depth") {
-        max_depth = std::stod(next());
-      } else if (a == "--threads") {
-        threads = std::stoi(next());
-      } else if (a.rfind("--", 0) == 0) {
-        throw std::invalid_argument("unknown option " + a);
-      } else {
-        inputs.push_back(a);
-      }
-    }
+    if (!cli.parse_or_throw(argc, argv)) return 0;
     if (model_path.empty() || inputs.empty())
       throw std::invalid_argument("need --model and an input");
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "rcvc_infer: %s\n", e.what());
-    usage();
-    return 2;
+    return cli.usage_error(e.what());
   }
   try {
     configure_threads(threads);

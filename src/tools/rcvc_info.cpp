@@ -7,6 +7,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <string>
 
+#include "rcvc_depth/core/cli.h"
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/threads.h"
 
@@ -14,39 +15,16 @@ using rcvc_depth::core::ColorOrder;
 using rcvc_depth::core::DepthModel;
 using rcvc_depth::core::ModelCard;
 
-namespace {
-
-void usage() {
-  std::printf(
-      "usage: rcvc_info [--model FILE.rcvc] [--image FILE] [--threads N]\n"
-      "  --model    checkpoint to describe and run (default: none, untrained R18 timing)\n"
-      "  --image    image to run on (default: none, a mid-gray image)\n"
-      "  --threads  torch intra-op threads (default: hardware concurrency)\n");
-}
-
-}  // namespace
-
 int main(int argc, char** argv) {
   rcvc_depth::core::prepare_process(argv);
   std::string model_path, image_path;
   int threads = 0;
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    if (a == "--help" || a == "-h") {
-      usage();
-      return 0;
-    } else if (a == "--model" && i + 1 < argc) {
-      model_path = argv[++i];
-    } else if (a == "--image" && i + 1 < argc) {
-      image_path = argv[++i];
-    } else if (a == "--threads" && i + 1 < argc) {
-      threads = std::stoi(argv[++i]);
-    } else {
-      std::fprintf(stderr, "rcvc_info: unknown argument '%s'\n", a.c_str());
-      usage();
-      return 2;
-    }
-  }
+  rcvc_depth::core::cli::Parser cli("rcvc_info", "[--model FILE.rcvc] [--image FILE] [--threads N]",
+                                    "What this build has; with a model, its card and a timed run.");
+  cli.text("model", &model_path, "checkpoint to describe and run (none: untrained R18 timing)", "FILE")
+      .text("image", &image_path, "image to run on (none: a mid-gray image)", "FILE")
+      .number("threads", &threads, "torch intra-op threads (0: all cores)");
+  if (const int rc = cli.parse(argc, argv); rc >= 0) return rc;
   const int used = rcvc_depth::core::configure_threads(threads);
   std::printf("rcvc_depth core: LibTorch %s, %d intra-op threads, CUDA %s\n", TORCH_VERSION, used,
               torch::cuda::is_available() ? "available" : "not available");

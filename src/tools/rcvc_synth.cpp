@@ -9,10 +9,12 @@
 #include <string>
 #include <vector>
 
+#include "rcvc_depth/core/cli.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
 
+namespace cli = rcvc_depth::core::cli;
 namespace synth = rcvc_depth::core::synth;
 namespace fs = std::filesystem;
 
@@ -33,89 +35,38 @@ struct Options {
   std::string date = "2026_01_01";
 };
 
-void usage() {
-  const Options d;
-  std::printf(
-      "usage: rcvc_synth --out DIR [options]\n"
-      "  --out DIR             dataset root (KITTI raw layout) [required]\n"
-      "  --drives N            drives to render (default %d)\n"
-      "  --test-drives M       of which the last M form the test split (default %d)\n"
-      "  --frames F            frames per drive, 10 Hz (default %d)\n"
-      "  --width W --height H  image size (default %dx%d)\n"
-      "  --seed S              scene seed; same seed, same bytes (default %llu)\n"
-      "  --no-exposure-drift   constant exposure\n"
-      "  --style day|dusk      look of the towns: dusk = low warm sun, other walls (default day)\n"
-      "  --bag                 also write DIR/bags/<drive>.bag (image, camera_info, tf)\n"
-      "  --split NAME          split folder name under DIR/splits (default %s)\n"
-      "  --date DATE           KITTI date folder (default %s)\n",
-      d.drives, d.test_drives, d.frames, d.width, d.height, static_cast<unsigned long long>(d.seed),
-      d.split.c_str(), d.date.c_str());
-}
-
-bool parse(int argc, char** argv, Options* o) {
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    auto value = [&](const char* name) -> std::string {
-      if (i + 1 >= argc) throw std::invalid_argument(std::string(name) + " needs a value");
-      return argv[++i];
-    };
-    if (a == "--help" || a == "-h") {
-      usage();
-      std::exit(0);
-    } else if (a == "--out") {
-      o->out = value("--out");
-    } else if (a == "--drives") {
-      o->drives = std::stoi(value("--drives"));
-    } else if (a == "--test-drives") {
-      o->test_drives = std::stoi(value("--test-drives"));
-    } else if (a == "--frames") {
-      o->frames = std::stoi(value("--frames"));
-    } else if (a == "--width") {
-      o->width = std::stoi(value("--width"));
-    } else if (a == "--height") {
-      o->height = std::stoi(value("--height"));
-    } else if (a == "--seed") {
-      o->seed = std::stoull(value("--seed"));
-    } else if (a == "--no-exposure-drift") {
-      o->exposure_drift = false;
-    } else if (a == "--style") {
-      o->style = value("--style");
-      if (o->style != "day" && o->style != "dusk")
-        throw std::invalid_argument("--style must be day or dusk, got '" + o->style + "'");
-    } else if (a == "--bag") {
-      o->bags = true;
-    } else if (a == "--split") {
-      o->split = value("--split");
-    } else if (a == "--date") {
-      o->date = value("--date");
-    } else {
-      std::fprintf(stderr, "rcvc_synth: unknown argument '%s'\n", a.c_str());
-      return false;
-    }
-  }
-  if (o->out.empty()) {
-    std::fprintf(stderr, "rcvc_synth: --out is required\n");
-    return false;
-  }
-  if (o->drives < 1 || o->test_drives < 0 || o->test_drives > o->drives || o->frames < 3 ||
-      o->width < 32 || o->height < 32) {
-    std::fprintf(stderr,
-                 "rcvc_synth: need drives >= 1, 0 <= test-drives <= drives, frames >= 3, "
-                 "size >= 32x32\n");
-    return false;
-  }
-  return true;
+void add_options(cli::Parser& p, Options* o) {
+  p.text("out", &o->out, "dataset root (KITTI raw layout) [required]", "DIR")
+      .number("drives", &o->drives, "drives to render")
+      .number("test-drives", &o->test_drives, "of which the last M form the test split", "M")
+      .number("frames", &o->frames, "frames per drive, 10 Hz", "F")
+      .number("width", &o->width, "image width", "W")
+      .number("height", &o->height, "image height", "H")
+      .number("seed", &o->seed, "scene seed; same seed, same bytes", "S")
+      .flag("no-exposure-drift", &o->exposure_drift, "constant exposure", false)
+      .choice("style", &o->style, {"day", "dusk"},
+              "look of the towns: dusk = low warm sun, other walls")
+      .flag("bag", &o->bags, "also write DIR/bags/<drive>.bag (image, camera_info, tf)")
+      .text("split", &o->split, "split folder name under DIR/splits", "NAME")
+      .text("date", &o->date, "KITTI date folder", "DATE");
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
   Options opt;
+  cli::Parser cli("rcvc_synth", "--out DIR [options]",
+                  "Renders synthetic KITTI-like drives with exact depth, poses and moving-object "
+                  "masks.");
+  add_options(cli, &opt);
+  if (const int rc = cli.parse(argc, argv); rc >= 0) return rc;
+  if (opt.out.empty()) return cli.usage_error("--out is required");
+  if (opt.drives < 1 || opt.test_drives < 0 || opt.test_drives > opt.drives || opt.frames < 3 ||
+      opt.width < 32 || opt.height < 32) {
+    return cli.usage_error(
+        "need drives >= 1, 0 <= test-drives <= drives, frames >= 3, size >= 32x32");
+  }
   try {
-    if (!parse(argc, argv, &opt)) {
-      usage();
-      return 2;
-    }
     if (opt.bags) fs::create_directories(fs::path(opt.out) / "bags");
     std::vector<synth::DriveRecord> train, test;
     const auto t0 = std::chrono::steady_clock::now();

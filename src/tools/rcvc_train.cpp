@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "rcvc_depth/core/camera.h"
+#include "rcvc_depth/core/cli.h"
 #include "rcvc_depth/core/distributed.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
 #include "rcvc_depth/core/threads.h"
@@ -53,125 +54,73 @@ struct Settings {
   std::string train_parts;              // comma list; empty: every network
 };
 
-struct Option {
-  std::string name, help;
-  std::function<void(const std::string&)> set;
-  std::string value;  // default, as text
-  bool flag = false;
-};
-
-bool parse_bool(const std::string& v) { return v == "true" || v == "1" || v == "yes" || v.empty(); }
-
-std::vector<Option> options(Settings& s) {
+// The option table (--help is generated from it; every option can be a config line).
+void add_options(cli::Parser& p, Settings& s) {
   auto& t = s.trainer;
   auto& o = t.objective;
-  auto str = [](std::string* p) { return [p](const std::string& v) { *p = v; }; };
-  auto num = [](auto* p) {
-    return [p](const std::string& v) {
-      std::istringstream is(v);
-      if (!(is >> *p)) throw std::invalid_argument("not a number: '" + v + "'");
-    };
-  };
-  auto flag = [](bool* p, bool value_when_set) {
-    return [p, value_when_set](const std::string& v) {
-      *p = parse_bool(v) ? value_when_set : !value_when_set;
-    };
-  };
-  return {
-      {"data", "dataset root in KITTI raw layout (required)", str(&s.data), ""},
-      {"split", "split file, relative to --data or absolute", str(&s.split), s.split},
-      {"out", "output folder: checkpoints, log.csv, losses.png", str(&s.out), s.out},
-      {"width", "training width (multiple of 32)", num(&t.card.width), "640"},
-      {"height", "training height (multiple of 32)", num(&t.card.height), "192"},
-      {"num-layers", "ResNet depth of the encoders: 18, 34, 50", num(&t.card.num_layers), "18"},
-      {"batch-size", "snippets per batch", num(&s.batch_size), "4"},
-      {"workers", "data loading threads", num(&s.workers), "2"},
-      {"threads", "torch intra-op threads (0: all cores)", num(&s.threads), "0"},
-      {"learning-rate", "Adam learning rate of the first stage", num(&t.learning_rate), "8e-05"},
-      {"lr-step-epochs", "epochs before the learning rate drops", num(&t.lr_step_epochs), "10"},
-      {"lr-decay", "factor of the drop (8e-5 -> 8e-6)", num(&t.lr_decay), "0.1"},
-      {"epochs", "epochs to train", num(&s.epochs), "40"},
-      {"max-steps", "stop after this many steps in all (0: no limit)", num(&s.max_steps), "0"},
-      {"seed", "seed of weights, data order and augmentation", num(&t.seed), "0"},
-      {"checkpoint-every", "steps between checkpoints", num(&s.checkpoint_every), "500"},
-      {"log-every", "steps between log lines when not on a terminal", num(&s.log_every), "50"},
-      {"keep-every",
-       "also keep every network of each N-th step's checkpoint as "
-       "<out>/steps/step_NNNNNN.rcvc, fp16 (validation curves, picking the best; 0: none)",
-       num(&s.keep_every), "0"},
-      {"smoothness", "alpha, weight of L_sm", num(&o.smoothness), "0.01"},
-      {"dfa-weight", "beta, weight of L_DFA", num(&o.dfa_weight), "0.05"},
-      {"df-weight", "weight of L_DF (-1: beta, as the paper)", num(&o.df_weight), "0.005"},
-      {"vda-weight", "gamma, weight of L_VDA (paper: 0.05)", num(&o.vda_weight), "0.005"},
-      {"pc-weight", "weight of L_pc with --pc-loss", num(&o.pc_weight), "0.005"},
-      {"cross-view-warmup", "steps before L_DF/VDA/PC join (OffsetNet learns L_RE meanwhile)",
-       num(&t.cross_view_warmup), "0"},
-      {"no-dfa", "train without the DFA loss", flag(&o.use_dfa, false), "false", true},
-      {"no-vda", "train without the VDA loss", flag(&o.use_vda, false), "false", true},
-      {"pc-loss", "point-cloud alignment instead of VDA", flag(&o.use_pc, true), "false", true},
-      {"no-automask", "disable auto-masking", flag(&o.automask, false), "false", true},
-      {"voxels-x", "VDA voxels along camera x", num(&o.voxel.nx), "40"},
-      {"voxels-y", "VDA voxels along camera y (vertical)", num(&o.voxel.ny), "24"},
-      {"voxels-z", "VDA voxels along camera z", num(&o.voxel.nz), "40"},
-      {"vda-smoothing", "VDA additive smoothing, in mean points per voxel of frame t",
-       num(&o.voxel.smoothing), "5"},
-      {"plain-df", "L_DF as the paper's plain squared error (not variance-normalised)",
-       flag(&o.normalise_df, false), "false", true},
-      {"pose-source",
-       "poses that warp the source frames: posenet (relative depth, the "
-       "paper's setting) or dataset (each drive's poses.txt: metric depth, card metric)",
-       str(&s.pose_source), s.pose_source},
-      {"pose-supervision",
-       "with --pose-source dataset: weight of PoseNet's regression onto "
-       "the known poses (PoseNet is trained beside, for online adaptation without TF)",
-       num(&o.pose_supervision), "1"},
-      {"pose-rotation-weight",
-       "weight of the rotation entries against the translation in PoseNet's regression "
-       "(1: equal; 10 lets PoseNet learn the yaw, docs/training.md)",
-       num(&o.pose_rotation_weight), "1"},
-      {"init-depth",
-       "the disparity heads start at this depth (0: Monodepth2's sigmoid 0.5, "
-       "depth ~0.2)",
-       num(&t.init_depth), "0"},
-      {"init",
-       "start from this checkpoint's networks (fine-tuning; its card sets the input "
-       "size and architecture); ignored when --resume finds a checkpoint",
-       str(&s.init), ""},
-      {"init-pose",
-       "with --init: PoseNet from this checkpoint instead (a DepthNet of one run with the "
-       "PoseNet of another)",
-       str(&s.init_pose), ""},
-      {"train-parts",
-       "comma list of the networks trained: encoder, decoder (DepthNet), pose, "
-       "offset (default: all)",
-       str(&s.train_parts), ""},
-      {"trained-on", "text for the model card", str(&s.trained_on), ""},
-      {"resume", "continue from <out>/checkpoint.rcvc", flag(&s.resume, true), "false", true},
-      {"gradient-report",
-       "instead of training: on this many batches, print each weighted loss "
-       "term's gradient norm into DepthNet (with --resume: of the checkpoint)",
-       num(&s.gradient_report), "0"},
-      {"export", "after training, write the depth model (fp16) here", str(&s.export_path), ""},
-      {"export-all",
-       "--export writes every network (DepthNet, PoseNet, OffsetNet: what online "
-       "adaptation needs), not DepthNet alone",
-       flag(&s.export_all, true), "false", true},
-      {"export-only",
-       "no training: write --init's networks to --export (fp16; with "
-       "--export-all every network) and stop",
-       flag(&s.export_only, true), "false", true},
-      {"world-size", "processes training together (env WORLD_SIZE)", num(&s.dist.world_size),
-       std::to_string(s.dist.world_size)},
-      {"rank", "this process's rank, 0 .. world-size - 1 (env RANK)", num(&s.dist.rank),
-       std::to_string(s.dist.rank)},
-      {"master", "HOST:PORT of rank 0's rendezvous (env MASTER_ADDR, MASTER_PORT)", str(&s.master),
-       s.dist.master_addr + ":" + std::to_string(s.dist.master_port)},
-      {"dist-timeout", "seconds a rank waits for the others before failing", num(&s.dist_timeout),
-       "60"},
-      {"bucket-mb", "gradient all-reduce bucket size, MiB", num(&s.bucket_mb), "25"},
-      {"step-trace", "write, per rank, each step's loss, weights hash and samples here",
-       str(&s.step_trace), ""},
-  };
+  p.text("data", &s.data, "dataset root in KITTI raw layout (required)")
+      .text("split", &s.split, "split file, relative to --data or absolute")
+      .text("out", &s.out, "output folder: checkpoints, log.csv, losses.png")
+      .number("width", &t.card.width, "training width (multiple of 32)")
+      .number("height", &t.card.height, "training height (multiple of 32)")
+      .number("num-layers", &t.card.num_layers, "ResNet depth of the encoders: 18, 34, 50")
+      .number("batch-size", &s.batch_size, "snippets per batch")
+      .number("workers", &s.workers, "data loading threads")
+      .number("threads", &s.threads, "torch intra-op threads (0: all cores)")
+      .number("learning-rate", &t.learning_rate, "Adam learning rate of the first stage")
+      .number("lr-step-epochs", &t.lr_step_epochs, "epochs before the learning rate drops")
+      .number("lr-decay", &t.lr_decay, "factor of the drop (8e-5 -> 8e-6)")
+      .number("epochs", &s.epochs, "epochs to train")
+      .number("max-steps", &s.max_steps, "stop after this many steps in all (0: no limit)")
+      .number("seed", &t.seed, "seed of weights, data order and augmentation")
+      .number("checkpoint-every", &s.checkpoint_every, "steps between checkpoints")
+      .number("log-every", &s.log_every, "steps between log lines when not on a terminal")
+      .number("keep-every", &s.keep_every, "also keep every network of each N-th step's checkpoint as "
+       "<out>/steps/step_NNNNNN.rcvc, fp16 (validation curves, picking the best; 0: none)")
+      .number("smoothness", &o.smoothness, "alpha, weight of L_sm")
+      .number("dfa-weight", &o.dfa_weight, "beta, weight of L_DFA")
+      .number("df-weight", &o.df_weight, "weight of L_DF (-1: beta, as the paper)")
+      .number("vda-weight", &o.vda_weight, "gamma, weight of L_VDA (paper: 0.05)")
+      .number("pc-weight", &o.pc_weight, "weight of L_pc with --pc-loss")
+      .number("cross-view-warmup", &t.cross_view_warmup, "steps before L_DF/VDA/PC join (OffsetNet learns L_RE meanwhile)")
+      .flag("no-dfa", &o.use_dfa, "train without the DFA loss", false)
+      .flag("no-vda", &o.use_vda, "train without the VDA loss", false)
+      .flag("pc-loss", &o.use_pc, "point-cloud alignment instead of VDA")
+      .flag("no-automask", &o.automask, "disable auto-masking", false)
+      .number("voxels-x", &o.voxel.nx, "VDA voxels along camera x")
+      .number("voxels-y", &o.voxel.ny, "VDA voxels along camera y (vertical)")
+      .number("voxels-z", &o.voxel.nz, "VDA voxels along camera z")
+      .number("vda-smoothing", &o.voxel.smoothing, "VDA additive smoothing, in mean points per voxel of frame t")
+      .flag("plain-df", &o.normalise_df, "L_DF as the paper's plain squared error (not variance-normalised)", false)
+      .choice("pose-source", &s.pose_source, {"posenet", "dataset"}, "poses that warp the source frames: posenet (relative depth, the "
+       "paper's setting) or dataset (each drive's poses.txt: metric depth, card metric)")
+      .number("pose-supervision", &o.pose_supervision, "with --pose-source dataset: weight of PoseNet's regression onto "
+       "the known poses (PoseNet is trained beside, for online adaptation without TF)")
+      .number("pose-rotation-weight", &o.pose_rotation_weight, "weight of the rotation entries against the translation in PoseNet's regression "
+       "(1: equal; 10 lets PoseNet learn the yaw, docs/training.md)")
+      .number("init-depth", &t.init_depth, "the disparity heads start at this depth (0: Monodepth2's sigmoid 0.5, "
+       "depth ~0.2)")
+      .text("init", &s.init, "start from this checkpoint's networks (fine-tuning; its card sets the input "
+       "size and architecture); ignored when --resume finds a checkpoint")
+      .text("init-pose", &s.init_pose, "with --init: PoseNet from this checkpoint instead (a DepthNet of one run with the "
+       "PoseNet of another)")
+      .text("train-parts", &s.train_parts, "comma list of the networks trained: encoder, decoder (DepthNet), pose, "
+       "offset (default: all)")
+      .text("trained-on", &s.trained_on, "text for the model card")
+      .flag("resume", &s.resume, "continue from <out>/checkpoint.rcvc")
+      .number("gradient-report", &s.gradient_report, "instead of training: on this many batches, print each weighted loss "
+       "term's gradient norm into DepthNet (with --resume: of the checkpoint)")
+      .text("export", &s.export_path, "after training, write the depth model (fp16) here")
+      .flag("export-all", &s.export_all, "--export writes every network (DepthNet, PoseNet, OffsetNet: what online "
+       "adaptation needs), not DepthNet alone")
+      .flag("export-only", &s.export_only, "no training: write --init's networks to --export (fp16; with "
+       "--export-all every network) and stop")
+      .number("world-size", &s.dist.world_size, "processes training together (env WORLD_SIZE)")
+      .number("rank", &s.dist.rank, "this process's rank, 0 .. world-size - 1 (env RANK)")
+      .text("master", &s.master, "HOST:PORT of rank 0's rendezvous (env MASTER_ADDR, MASTER_PORT)")
+      .number("dist-timeout", &s.dist_timeout, "seconds a rank waits for the others before failing")
+      .number("bucket-mb", &s.bucket_mb, "gradient all-reduce bucket size, MiB")
+      .text("step-trace", &s.step_trace, "write, per rank, each step's loss, weights hash and samples here");
 }
 
 // The L2 norm of each weighted loss term's gradient with respect to DepthNet's
@@ -210,49 +159,6 @@ void gradient_report(Trainer& trainer, DataLoader& loader, const ObjectiveConfig
                 norm(L.smoothness, cfg.smoothness).c_str(), norm(L.re, cfg.dfa_weight).c_str(),
                 norm(L.df, w_df).c_str(), norm(L.vda, cfg.vda_weight).c_str(),
                 norm(L.pc, cfg.pc_weight).c_str(), L.disp.std().item<double>());
-  }
-}
-
-void usage(std::vector<Option>& opts) {
-  std::printf(
-      "usage: rcvc_train --data DIR [--config FILE.yaml] [--option value ...]\n"
-      "Every option can also be a 'name: value' line of the YAML config (flags: true).\n"
-      "Command-line values override the config file.\n\n");
-  for (const auto& o : opts) {
-    std::printf(
-        "  --%-18s %s%s\n", o.name.c_str(), o.help.c_str(),
-        o.flag ? ""
-               : (" (default " + (o.value.empty() ? std::string("none") : o.value) + ")").c_str());
-  }
-}
-
-void apply(std::vector<Option>& opts, const std::string& name, const std::string& value) {
-  std::string n = name;
-  for (auto& c : n) c = c == '_' ? '-' : c;
-  for (auto& o : opts) {
-    if (o.name == n) {
-      o.set(value);
-      return;
-    }
-  }
-  throw std::invalid_argument("unknown option '" + name + "'");
-}
-
-void read_config(std::vector<Option>& opts, const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw std::invalid_argument("cannot open config " + path);
-  std::string line;
-  while (std::getline(in, line)) {
-    const auto hash = line.find('#');
-    if (hash != std::string::npos) line = line.substr(0, hash);
-    const auto colon = line.find(':');
-    if (colon == std::string::npos) continue;
-    auto trim = [](std::string s) {
-      s.erase(0, s.find_first_not_of(" \t\r\"'"));
-      s.erase(s.find_last_not_of(" \t\r\"'") + 1);
-      return s;
-    };
-    apply(opts, trim(line.substr(0, colon)), trim(line.substr(colon + 1)));
   }
 }
 
@@ -351,36 +257,14 @@ std::string hms(double s) {
 int main(int argc, char** argv) {
   prepare_process(argv);
   Settings s;
-  std::vector<Option> opts = options(s);
+  cli::Parser cli("rcvc_train", "--data DIR [--config FILE.yaml] [--option value ...]",
+                  "Self-supervised training of DepthNet + PoseNet + OffsetNet with the paper's "
+                  "objective.");
+  add_options(cli, s);
+  cli.config_file();
+  if (const int rc = cli.parse(argc, argv); rc >= 0) return rc;
   try {
-    for (int i = 1; i < argc; ++i) {  // the config file first, then the command line
-      if (std::string(argv[i]) == "--config" && i + 1 < argc) read_config(opts, argv[i + 1]);
-    }
-    for (int i = 1; i < argc; ++i) {
-      std::string a = argv[i];
-      if (a == "--help" || a == "-h") {
-        usage(opts);
-        return 0;
-      }
-      if (a == "--config") {
-        ++i;
-        continue;
-      }
-      if (a.rfind("--", 0) != 0) throw std::invalid_argument("unexpected argument '" + a + "'");
-      a = a.substr(2);
-      bool is_flag = false;
-      for (const auto& o : opts) is_flag |= (o.name == a && o.flag);
-      if (is_flag) {
-        apply(opts, a, "true");
-      } else {
-        if (i + 1 >= argc) throw std::invalid_argument("--" + a + " needs a value");
-        apply(opts, a, argv[++i]);
-      }
-    }
     if (s.data.empty()) throw std::invalid_argument("--data is required");
-    if (s.pose_source != "posenet" && s.pose_source != "dataset")
-      throw std::invalid_argument("--pose-source must be posenet or dataset, not '" +
-                                  s.pose_source + "'");
     if (s.pose_source != "dataset") s.trainer.objective.pose_supervision = 0;
     for (size_t a = 0; a < s.train_parts.size();) {
       const size_t b = std::min(s.train_parts.find(',', a), s.train_parts.size());
@@ -396,8 +280,7 @@ int main(int argc, char** argv) {
       throw std::invalid_argument("need 0 <= --rank < --world-size");
     }
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "rcvc_train: %s (see --help)\n", e.what());
-    return 2;
+    return cli.usage_error(e.what());
   }
 
   try {

@@ -498,12 +498,9 @@ TEST_F(BagExtract, BadInputsAreNamedErrorsAndLeaveNothingBehind) {
   }
 }
 
-TEST_F(BagExtract, TheToolNamesABadOptionAndExitsTwo) {
+// (--help, an unknown option, a bad value: test_core_cli, for every tool.)
+TEST_F(BagExtract, TheToolNamesAMissingBagAndExitsOne) {
   std::string out;
-  EXPECT_EQ(run(std::string(RCVC_BAG_EXTRACT_BIN) + " --out x --no-such-option a.bag", &out), 2);
-  EXPECT_NE(out.find("--no-such-option"), std::string::npos) << out;
-  EXPECT_EQ(run(std::string(RCVC_BAG_EXTRACT_BIN) + " --out x --every two a.bag", &out), 2);
-  EXPECT_NE(out.find("--every"), std::string::npos) << out;
   EXPECT_EQ(run(std::string(RCVC_BAG_EXTRACT_BIN) + " --out " + (kRoot / "cli").string() + " " +
                     (kRoot / "missing.bag").string(),
                 &out),
