@@ -4,6 +4,7 @@
 #include <stdexcept>
 
 #include "rcvc_depth/core/camera.h"
+#include "rcvc_depth/core/nets/layout.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -63,8 +64,11 @@ void DepthModel::save(const std::string& path, bool fp16) const {
 }
 
 DepthDecoderOutput DepthModel::forward(const torch::Tensor& images) {
-  if (folded_ && fast_inference_ && !torch::GradMode::is_enabled() && !encoder_->is_training() &&
-      !decoder_->is_training()) {
+  // A model never folded (a Trainer's, evaluated between optimiser steps) takes the fast
+  // path too while oneDNN inference is on; the encoder and decoder take their inference
+  // weights themselves, and again after every change of the weights.
+  if (fast_inference_ && (folded_ || onednn_inference_enabled()) &&
+      !torch::GradMode::is_enabled() && !encoder_->is_training() && !decoder_->is_training()) {
     return decoder_->forward_inference(encoder_->forward_inference(images));
   }
   return decoder_->forward(encoder_->forward(images));

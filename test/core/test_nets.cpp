@@ -11,6 +11,7 @@
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/nets/pose_decoder.h"
+#include "rcvc_depth/core/nets/pose_net.h"
 #include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
@@ -42,6 +43,36 @@ void randomise_batch_norm(torch::nn::Module& m, int seed) {
       bn->running_var.uniform_(0.5, 2.0);
     }
   }
+}
+
+// Copies every parameter and buffer of `from` into `to` (the same architecture).
+void copy_weights(torch::nn::Module& to, const torch::nn::Module& from) {
+  torch::NoGradGuard no_grad;
+  const auto params = from.named_parameters(true);
+  const auto buffers = from.named_buffers(true);
+  for (auto& kv : to.named_parameters(true)) kv.value().copy_(params[kv.key()]);
+  for (auto& kv : to.named_buffers(true)) kv.value().copy_(buffers[kv.key()]);
+}
+
+double max_abs_diff(const torch::Tensor& a, const torch::Tensor& b) {
+  return (a - b).abs().max().item<double>();
+}
+
+const std::vector<std::pair<int64_t, int64_t>>& parity_sizes() {  // W x H
+  static const std::vector<std::pair<int64_t, int64_t>> sizes{
+      {320, 96}, {640, 192}, {1024, 320}, {352, 224}};
+  return sizes;
+}
+
+// The plain module forward of a second PoseNet with the same weights, never folded, with
+// oneDNN inference off: the reference for PoseNet's inference path.
+std::pair<torch::Tensor, torch::Tensor> reference_pose(PoseNet& ref, const torch::Tensor& pair) {
+  onednn_inference_enabled() = false;
+  EXPECT_FALSE(ref->takes_inference_path());
+  auto out = ref->decoder->forward({ref->encoder->forward(pair).back()});
+  onednn_inference_enabled() = true;
+  EXPECT_FALSE(ref->encoder->folded());
+  return out;
 }
 
 }  // namespace
@@ -147,7 +178,10 @@ TEST_F(NetsTest, FoldedBatchNormMatchesUnfoldedTo1e5) {
     model.eval();
     torch::manual_seed(7);
     torch::Tensor x = torch::rand({2, 3, 192, 640});
+    onednn_inference_enabled() = false;  // (on, an unfolded model folds for inference itself)
     torch::Tensor plain = model.forward(x).disp[0];
+    onednn_inference_enabled() = true;
+    EXPECT_FALSE(model.encoder()->folded());
     model.fold_batch_norm();
     torch::Tensor folded = model.forward(x).disp[0];
     EXPECT_GT(plain.std().item<double>(), 1e-4) << "degenerate output, R" << layers;
@@ -155,7 +189,10 @@ TEST_F(NetsTest, FoldedBatchNormMatchesUnfoldedTo1e5) {
     // Training drops the folded copy.
     model.train(true);
     model.eval();
+    EXPECT_FALSE(model.encoder()->folded());
+    onednn_inference_enabled() = false;
     EXPECT_EQ((model.forward(x).disp[0] - plain).abs().max().item<double>(), 0.0);
+    onednn_inference_enabled() = true;
   }
 }
 
@@ -189,6 +226,143 @@ TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
           << w << "x" << h << " scale " << s;
     }
   }
+}
+
+// Issue 15: a DepthModel never folded (a Trainer's, evaluated by the adaptation window's
+// consistency) takes the inference path in eval mode without autograd, folding itself and
+// refolding after an optimiser step; with autograd it stays the module forward.
+TEST_F(NetsTest, UnfoldedDepthModelFoldsForInferenceAndFollowsItsWeights) {
+  DepthModel model{card_with_layers(18)}, ref{card_with_layers(18)};
+  randomise_batch_norm(*model.encoder(), 3);
+  model.eval();
+  torch::manual_seed(5);
+  const torch::Tensor x = torch::rand({1, 3, 96, 320});
+  auto reference = [&] {
+    copy_weights(*ref.encoder(), *model.encoder());
+    copy_weights(*ref.decoder(), *model.decoder());
+    ref.eval();
+    torch::NoGradGuard no_grad;
+    onednn_inference_enabled() = false;
+    DepthDecoderOutput out = ref.forward(x);
+    onednn_inference_enabled() = true;
+    return out;
+  };
+  auto fast = [&] {
+    torch::NoGradGuard no_grad;
+    return model.forward(x);
+  };
+  torch::Tensor previous;
+  for (int round = 0; round < 3; ++round) {
+    const DepthDecoderOutput want = reference(), got = fast();
+    EXPECT_TRUE(model.encoder()->folded()) << "round " << round;
+    // The step moved the output well past the tolerance (stale folded weights would fail).
+    if (previous.defined()) EXPECT_GT(max_abs_diff(previous, want.disp[0]), 1e-3) << round;
+    previous = want.disp[0];
+    std::printf("round %d: max |feature| %.2e, max |fast - module| %.1e\n", round,
+                want.features[2].abs().max().item<double>(),
+                max_abs_diff(got.features[2], want.features[2]));
+    EXPECT_GT(want.disp[0].std().item<double>(), 1e-4);
+    for (int s = 0; s < 4; ++s) {
+      EXPECT_LE(max_abs_diff(got.disp[s], want.disp[s]), 1e-5)
+          << "round " << round << " scale " << s;
+    }
+    EXPECT_LE(max_abs_diff(got.features[2], want.features[2]), 1e-5) << "round " << round;
+    // With autograd (a Trainer step in eval mode, frozen batch norm): the module forward,
+    // gradients and all, not the folded copy.
+    const torch::Tensor with_grad = model.forward(x).disp[0];
+    ASSERT_TRUE(with_grad.requires_grad());
+    EXPECT_LE(max_abs_diff(with_grad.detach(), want.disp[0]), 1e-5);
+    if (round == 2) break;
+    // An optimiser step changes the weights in place: the next inference refolds.
+    torch::optim::Adam opt(model.encoder()->parameters(), torch::optim::AdamOptions(1e-4));
+    opt.zero_grad();
+    with_grad.mean().backward();
+    ASSERT_TRUE(model.encoder()->named_parameters()["encoder.conv1.weight"].grad().defined());
+    opt.step();
+  }
+}
+
+// Issue 15: PoseNet's inference path (folded batch norm, oneDNN convolutions at every
+// size) against the plain module forward of an unfolded copy with oneDNN off.
+TEST_F(NetsTest, PoseNetInferencePathKeepsThePoseAtEverySize) {
+  PoseNet pose(18), ref(18);
+  randomise_batch_norm(*pose, 21);
+  {
+    // A decoder whose outputs are not ~0 (its init gives |pose| ~ 1e-3 after the 0.01).
+    torch::NoGradGuard no_grad;
+    for (auto& kv : pose->decoder->named_parameters()) kv.value().mul_(4.0);
+  }
+  copy_weights(*ref, *pose);
+  pose->eval();
+  ref->eval();
+  torch::NoGradGuard no_grad;
+  EXPECT_TRUE(pose->takes_inference_path());
+  for (auto [w, h] : parity_sizes()) {
+    torch::manual_seed(w + h);
+    const torch::Tensor target = torch::rand({1, 3, h, w}), source = torch::rand({1, 3, h, w});
+    const torch::Tensor pair = torch::cat({target, source}, 1);
+    const auto [aa, t] = pose->predict(pair);
+    EXPECT_TRUE(pose->encoder->folded()) << w << "x" << h;
+    const auto [aa_ref, t_ref] = reference_pose(ref, pair);
+    const double scale =
+        std::max(aa_ref.abs().max().item<double>(), t_ref.abs().max().item<double>());
+    EXPECT_GT(scale, 1e-3) << w << "x" << h << " degenerate pose";
+    EXPECT_LE(max_abs_diff(aa, aa_ref), 1e-5) << w << "x" << h;
+    EXPECT_LE(max_abs_diff(t, t_ref), 1e-5) << w << "x" << h;
+    // Relative too (the pose is small: 1e-5 absolute alone would pass a 1 % error).
+    EXPECT_LE(max_abs_diff(aa, aa_ref), 1e-4 * scale) << w << "x" << h;
+    EXPECT_LE(max_abs_diff(t, t_ref), 1e-4 * scale) << w << "x" << h;
+    std::printf("%ldx%ld: max |fast - module| axisangle %.1e, translation %.1e (max |pose| %.1e)\n",
+                long(w), long(h), max_abs_diff(aa, aa_ref), max_abs_diff(t, t_ref), scale);
+    // transform (the objective's call), both frame orders.
+    for (int f : {-1, 1}) {
+      onednn_inference_enabled() = false;
+      const torch::Tensor T_ref = ref->transform(target, source, f);
+      onednn_inference_enabled() = true;
+      EXPECT_LE(max_abs_diff(pose->transform(target, source, f), T_ref), 1e-5) << w << "x" << h;
+    }
+  }
+}
+
+// The pose inference path follows in-place weight changes (an adaptation step), and with
+// autograd or in train mode PoseNet runs its module forward.
+TEST_F(NetsTest, PoseNetInferencePathFollowsItsWeightsAndLeavesTraining) {
+  PoseNet pose(18), ref(18);
+  randomise_batch_norm(*pose, 4);
+  pose->eval();
+  ref->eval();
+  torch::manual_seed(9);
+  const torch::Tensor pair = torch::rand({2, 6, 96, 320});  // batch 2 too
+  torch::Tensor previous;
+  for (int round = 0; round < 3; ++round) {
+    copy_weights(*ref, *pose);
+    std::pair<torch::Tensor, torch::Tensor> got, want;
+    {
+      torch::NoGradGuard no_grad;
+      got = pose->predict(pair);
+      want = reference_pose(ref, pair);
+    }
+    // Absolute and relative (the pose is small); a step moves it well past that, so
+    // stale folded weights would fail.
+    const double tol = std::min(1e-5, 1e-4 * std::max(want.first.abs().max().item<double>(),
+                                                      want.second.abs().max().item<double>()));
+    EXPECT_LE(max_abs_diff(got.first, want.first), tol) << "round " << round;
+    EXPECT_LE(max_abs_diff(got.second, want.second), tol) << "round " << round;
+    if (previous.defined()) EXPECT_GT(max_abs_diff(previous, want.second), 10 * tol) << round;
+    previous = want.second;
+    EXPECT_FALSE(pose->takes_inference_path());  // grad mode on
+    const auto trained = pose->predict(pair);
+    ASSERT_TRUE(trained.second.requires_grad());
+    EXPECT_LE(max_abs_diff(trained.second.detach(), want.second), tol);
+    if (round == 2) break;
+    torch::optim::Adam opt(pose->parameters(), torch::optim::AdamOptions(1e-4));
+    opt.zero_grad();
+    (trained.first.sum() + trained.second.sum()).backward();
+    opt.step();
+  }
+  pose->train();
+  torch::NoGradGuard no_grad;
+  EXPECT_FALSE(pose->takes_inference_path());
 }
 
 TEST_F(NetsTest, DepthModelTakesAnyImageSize) {

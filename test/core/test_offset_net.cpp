@@ -1,11 +1,13 @@
-// OffsetNet: shapes, zero initial offsets, and a tiny training on two real KITTI frames
-// that lowers L_RE and learns non-zero offsets.
+// OffsetNet: shapes, zero initial offsets, a tiny training on two real KITTI frames
+// that lowers L_RE and learns non-zero offsets, and the inference path (oneDNN
+// convolutions) against the module forward at every size.
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/nets/offset_net.h"
 #include "rcvc_depth/core/threads.h"
 
@@ -101,4 +103,65 @@ TEST(OffsetNet, NormalisedDepthFeatureLossPricesFlatFeaturesHighest) {
               df(fa, fb, false), df(flat_a, flat_b, false), df(fa, fb), df(flat_a, flat_b));
   EXPECT_LT(df(flat_a, flat_b, false), 0.01 * df(fa, fb, false));
   EXPECT_GT(df(flat_a, flat_b), 10 * df(fa, fb));
+}
+
+// Issue 15: in eval mode without autograd OffsetNet runs every convolution through
+// oneDNN (inference_conv2d; LibTorch's own choice at batch 1 is im2col + BLAS on small
+// maps). Its outputs against the module forward of a copy with oneDNN inference off, at
+// 320x96, 640x192, 1024x320 and an odd 352x224, with non-zero offsets.
+TEST(OffsetNet, InferencePathKeepsTheOutputsAtEverySize) {
+  configure_threads(0);
+  torch::manual_seed(17);
+  OffsetNet net, ref;
+  {
+    torch::NoGradGuard no_grad;
+    auto p = net->named_parameters();
+    p["offset_out.weight"].normal_(0.0, 0.02);  // offsets of about a pixel
+    p["offset_out.bias"].normal_(0.0, 0.5);
+    const auto from = net->named_parameters();
+    for (auto& kv : ref->named_parameters()) kv.value().copy_(from[kv.key()]);
+  }
+  net->eval();
+  ref->eval();
+  torch::NoGradGuard no_grad;
+  ASSERT_TRUE(net->takes_inference_path());
+  auto diff = [](const torch::Tensor& a, const torch::Tensor& b) {
+    return (a - b).abs().max().item<double>();
+  };
+  for (auto [w, h] :
+       std::vector<std::pair<int, int>>{{320, 96}, {640, 192}, {1024, 320}, {352, 224}}) {
+    const torch::Tensor img_ref = kitti_frame(1, w, h), img_src = kitti_frame(0, w, h);
+    const torch::Tensor fd_ref = torch::randn({1, 64, h / 4, w / 4});
+    const torch::Tensor fd_src = torch::randn({1, 64, h / 4, w / 4});
+    const torch::Tensor f = net->extract(img_src), f_ref = net->extract(img_ref);
+    const AlignmentOutput a = net->align(f, f_ref);
+    const torch::Tensor d = net->deform(fd_src, a.offset);
+    const DfaTerms t = net->dfa_loss(img_ref, img_src, fd_ref, fd_src);
+
+    onednn_inference_enabled() = false;
+    EXPECT_FALSE(ref->takes_inference_path());
+    const torch::Tensor g = ref->extract(img_src), g_ref = ref->extract(img_ref);
+    const AlignmentOutput b = ref->align(g, g_ref);
+    const torch::Tensor e = ref->deform(fd_src, b.offset);
+    const DfaTerms u = ref->dfa_loss(img_ref, img_src, fd_ref, fd_src);
+    onednn_inference_enabled() = true;
+
+    const std::string at = std::to_string(w) + "x" + std::to_string(h);
+    EXPECT_GT(b.offset.abs().mean().item<double>(), 0.1) << at << ": offsets near zero";
+    EXPECT_LE(diff(f, g), 1e-5) << at;
+    EXPECT_LE(diff(f_ref, g_ref), 1e-5) << at;
+    EXPECT_LE(diff(a.offset, b.offset), 1e-5) << at;
+    EXPECT_LE(diff(a.aligned, b.aligned), 1e-5) << at;
+    EXPECT_LE(diff(a.reconstructed, b.reconstructed), 1e-5) << at;
+    EXPECT_LE(diff(d, e), 1e-5) << at;
+    EXPECT_LE(diff(t.re, u.re), 1e-5) << at;
+    EXPECT_LE(diff(t.df, u.df), 1e-5) << at;
+    std::printf(
+        "%s: max |fast - module| offset %.1e, aligned %.1e, reconstructed %.1e, L_DF %.1e\n",
+        at.c_str(), diff(a.offset, b.offset), diff(a.aligned, b.aligned),
+        diff(a.reconstructed, b.reconstructed), diff(t.df, u.df));
+  }
+  // Train mode or autograd: the module forward.
+  net->train();
+  EXPECT_FALSE(net->takes_inference_path());
 }

@@ -48,8 +48,10 @@ class DepthModel {
   torch::Tensor preprocess(const cv::Mat& image, ColorOrder order) const;
 
   // Encoder + decoder forward at whatever size `images` has (a multiple of 32).
-  // Folded (eval mode) with grad mode off (c10::InferenceMode or torch::NoGradGuard), it
-  // takes the inference fast path (ResnetEncoder/DepthDecoder::forward_inference:
+  // In eval mode with grad mode off (c10::InferenceMode or torch::NoGradGuard), folded
+  // or not (a model never folded, a Trainer's, only while onednn_inference_enabled()),
+  // it takes the inference fast path (ResnetEncoder/DepthDecoder::forward_inference:
+  // folded batch norm, retaken whenever the weights changed; oneDNN convolutions,
   // channels-last, in-place activations, fused pad/upsample/concat; docs/speed.md):
   // the same values up to convolution rounding (~1e-6), features[i] in channels-last
   // layout. Otherwise (training, autograd) the plain module forward.
@@ -58,8 +60,8 @@ class DepthModel {
   // Depth from a disparity with this model's range and scale.
   torch::Tensor depth_from_disp(const torch::Tensor& disp) const;
 
-  // Folds batch norm into the encoder's convolutions (eval mode only). Call again
-  // after changing the weights; train(true) drops the folded copy.
+  // Folds batch norm into the encoder's convolutions (eval mode only); the folded copy
+  // is retaken by itself after the weights change; train(true) drops it.
   void fold_batch_norm();
   // Off: the folded forward without the fast path (the figures' "before"); refolds.
   void set_fast_inference(bool on);

@@ -112,9 +112,11 @@ torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& off
                                  .view({B, C * K, Ho, Wo});
   // A 1x1 convolution, not matmul: LibTorch's oneDNN convolution is several times faster
   // here than the generic BLAS behind matmul. With autograd, on a channels-last copy:
-  // oneDNN's backward over 576 NCHW channels was 9x slower (core/nets/layout.h).
-  return torch::conv2d(torch::GradMode::is_enabled() ? training_layout(cols) : cols,
-                       weight.reshape({O, C * K, 1, 1}), bias);
+  // oneDNN's backward over 576 NCHW channels was 9x slower (core/nets/layout.h). Without,
+  // oneDNN directly (inference_conv2d: LibTorch's own choice at small maps is im2col + BLAS).
+  const torch::Tensor w = weight.reshape({O, C * K, 1, 1});
+  if (torch::GradMode::is_enabled()) return torch::conv2d(training_layout(cols), w, bias);
+  return inference_conv2d(cols, w, bias, 1, 0);
 }
 
 DeformConv2dImpl::DeformConv2dImpl(const DeformConv2dOptions& options) : options_(options) {

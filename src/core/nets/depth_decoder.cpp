@@ -77,8 +77,8 @@ torch::Tensor Conv3x3Impl::forward(const torch::Tensor& x) { return conv_(pad_(x
 torch::Tensor Conv3x3Impl::forward_padded(const torch::Tensor& padded) {
   // The same convolution as conv_ (stride 1, no padding): with a channels-last weight,
   // conv2d no longer converts the weight to the input's layout on every call.
-  return weight_cl_.defined() ? inference_conv2d(padded, weight_cl_, conv_->bias, 1, 0)
-                              : conv_(padded);
+  return inference_conv2d(padded, weight_cl_.defined() ? weight_cl_ : conv_->weight, conv_->bias, 1,
+                          0);
 }
 
 void Conv3x3Impl::set_inference_weight(bool on) {
@@ -157,12 +157,17 @@ void DepthDecoderImpl::set_inference_weights(bool on) {
   for (auto& c : dispconv_) {
     if (!c.is_empty()) c->set_inference_weight(on);
   }
+  inference_stamp_ = on ? weights_stamp(*this) : WeightsStamp();
 }
 
 DepthDecoderOutput DepthDecoderImpl::forward_inference(const std::vector<torch::Tensor>& features) {
   TORCH_CHECK(features.size() == 5, "DepthDecoder: expected 5 encoder features, got ",
               features.size());
   TORCH_CHECK(!torch::GradMode::is_enabled(), "DepthDecoder::forward_inference: grad mode is on");
+  // The channels-last weights, taken when missing or when the weights changed since.
+  if (inference_stamp_.empty() || inference_stamp_ != weights_stamp(*this)) {
+    set_inference_weights(true);
+  }
   DepthDecoderOutput out;
   out.disp.resize(4);
   out.features.resize(5);

@@ -13,7 +13,26 @@ nn::Conv2d conv3(int64_t in, int64_t out, int64_t stride = 1) {
   return nn::Conv2d(nn::Conv2dOptions(in, out, 3).stride(stride).padding(1));
 }
 
-nn::LeakyReLU lrelu() { return nn::LeakyReLU(nn::LeakyReLUOptions().negative_slope(0.1)); }
+constexpr double kSlope = 0.1;  // every LeakyReLU's
+
+nn::LeakyReLU lrelu() { return nn::LeakyReLU(nn::LeakyReLUOptions().negative_slope(kSlope)); }
+
+// A Sequential of Conv2d, LeakyReLU and PixelShuffle on the inference path: each
+// convolution through inference_conv2d, the activations in place.
+torch::Tensor run_inference(const nn::Sequential& seq, torch::Tensor x) {
+  for (const auto& m : seq->children()) {
+    if (auto conv = std::dynamic_pointer_cast<nn::Conv2dImpl>(m)) {
+      x = inference_conv2d(x, nn::Conv2d(conv));
+    } else if (m->as<nn::LeakyReLU>()) {
+      torch::leaky_relu_(x, kSlope);
+    } else if (const auto* p = m->as<nn::PixelShuffle>()) {
+      x = torch::pixel_shuffle(x, p->options.upscale_factor());
+    } else {
+      TORCH_CHECK(false, "OffsetNet: no inference path for ", m->name());
+    }
+  }
+  return x;
+}
 
 }  // namespace
 
@@ -36,16 +55,28 @@ OffsetNetImpl::OffsetNetImpl(const OffsetNetOptions& o) : options_(o) {
                                              conv3(c, 3 * 16), nn::PixelShuffle(4)));
 }
 
+bool OffsetNetImpl::takes_inference_path() const {
+  return onednn_inference_enabled() && !torch::GradMode::is_enabled() && !is_training();
+}
+
 torch::Tensor OffsetNetImpl::extract(const torch::Tensor& image) {
-  return phi_->forward(training_layout((image - 0.45) / 0.225));
+  const torch::Tensor x = training_layout((image - 0.45) / 0.225);
+  return takes_inference_path() ? run_inference(phi_, x) : phi_->forward(x);
 }
 
 AlignmentOutput OffsetNetImpl::align(const torch::Tensor& feature_src,
                                      const torch::Tensor& feature_ref) {
   AlignmentOutput out;
-  out.offset = offset_out_(offset_head_->forward(torch::cat({feature_src, feature_ref}, 1)));
+  const torch::Tensor both = torch::cat({feature_src, feature_ref}, 1);
+  if (takes_inference_path()) {
+    out.offset = inference_conv2d(run_inference(offset_head_, both), offset_out_);
+    out.aligned = dcn_(feature_src, out.offset);  // deform_conv2d: its 1x1 on oneDNN
+    out.reconstructed = run_inference(re_, torch::leaky_relu(out.aligned, kSlope)).sigmoid_();
+    return out;
+  }
+  out.offset = offset_out_(offset_head_->forward(both));
   out.aligned = dcn_(feature_src, out.offset);
-  out.reconstructed = torch::sigmoid(re_->forward(torch::leaky_relu(out.aligned, 0.1)));
+  out.reconstructed = torch::sigmoid(re_->forward(torch::leaky_relu(out.aligned, kSlope)));
   return out;
 }
 

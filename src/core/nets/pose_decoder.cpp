@@ -1,5 +1,7 @@
 #include "rcvc_depth/core/nets/pose_decoder.h"
 
+#include "rcvc_depth/core/nets/layout.h"
+
 namespace rcvc_depth {
 namespace core {
 
@@ -19,12 +21,26 @@ PoseDecoderImpl::PoseDecoderImpl(std::vector<int64_t> num_ch_enc, int num_input_
 
 std::pair<torch::Tensor, torch::Tensor> PoseDecoderImpl::forward(
     const std::vector<torch::Tensor>& last_features) {
+  return run(last_features, false);
+}
+
+std::pair<torch::Tensor, torch::Tensor> PoseDecoderImpl::forward_inference(
+    const std::vector<torch::Tensor>& last_features) {
+  TORCH_CHECK(!torch::GradMode::is_enabled(), "PoseDecoder::forward_inference: grad mode is on");
+  return run(last_features, true);
+}
+
+std::pair<torch::Tensor, torch::Tensor> PoseDecoderImpl::run(
+    const std::vector<torch::Tensor>& last_features, bool inference) {
+  auto conv_relu = [inference](torch::nn::Conv2d& c, const torch::Tensor& x) {
+    return inference ? inference_conv2d(x, c).relu_() : torch::relu(c(x));
+  };
   std::vector<torch::Tensor> squeezed;
-  for (const auto& f : last_features) squeezed.push_back(torch::relu(squeeze_(f)));
-  torch::Tensor out = torch::cat(squeezed, 1);
-  out = torch::relu(pose0_(out));
-  out = torch::relu(pose1_(out));
-  out = pose2_(out);
+  for (const auto& f : last_features) squeezed.push_back(conv_relu(squeeze_, f));
+  torch::Tensor out = inference && squeezed.size() == 1 ? squeezed[0] : torch::cat(squeezed, 1);
+  out = conv_relu(pose0_, out);
+  out = conv_relu(pose1_, out);
+  out = inference ? inference_conv2d(out, pose2_) : pose2_(out);
   out = 0.01 * out.mean(3).mean(2).view({-1, num_frames_, 1, 6});
   return {out.slice(3, 0, 3), out.slice(3, 3, 6)};
 }

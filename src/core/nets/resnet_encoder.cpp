@@ -61,17 +61,14 @@ ResidualBlockImpl::ResidualBlockImpl(int64_t inplanes, int64_t planes, int64_t s
 }
 
 torch::Tensor ResidualBlockImpl::forward(torch::Tensor x) {
-  const bool folded = !folded_.empty() && !is_training();
   const size_t n = convs_.size();
   torch::Tensor identity = x;
   torch::Tensor out = x;
   for (size_t k = 0; k < n; ++k) {
-    out = folded ? apply_folded(folded_[k], out) : bns_[k](convs_[k](out));
+    out = bns_[k](convs_[k](out));
     if (k + 1 < n) out = torch::relu(out);
   }
-  if (!down_conv_.is_empty()) {
-    identity = folded ? apply_folded(folded_[n], x) : down_bn_(down_conv_(x));
-  }
+  if (!down_conv_.is_empty()) identity = down_bn_(down_conv_(x));
   return torch::relu(out + identity);
 }
 
@@ -134,13 +131,15 @@ ResNetImpl::ResNetImpl(int num_layers, int64_t in_channels) {
 }
 
 std::vector<torch::Tensor> ResNetImpl::forward(torch::Tensor x) {
-  const bool folded = !folded_stem_.empty() && !is_training();
+  if (fold_explicit_ && !is_training() && !torch::GradMode::is_enabled()) {
+    return forward_inference(x);  // (refolds when the weights changed since)
+  }
   std::vector<torch::Tensor> features;
-  if (!folded) x = training_layout(x);
-  features.push_back(torch::relu(folded ? apply_folded(folded_stem_[0], x) : bn1_(conv1_(x))));
+  x = training_layout(x);
+  features.push_back(torch::relu(bn1_(conv1_(x))));
   x = torch::max_pool2d(features.back(), 3, 2, 1);
   for (auto& layer : layers_) {
-    if (!folded) x = training_layout(x);
+    x = training_layout(x);
     x = layer->forward(x);
     features.push_back(x);
   }
@@ -148,7 +147,8 @@ std::vector<torch::Tensor> ResNetImpl::forward(torch::Tensor x) {
 }
 
 std::vector<torch::Tensor> ResNetImpl::forward_inference(const torch::Tensor& x) {
-  TORCH_CHECK(!folded_stem_.empty(), "ResNet::forward_inference needs folded batch norm");
+  TORCH_CHECK(!torch::GradMode::is_enabled(), "ResNet::forward_inference: grad mode is on");
+  ensure_folded(true);
   std::vector<torch::Tensor> features;
   features.push_back(apply_folded(folded_stem_[0], x).relu_());
   // Channels-last max pooling is a vectorised kernel (the NCHW one was ~10% of a forward).
@@ -161,14 +161,31 @@ std::vector<torch::Tensor> ResNetImpl::forward_inference(const torch::Tensor& x)
   return features;
 }
 
-void ResNetImpl::fold_batch_norm(bool channels_last) {
+void ResNetImpl::fold(bool channels_last) {
   folded_stem_ = {fold_conv_bn(conv1_, bn1_, channels_last)};
   for (auto& b : blocks_) b->fold_batch_norm(channels_last);
+  folded_channels_last_ = channels_last;
+  folded_stamp_ = weights_stamp(*this);
+}
+
+void ResNetImpl::fold_batch_norm(bool channels_last) {
+  fold(channels_last);
+  fold_explicit_ = true;
+}
+
+void ResNetImpl::ensure_folded(bool channels_last) {
+  if (folded_stem_.empty()) {
+    fold(channels_last);
+  } else if (folded_stamp_ != weights_stamp(*this)) {
+    fold(folded_channels_last_);  // the weights changed (an optimiser step, a load)
+  }
 }
 
 void ResNetImpl::clear_folded() {
   folded_stem_.clear();
   for (auto& b : blocks_) b->clear_folded();
+  folded_stamp_.clear();
+  fold_explicit_ = false;
 }
 
 }  // namespace detail

@@ -7,6 +7,8 @@
 
 #include <vector>
 
+#include "rcvc_depth/core/nets/layout.h"
+
 namespace rcvc_depth {
 namespace core {
 
@@ -15,8 +17,8 @@ class Conv3x3Impl : public torch::nn::Module {
  public:
   Conv3x3Impl(int64_t in_channels, int64_t out_channels);
   torch::Tensor forward(const torch::Tensor& x);
-  // The convolution alone, on an input already reflection-padded by 1; with the
-  // channels-last copy of the weight when there is one.
+  // The convolution alone, on an input already reflection-padded by 1, through
+  // inference_conv2d; with the channels-last copy of the weight when there is one.
   torch::Tensor forward_padded(const torch::Tensor& padded);
   // On: keep a channels-last copy of the weight for forward_padded (not a parameter;
   // take it again after changing the weights). Off: drop it.
@@ -61,15 +63,16 @@ class DepthDecoderImpl : public torch::nn::Module {
   // features: the encoder's five feature maps.
   DepthDecoderOutput forward(const std::vector<torch::Tensor>& features);
 
-  // The same outputs for inference (grad mode off; DepthModel uses it when folded):
-  // channels-last activations, and no separate reflection-pad and concat copies: each
-  // convolution's input is built once in a padded buffer (the upsampled map and the
-  // skip copied into its interior, then the one-pixel reflection border), ELUs in
-  // place. Values equal forward()'s up to the convolutions' rounding (another oneDNN
-  // kernel). features[i] come back in channels-last layout, disp[s] contiguous.
+  // The same outputs for inference (grad mode off; DepthModel uses it in eval mode):
+  // every convolution on oneDNN (inference_conv2d), channels-last activations, and no separate
+  // reflection-pad and concat copies: each convolution's input is built once in a padded buffer
+  // (the upsampled map and the skip copied into its interior, then the one-pixel reflection
+  // border), ELUs in place. Values equal forward()'s up to the convolutions' rounding (another
+  // oneDNN kernel). features[i] come back in channels-last layout, disp[s] contiguous.
   DepthDecoderOutput forward_inference(const std::vector<torch::Tensor>& features);
   // Channels-last copies of the weights for forward_inference (DepthModel takes them when
-  // it folds batch norm and drops them for training); off drops them.
+  // it folds batch norm and drops them for training; forward_inference takes them itself
+  // when there are none or the weights changed since: weights_stamp); off drops them.
   void set_inference_weights(bool on);
 
   // Sets every disparity head's bias so that an untrained decoder (whose convolution
@@ -84,6 +87,7 @@ class DepthDecoderImpl : public torch::nn::Module {
   std::vector<int> scales_;
   std::vector<ConvBlock> upconv0_, upconv1_;  // indexed by i = 0..4
   std::vector<Conv3x3> dispconv_;             // indexed by scale 0..3 (null if unused)
+  WeightsStamp inference_stamp_;              // the weights the channels-last copies are of
 };
 TORCH_MODULE(DepthDecoder);
 

@@ -10,6 +10,8 @@
 #include <torch/torch.h>
 
 #include <atomic>
+#include <cstdint>
+#include <vector>
 
 namespace rcvc_depth {
 namespace core {
@@ -33,7 +35,9 @@ inline torch::Tensor training_layout(const torch::Tensor& x) {
 // own choice at batch 1 sends a 3x3 convolution whose input has at most 20480 elements
 // (ResNet layer4 at 320x96: 512x3x10; the decoder's first 256-channel convolutions) to
 // im2col + BLAS, measured at ~6 GFLOP/s here against ~270 on oneDNN (issue 15). Off: the
-// plain conv2d (the benchmarks' "before", and a parity test).
+// plain conv2d (the benchmarks' "before", and the parity tests), and PoseNet, OffsetNet
+// and a DepthModel never folded explicitly (a Trainer's) run their plain module forward
+// on inference too, as before issue 15.
 inline std::atomic<bool>& onednn_inference_enabled() {
   static std::atomic<bool> on{true};
   return on;
@@ -47,6 +51,31 @@ inline torch::Tensor inference_conv2d(const torch::Tensor& x, const torch::Tenso
     return at::mkldnn_convolution(x, weight, bias, {padding, padding}, {stride, stride}, {1, 1}, 1);
   }
   return torch::conv2d(x, weight, bias, stride, padding);
+}
+
+// Which values a module's weights hold: each parameter's and buffer's storage and version
+// counter (bumped by every in-place change: an optimiser step, copy_, a checkpoint load,
+// Trainer::restore). Copies derived from the weights for inference (folded batch norm,
+// channels-last layouts) taken at one stamp are stale once the module's stamp differs.
+using WeightsStamp = std::vector<int64_t>;
+
+inline WeightsStamp weights_stamp(const torch::nn::Module& m) {
+  WeightsStamp s;
+  auto add = [&s](const torch::Tensor& t) {
+    s.push_back(static_cast<int64_t>(reinterpret_cast<intptr_t>(t.data_ptr())));
+    s.push_back(t.is_inference() ? -1 : static_cast<int64_t>(t._version()));
+  };
+  for (const auto& p : m.parameters(true)) add(p);
+  for (const auto& b : m.buffers(true)) add(b);
+  return s;
+}
+
+// A convolution module's own weight and bias through inference_conv2d (square kernel,
+// stride and padding, no dilation or groups: every convolution of these networks).
+inline torch::Tensor inference_conv2d(const torch::Tensor& x, const torch::nn::Conv2d& conv) {
+  const auto& o = conv->options;
+  return inference_conv2d(x, conv->weight, conv->bias, o.stride()->at(0),
+                          c10::get<torch::ExpandingArray<2>>(o.padding())->at(0));
 }
 
 }  // namespace core

@@ -63,6 +63,10 @@ class OffsetNetImpl : public torch::nn::Module {
                     bool normalise = true);
 
   const OffsetNetOptions& options() const { return options_; }
+  // Eval mode, grad mode off and onednn_inference_enabled(): extract and align run their
+  // convolutions through inference_conv2d (oneDNN at every size), activations in place;
+  // the module forward's values up to convolution rounding. Otherwise the module forward.
+  bool takes_inference_path() const;
 
  private:
   OffsetNetOptions options_;

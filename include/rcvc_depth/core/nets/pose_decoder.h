@@ -18,8 +18,18 @@ class PoseDecoderImpl : public torch::nn::Module {
   // last_features: the last encoder feature of each input ([B, C, h, w] each).
   // Returns (axisangle, translation), each [B, frames, 1, 3].
   std::pair<torch::Tensor, torch::Tensor> forward(const std::vector<torch::Tensor>& last_features);
+  // The same for inference (grad mode off; PoseNet uses it in eval mode): every
+  // convolution on oneDNN (inference_conv2d), ReLUs in place. Equal to forward() up to
+  // the convolutions' rounding.
+  std::pair<torch::Tensor, torch::Tensor> forward_inference(
+      const std::vector<torch::Tensor>& last_features);
 
  private:
+  // The convolutions and the output head of both forwards; `inference`: through
+  // inference_conv2d with in-place ReLUs.
+  std::pair<torch::Tensor, torch::Tensor> run(const std::vector<torch::Tensor>& last_features,
+                                              bool inference);
+
   int num_frames_;
   torch::nn::Conv2d squeeze_{nullptr}, pose0_{nullptr}, pose1_{nullptr}, pose2_{nullptr};
 };

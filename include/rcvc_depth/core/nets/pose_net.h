@@ -21,6 +21,14 @@ class PoseNetImpl : public torch::nn::Module {
   // inverted for earlier frames.
   torch::Tensor transform(const torch::Tensor& target, const torch::Tensor& source, int frame_id);
 
+  // (axisangle, translation) [B, 2, 1, 3] of an image pair [B, 6, H, W] (transform's
+  // input). In eval mode with grad mode off, while onednn_inference_enabled(), the
+  // inference path (ResnetEncoder/PoseDecoder::forward_inference: folded batch norm,
+  // retaken whenever the weights changed; oneDNN convolutions, channels-last): the
+  // module forward's values up to convolution rounding. Otherwise the module forward.
+  std::pair<torch::Tensor, torch::Tensor> predict(const torch::Tensor& pair);
+  bool takes_inference_path() const;
+
   ResnetEncoder encoder{nullptr};
   PoseDecoder decoder{nullptr};
 };

@@ -6,6 +6,8 @@
 
 #include <vector>
 
+#include "rcvc_depth/core/nets/layout.h"
+
 namespace rcvc_depth {
 namespace core {
 
@@ -29,6 +31,7 @@ namespace detail {
 class ResidualBlockImpl : public torch::nn::Module {
  public:
   ResidualBlockImpl(int64_t inplanes, int64_t planes, int64_t stride, bool bottleneck);
+  // The module forward (convolutions and batch norm, never the folded weights).
   torch::Tensor forward(torch::Tensor x);
   // Folded weights only, no autograd (grad mode off): ReLU and the residual sum in place.
   torch::Tensor forward_inference(const torch::Tensor& x);
@@ -48,18 +51,31 @@ TORCH_MODULE(ResidualBlock);
 class ResNetImpl : public torch::nn::Module {
  public:
   ResNetImpl(int num_layers, int64_t in_channels);
+  // The module forward; after fold_batch_norm, in eval mode with grad mode off,
+  // forward_inference instead.
   std::vector<torch::Tensor> forward(torch::Tensor x);
+  // Folded weights (taken here when there are none, retaken when the parameters or
+  // buffers changed since: weights_stamp), in-place activations. Grad mode off.
   std::vector<torch::Tensor> forward_inference(const torch::Tensor& x);
+  // Folds and has forward() use the folded weights (eval mode, grad mode off).
   void fold_batch_norm(bool channels_last = false);
+  // Folds when not folded or when the weights changed since the last fold (then in the
+  // last fold's layout); forward() keeps the module forward unless folded explicitly.
+  void ensure_folded(bool channels_last);
   void clear_folded();
   bool folded() const { return !folded_stem_.empty(); }
 
  private:
+  void fold(bool channels_last);
+
   torch::nn::Conv2d conv1_{nullptr};
   torch::nn::BatchNorm2d bn1_{nullptr};
   std::vector<torch::nn::Sequential> layers_;
   std::vector<ResidualBlock> blocks_;
   std::vector<FoldedConv> folded_stem_;
+  WeightsStamp folded_stamp_;  // the weights folded_stem_ and the blocks' folds are from
+  bool folded_channels_last_ = false;
+  bool fold_explicit_ = false;  // fold_batch_norm (not only ensure_folded) was called
 };
 TORCH_MODULE(ResNet);
 
@@ -78,16 +94,21 @@ class ResnetEncoderImpl : public torch::nn::Module {
   const std::vector<int64_t>& num_ch_enc() const { return num_ch_enc_; }
   int num_layers() const { return num_layers_; }
 
-  // The inference fast path (DepthModel uses it when folded, in eval mode, grad mode
-  // off): folded weights, channels-last activations, ReLU and residual sums in place.
-  // Needs folded batch norm (fold_batch_norm(true): channels-last weights, else each
-  // convolution converts its weight on every call). The features come back in channels-last layout (the
-  // same values; torch::Tensor ops treat them like any other tensor).
+  // The inference fast path (DepthModel and PoseNet use it in eval mode, grad mode
+  // off): folded weights, channels-last activations, every convolution on oneDNN
+  // (inference_conv2d), ReLU and residual sums in place. Folds batch norm itself
+  // (channels-last weights) when not folded, and again whenever the parameters or
+  // buffers changed since (an optimiser step, a load: weights_stamp); after a
+  // fold_batch_norm(false) it keeps that layout (each convolution then converts its
+  // weight on every call). The features come back in channels-last layout (the same
+  // values; torch::Tensor ops treat them like any other tensor).
   std::vector<torch::Tensor> forward_inference(const torch::Tensor& image);
 
   // Folds every batch norm into its convolution (used in eval mode only; the
-  // parameters stay untouched so the state dict is unchanged). channels_last: keep the
-  // folded weights in that layout, for forward_inference.
+  // parameters stay untouched so the state dict is unchanged); forward() then takes
+  // the folded weights too, in eval mode with grad mode off (the module forward
+  // otherwise: training never sees them). channels_last: keep the folded weights in
+  // that layout, for forward_inference.
   void fold_batch_norm(bool channels_last = false);
   void clear_folded();
   bool folded() const { return encoder_->folded(); }
