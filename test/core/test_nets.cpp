@@ -251,6 +251,10 @@ TEST_F(NetsTest, UnfoldedDepthModelFoldsForInferenceAndFollowsItsWeights) {
     torch::NoGradGuard no_grad;
     return model.forward(x);
   };
+  // First folded under c10::InferenceMode (infer): the refolds below, under NoGradGuard,
+  // cannot rewrite those inference tensors in place and take new ones.
+  model.infer(x);
+  EXPECT_TRUE(model.encoder()->folded());
   torch::Tensor previous;
   for (int round = 0; round < 3; ++round) {
     const DepthDecoderOutput want = reference(), got = fast();

@@ -83,7 +83,14 @@ torch::Tensor Conv3x3Impl::forward_padded(const torch::Tensor& padded) {
 
 void Conv3x3Impl::set_inference_weight(bool on) {
   torch::NoGradGuard no_grad;
-  weight_cl_ = on ? conv_->weight.detach().contiguous(kChannelsLast) : torch::Tensor();
+  if (!on) {
+    weight_cl_ = torch::Tensor();
+  } else if (weight_cl_.defined() && weight_cl_.sizes() == conv_->weight.sizes() &&
+             (!weight_cl_.is_inference() || c10::InferenceMode::is_enabled())) {
+    weight_cl_.copy_(conv_->weight);  // a refresh after the weights changed: in place
+  } else {
+    weight_cl_ = conv_->weight.detach().contiguous(kChannelsLast);
+  }
 }
 
 ConvBlockImpl::ConvBlockImpl(int64_t in_channels, int64_t out_channels) {

@@ -11,18 +11,31 @@ namespace core {
 namespace nn = torch::nn;
 
 FoldedConv fold_conv_bn(const nn::Conv2d& conv, const nn::BatchNorm2d& bn, bool channels_last) {
+  FoldedConv f;
+  refold_conv_bn(conv, bn, channels_last, &f);
+  return f;
+}
+
+void refold_conv_bn(const nn::Conv2d& conv, const nn::BatchNorm2d& bn, bool channels_last,
+                    FoldedConv* f) {
   torch::NoGradGuard no_grad;
   const auto& bo = bn->options;
   torch::Tensor scale = bn->weight / torch::sqrt(bn->running_var + bo.eps());
-  FoldedConv f;
-  f.weight = conv->weight * scale.view({-1, 1, 1, 1});
+  const auto format = channels_last ? at::MemoryFormat::ChannelsLast : at::MemoryFormat::Contiguous;
+  // The folded weight is written in place when its tensor fits (a refold after an
+  // optimiser step: no 45 MB of new allocations per ResNet-18). An inference tensor
+  // (folded under c10::InferenceMode) can only be rewritten inside InferenceMode.
+  const bool reuse = f->weight.defined() && f->weight.sizes() == conv->weight.sizes() &&
+                     f->weight.is_contiguous(format) &&
+                     (!f->weight.is_inference() || c10::InferenceMode::is_enabled());
+  if (!reuse)
+    f->weight = torch::empty(conv->weight.sizes(), conv->weight.options().memory_format(format));
+  at::mul_out(f->weight, conv->weight, scale.view({-1, 1, 1, 1}));
   torch::Tensor conv_bias = conv->bias.defined() ? conv->bias : torch::zeros_like(bn->running_mean);
-  f.bias = bn->bias + (conv_bias - bn->running_mean) * scale;
+  f->bias = bn->bias + (conv_bias - bn->running_mean) * scale;
   const auto& co = conv->options;
-  f.stride = co.stride()->at(0);
-  f.padding = (co.kernel_size()->at(0) - 1) / 2;  // every ResNet conv pads to keep size/stride
-  if (channels_last) f.weight = f.weight.contiguous(at::MemoryFormat::ChannelsLast);
-  return f;
+  f->stride = co.stride()->at(0);
+  f->padding = (co.kernel_size()->at(0) - 1) / 2;  // every ResNet conv pads to keep size/stride
 }
 
 torch::Tensor apply_folded(const FoldedConv& f, const torch::Tensor& x) {
@@ -85,11 +98,10 @@ torch::Tensor ResidualBlockImpl::forward_inference(const torch::Tensor& x) {
 }
 
 void ResidualBlockImpl::fold_batch_norm(bool channels_last) {
-  folded_.clear();
-  for (size_t k = 0; k < convs_.size(); ++k) {
-    folded_.push_back(fold_conv_bn(convs_[k], bns_[k], channels_last));
-  }
-  if (!down_conv_.is_empty()) folded_.push_back(fold_conv_bn(down_conv_, down_bn_, channels_last));
+  const size_t n = convs_.size();
+  folded_.resize(n + (down_conv_.is_empty() ? 0 : 1));  // (a refold rewrites them in place)
+  for (size_t k = 0; k < n; ++k) refold_conv_bn(convs_[k], bns_[k], channels_last, &folded_[k]);
+  if (!down_conv_.is_empty()) refold_conv_bn(down_conv_, down_bn_, channels_last, &folded_[n]);
 }
 
 void ResidualBlockImpl::clear_folded() { folded_.clear(); }
@@ -162,7 +174,8 @@ std::vector<torch::Tensor> ResNetImpl::forward_inference(const torch::Tensor& x)
 }
 
 void ResNetImpl::fold(bool channels_last) {
-  folded_stem_ = {fold_conv_bn(conv1_, bn1_, channels_last)};
+  folded_stem_.resize(1);
+  refold_conv_bn(conv1_, bn1_, channels_last, &folded_stem_[0]);
   for (auto& b : blocks_) b->fold_batch_norm(channels_last);
   folded_channels_last_ = channels_last;
   folded_stamp_ = weights_stamp(*this);

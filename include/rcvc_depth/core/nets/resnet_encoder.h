@@ -23,6 +23,9 @@ struct FoldedConv {
 // (oneDNN then runs the convolution on channels-last tensors without reordering them).
 FoldedConv fold_conv_bn(const torch::nn::Conv2d& conv, const torch::nn::BatchNorm2d& bn,
                         bool channels_last = false);
+// The same into `f`, writing its weight tensor in place when it has the shape and layout.
+void refold_conv_bn(const torch::nn::Conv2d& conv, const torch::nn::BatchNorm2d& bn,
+                    bool channels_last, FoldedConv* f);
 torch::Tensor apply_folded(const FoldedConv& f, const torch::Tensor& x);
 
 namespace detail {
