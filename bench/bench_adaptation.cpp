@@ -2,17 +2,57 @@
 // defaults, the shipped model): the consistency alone (fine_tune off) and a fine-tuning
 // window (consistency + one optimiser step + the guard's held-out evaluation), medians
 // over repeated windows of a synthetic drive after warm-up.
+// Each measurement alternates, in this one process, the inference path (oneDNN
+// convolutions, folded batch norm: DepthNet, PoseNet and OffsetNet) with the "before"
+// (onednn_inference_enabled() off: LibTorch's own convolution choice, module forwards),
+// and so do the parts of the consistency (one DepthNet forward, one PoseNet pair, one
+// OffsetNet DFA term); ratios are of medians from the same run.
 //   bench_adaptation [--model FILE] [--threads N] [--repeats R]
 #include <algorithm>
+#include <chrono>
 #include <cstdio>
+#include <functional>
 #include <string>
 
 #include "bench_util.h"
 #include "rcvc_depth/core/adaptation.h"
+#include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
+
+namespace {
+
+double now_ms() {
+  return std::chrono::duration<double, std::milli>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
+// Medians of f() with the inference path off ("before") and on, alternating.
+struct Paired {
+  double before, after;
+};
+Paired paired(int repeats, const std::function<void()>& f) {
+  std::vector<double> t[2];
+  for (int i = 0; i < 2 * repeats; ++i) {
+    const bool on = i % 2 == 1;
+    onednn_inference_enabled() = on;
+    const double t0 = now_ms();
+    f();
+    t[on].push_back(now_ms() - t0);
+  }
+  onednn_inference_enabled() = true;
+  return {rcvc_bench::median(t[0]), rcvc_bench::median(t[1])};
+}
+
+void print_paired(const char* what, const Paired& p) {
+  std::printf("  %-44s before %7.1f ms, now %6.1f ms  (%.2fx)\n", what, p.before, p.after,
+              p.before / p.after);
+}
+
+}  // namespace
 
 int main(int argc, char** argv) {
   prepare_process(argv);
@@ -48,21 +88,59 @@ int main(int argc, char** argv) {
     seq.render(i, &r, &f);
     frames.push_back(a.prepare(f.rgb, ColorOrder::kRGB, c.fx, c.fy, c.cx, c.cy));
   }
-  std::vector<double> consistency, update;
+  // Warm-up of both paths (first-call allocations, the first fold).
+  for (bool on : {false, true}) {
+    onednn_inference_enabled() = on;
+    a.evaluate(frames[0], frames[1], frames[2]);
+  }
+  // The consistency alone (fine_tune off: the weights never change) and its parts.
+  const Paired eval = paired(repeats, [&] { a.evaluate(frames[1], frames[2], frames[3]); });
+  Trainer& t = a.trainer();
+  const torch::Tensor x0 = frames[1].image, x1 = frames[2].image;
+  Paired depth, pose, dfa;
+  {
+    torch::NoGradGuard no_grad;  // as Trainer::evaluate
+    t.depth().eval();
+    t.pose()->eval();
+    t.offset()->eval();
+    depth = paired(repeats, [&] { t.depth().forward(x0); });
+    pose = paired(repeats, [&] { t.pose()->transform(x0, x1, 1); });
+    const int level = int(t.offset()->options().depth_feature_level);
+    const torch::Tensor f0 = t.depth().forward(x0).features.at(level);
+    const torch::Tensor f1 = t.depth().forward(x1).features.at(level);
+    dfa = paired(repeats, [&] { t.offset()->dfa_loss(x0, x1, f0, f1); });
+  }
+
+  // Fine-tuning windows, alternating too: each window's consistency follows the previous
+  // window's optimiser step, so the inference path refolds its weights in it.
+  std::vector<double> consistency[2], update[2];
   a.process(frames[0], frames[1], frames[2]);  // held out (and warm-up)
   a.process(frames[1], frames[2], frames[3]);  // warm-up step
   for (int i = 2; i + 2 < int(frames.size()); ++i) {
-    const WindowResult w = a.process(frames[i], frames[i + 1], frames[i + 2]);
-    consistency.push_back(w.eval_ms);
-    update.push_back(w.update_ms);
+    for (bool on : {false, true}) {
+      onednn_inference_enabled() = on;
+      const WindowResult w = a.process(frames[i], frames[i + 1], frames[i + 2]);
+      consistency[on].push_back(w.eval_ms);
+      update[on].push_back(w.update_ms);
+    }
   }
+  onednn_inference_enabled() = true;
+  using rcvc_bench::median;
   std::printf(
       "bench_adaptation: %s at %dx%d, %d threads, %zu windows (PoseNet, DFA + VDA)\n"
       "  consistency (objective, no grad):          median %.0f ms\n"
       "  fine-tuning (1 step + guard evaluation):   median %.0f ms\n"
       "  one adaptation window (sum):               median %.0f ms\n",
-      model.c_str(), a.card().width, a.card().height, threads, consistency.size(),
-      rcvc_bench::median(consistency), rcvc_bench::median(update),
-      rcvc_bench::median(consistency) + rcvc_bench::median(update));
+      model.c_str(), a.card().width, a.card().height, threads, consistency[1].size(), eval.after,
+      median(update[1]), median(consistency[1]) + median(update[1]));
+  std::printf("before (onednn_inference_enabled() off), alternating in this process, %d each:\n",
+              repeats);
+  print_paired("consistency (fine_tune off)", eval);
+  print_paired("  DepthNet forward (of 3)", depth);
+  print_paired("  PoseNet pair (of 2)", pose);
+  print_paired("  OffsetNet DFA term (of 2)", dfa);
+  print_paired("fine-tuning window: consistency (refolds)",
+               {median(consistency[0]), median(consistency[1])});
+  print_paired("fine-tuning window: step + guard", {median(update[0]), median(update[1])});
   return 0;
 }

@@ -195,8 +195,12 @@ def adaptation_step(bindir, model, threads):
                           "--threads", str(threads)], capture_output=True, text=True,
                          check=True).stdout
     size = out.split(" at ")[1].split(",")[0]
+    paired = out.split("consistency (fine_tune off)")[1]
     return OrderedDict(size=size, consistency_ms=_number(out, "consistency (objective, no grad):"),
-                       window_ms=_number(out, "one adaptation window (sum):"))
+                       window_ms=_number(out, "one adaptation window (sum):"),
+                       # onednn_inference_enabled() off, alternating in the same process
+                       consistency_before_ms=_number(paired, "before"),
+                       consistency_now_ms=_number(paired, "now"))
 
 
 def vda_run(binary, threads, variant, n, reps, timeout=None):
@@ -480,7 +484,10 @@ def main():
         results["adaptation"] = ares
         rows.append(("adaptation", "one adaptation window at %s (consistency + 1 fine-tuning "
                      "step + guard)" % ares["size"], fmt_ms(ares["window_ms"]), "",
-                     "consistency alone %s" % fmt_ms(ares["consistency_ms"])))
+                     "consistency alone %s (LibTorch's own convolution choice, same run: "
+                     "%s, %.2fx)" % (fmt_ms(ares["consistency_ms"]),
+                                     fmt_ms(ares["consistency_before_ms"]),
+                                     ares["consistency_before_ms"] / ares["consistency_now_ms"])))
 
     shutil.rmtree(tmp, ignore_errors=True)
     results["loadavg_end"] = os.getloadavg()
