@@ -226,6 +226,10 @@ if(CATKIN_ENABLE_TESTING)
   endforeach()
   add_dependencies(test_core_cli ${rcvc_cli_tools})
 
+  catkin_add_gtest(test_core_latest_worker test/core/test_latest_worker.cpp)
+  target_include_directories(test_core_latest_worker PRIVATE include)
+  target_link_libraries(test_core_latest_worker gtest_main pthread)
+
   catkin_add_gtest(test_core_ros_free test/core/test_ros_free.cpp)
   target_link_libraries(test_core_ros_free gtest_main)
   target_compile_definitions(test_core_ros_free PRIVATE ${RCVC_TEST_DEFS})

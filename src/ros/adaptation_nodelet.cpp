@@ -8,6 +8,7 @@
 
 #include "rcvc_depth/Consistency.h"
 #include "rcvc_depth/core/adaptation.h"
+#include "rcvc_depth/core/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/camera_subscription.h"
 #include "rcvc_depth/ros/default_model.h"
@@ -30,22 +31,10 @@ std::vector<std::string> split_list(const std::string& s) {
   return out;
 }
 
-cv::Mat to_mat(const torch::Tensor& map) {
-  const torch::Tensor m = map.squeeze().to(torch::kCPU, torch::kFloat32).contiguous();
-  cv::Mat out(static_cast<int>(m.size(0)), static_cast<int>(m.size(1)), CV_32FC1);
-  std::memcpy(out.data, m.data_ptr<float>(), out.total() * sizeof(float));
-  return out;
-}
-
 }  // namespace
 
 AdaptationNodelet::~AdaptationNodelet() {
-  {
-    std::lock_guard<std::mutex> lock(slot_mutex_);
-    running_ = false;
-  }
-  slot_cv_.notify_all();
-  if (worker_.joinable()) worker_.join();
+  worker_.stop();
   // Nothing learnt is lost: the steps since the last checkpoint are written on the way out.
   std::lock_guard<std::mutex> lock(adapter_mutex_);
   if (adapter_ && save_on_shutdown_ && adapter_->config().fine_tune &&
@@ -154,8 +143,11 @@ void AdaptationNodelet::onInit() {
   diag_timer_ = nh.createWallTimer(ros::WallDuration(1.0),
                                    [this](const ros::WallTimerEvent&) { updater_->update(); });
 
-  running_ = true;
-  worker_ = std::thread(&AdaptationNodelet::worker, this);
+  worker_.start([this] { core::configure_threads(num_threads_); },
+                [this](Window& w) { process(w); },
+                [this](Window& w, const std::exception& e) {
+                  reject(std::string("adaptation failed: ") + e.what(), w[1].image->header);
+                });
   // A monitor, not an on-demand output: it always listens.
   std::string note;
   sub_camera_ = subscribe_camera(*it_, "image", 5, &AdaptationNodelet::camera_cb, this, pnh, &note);
@@ -217,35 +209,10 @@ void AdaptationNodelet::camera_cb(const sensor_msgs::ImageConstPtr& image,
     if (accepted_.size() > 3) accepted_.pop_front();
     if (accepted_.size() == 3) window = Window{accepted_[0], accepted_[1], accepted_[2]};
   }
-  bool skipped = false;
-  if (window) {
-    std::lock_guard<std::mutex> lock(slot_mutex_);
-    skipped = slot_.has_value();
-    slot_ = *window;
-  }
-  if (window) slot_cv_.notify_one();
+  const bool skipped = window && worker_.offer(*window);
   std::lock_guard<std::mutex> lock(stats_mutex_);
   ++stats_.accepted;
   if (skipped) ++stats_.skipped;
-}
-
-void AdaptationNodelet::worker() {
-  core::configure_threads(num_threads_);
-  for (;;) {
-    Window w;
-    {
-      std::unique_lock<std::mutex> lock(slot_mutex_);
-      slot_cv_.wait(lock, [this] { return !running_ || slot_.has_value(); });
-      if (!running_) return;
-      w = std::move(*slot_);
-      slot_.reset();
-    }
-    try {
-      process(w);
-    } catch (const std::exception& e) {
-      reject(std::string("adaptation failed: ") + e.what(), w[1].image->header);
-    }
-  }
 }
 
 void AdaptationNodelet::process(const Window& w) {
@@ -286,7 +253,7 @@ void AdaptationNodelet::process(const Window& w) {
   msg->step_time = static_cast<float>(step_s);
   pub_consistency_.publish(msg);
   if (publish_error_image_ && pub_error_.getNumSubscribers() > 0)
-    pub_error_.publish(depth_image_msg(w[1].image->header, to_mat(r.terms.error_map)));
+    pub_error_.publish(depth_image_msg(w[1].image->header, core::tensor_to_mat(r.terms.error_map)));
 
   // use_tf_poses, yet PoseNet's poses were used: say so (a window without TF for a frame, or
   // TF that shows no motion, so the translation's scale cannot come from it).

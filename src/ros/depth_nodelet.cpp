@@ -10,6 +10,7 @@
 #include <pluginlib/class_list_macros.hpp>
 
 #include "rcvc_depth/core/model_registry.h"
+#include "rcvc_depth/core/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/camera_subscription.h"
 #include "rcvc_depth/ros/cloud_conversions.h"
@@ -24,13 +25,6 @@ namespace {
 // "untrained:WxH" builds a random-weight ResNet-18 of that input size (timing, demos).
 constexpr char kUntrained[] = "untrained:";
 
-cv::Mat tensor_to_mat(const torch::Tensor& depth) {
-  const torch::Tensor d = depth.squeeze().to(torch::kCPU, torch::kFloat32).contiguous();
-  cv::Mat m(static_cast<int>(d.size(0)), static_cast<int>(d.size(1)), CV_32FC1);
-  std::memcpy(m.data, d.data_ptr<float>(), m.total() * sizeof(float));
-  return m;
-}
-
 // Pixel (j * d, i * d) of `image` at row i, column j: the grid core::backproject uses.
 cv::Mat decimate(const cv::Mat& image, int d) {
   if (d <= 1) return image;
@@ -43,14 +37,7 @@ cv::Mat decimate(const cv::Mat& image, int d) {
 
 }  // namespace
 
-DepthNodelet::~DepthNodelet() {
-  {
-    std::lock_guard<std::mutex> lock(slot_mutex_);
-    running_ = false;
-  }
-  slot_cv_.notify_all();
-  if (worker_.joinable()) worker_.join();
-}
+DepthNodelet::~DepthNodelet() { worker_.stop(); }
 
 void DepthNodelet::onInit() {
   ros::NodeHandle& nh = getNodeHandle();
@@ -115,8 +102,15 @@ void DepthNodelet::onInit() {
   diag_timer_ = nh.createWallTimer(ros::WallDuration(1.0),
                                    [this](const ros::WallTimerEvent&) { updater_->update(); });
 
-  running_ = true;
-  worker_ = std::thread(&DepthNodelet::worker, this);
+  worker_.start(
+      [this] { threads_used_ = core::configure_threads(num_threads_); },  // OpenMP's count is per thread
+      [this](Frame& frame) {
+        c10::InferenceMode guard;  // grad mode is thread-local
+        process(frame);
+      },
+      [this](Frame& frame, const std::exception& e) {
+        reject(std::string("inference failed: ") + e.what(), frame.image->header);
+      });
 
   it_ = std::make_shared<image_transport::ImageTransport>(nh);
   auto cb = boost::bind(&DepthNodelet::connect_cb, this);
@@ -199,13 +193,7 @@ void DepthNodelet::connect_cb() {
 
 void DepthNodelet::camera_cb(const sensor_msgs::ImageConstPtr& image,
                              const sensor_msgs::CameraInfoConstPtr& info) {
-  bool dropped = false;
-  {
-    std::lock_guard<std::mutex> lock(slot_mutex_);
-    dropped = slot_.has_value();  // the worker is still busy: keep only the newest
-    slot_ = Frame{image, info};
-  }
-  slot_cv_.notify_one();
+  const bool dropped = worker_.offer(Frame{image, info});  // busy: only the newest is kept
   std::lock_guard<std::mutex> lock(stats_mutex_);
   ++stats_.in;
   if (dropped) ++stats_.dropped;
@@ -214,26 +202,6 @@ void DepthNodelet::camera_cb(const sensor_msgs::ImageConstPtr& image,
 void DepthNodelet::reconfigure_cb(DepthConfig& config, uint32_t) {
   std::lock_guard<std::mutex> lock(config_mutex_);
   config_ = config;
-}
-
-void DepthNodelet::worker() {
-  threads_used_ = core::configure_threads(num_threads_);  // OpenMP's count is per thread
-  c10::InferenceMode guard;  // grad mode is thread-local: the guard lives here
-  for (;;) {
-    Frame frame;
-    {
-      std::unique_lock<std::mutex> lock(slot_mutex_);
-      slot_cv_.wait(lock, [this] { return !running_ || slot_.has_value(); });
-      if (!running_) return;
-      frame = std::move(*slot_);
-      slot_.reset();
-    }
-    try {
-      process(frame);
-    } catch (const std::exception& e) {
-      reject(std::string("inference failed: ") + e.what(), frame.image->header);
-    }
-  }
 }
 
 void DepthNodelet::reject(const std::string& what, const std_msgs::Header& header) {
@@ -282,7 +250,7 @@ void DepthNodelet::process(const Frame& frame) {
     }
   }
   const ros::WallTime t0 = ros::WallTime::now();
-  cv::Mat depth = tensor_to_mat(model_->infer(image, order, output_input_size_).depth);
+  cv::Mat depth = core::tensor_to_mat(model_->infer(image, order, output_input_size_).depth);
   const double infer_ms = (ros::WallTime::now() - t0).toSec() * 1e3;
 
   sensor_msgs::CameraInfo info_in = *frame.info;

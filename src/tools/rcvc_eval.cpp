@@ -24,6 +24,7 @@
 #include "rcvc_depth/core/nets/pose_net.h"
 #include "rcvc_depth/core/pose.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
@@ -308,8 +309,7 @@ int main(int argc, char** argv) {
         pred = cv::Mat(gt.size(), CV_32FC1, cv::Scalar(1.0f));
       } else {
         const DepthOutput out = model->infer(image, ColorOrder::kBGR);
-        const torch::Tensor d = out.depth[0][0].contiguous().cpu();
-        pred = cv::Mat(int(d.size(0)), int(d.size(1)), CV_32FC1, d.data_ptr<float>()).clone();
+        pred = tensor_to_mat(out.depth[0][0]);
         const ModelCard& card = model->card();
         floor_px += cv::countNonZero(pred < float(card.min_depth * 1.01));
         ceiling_px += cv::countNonZero(pred > float(card.max_depth * 0.99));

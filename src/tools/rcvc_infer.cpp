@@ -13,6 +13,7 @@
 #include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
@@ -111,8 +112,7 @@ int main(int argc, char** argv) {
       const cv::Mat bgr = cv::imread(f.string(), cv::IMREAD_COLOR);
       if (bgr.empty()) throw std::runtime_error(f.string() + ": cannot read image");
       const DepthOutput out = model.infer(bgr, ColorOrder::kBGR, true);
-      const torch::Tensor d = out.depth[0][0].contiguous().cpu();
-      const cv::Mat depth = cv::Mat(bgr.rows, bgr.cols, CV_32FC1, d.data_ptr<float>()).clone();
+      const cv::Mat depth = tensor_to_mat(out.depth[0][0]);
       const fs::path base = (out_dir.empty() ? f.parent_path() : fs::path(out_dir)) / f.stem();
       const cv::Mat colour = colorize_inverse_depth(depth, 0, 0, true);  // the nodelet's view
       synth::write_png_atomic(base.string() + "_disp.png", colour);
@@ -123,9 +123,10 @@ int main(int argc, char** argv) {
                   fy > 0 ? fy : 1.92 * bgr.rows, cx >= 0 ? cx : 0.5 * bgr.cols,
                   cy >= 0 ? cy : 0.5 * bgr.rows, max_depth);
       }
+      double lo = 0, hi = 0;
+      cv::minMaxLoc(depth, &lo, &hi);
       std::printf("%s -> %s_disp.png, _depth.png%s%s (depth %.3g..%.3g %s)\n", f.string().c_str(),
-                  base.string().c_str(), npy ? ", _depth.npy" : "", ply ? ", .ply" : "",
-                  d.min().item<double>(), d.max().item<double>(),
+                  base.string().c_str(), npy ? ", _depth.npy" : "", ply ? ", .ply" : "", lo, hi,
                   model.card().metric ? "m" : "relative units");
     }
   } catch (const std::exception& e) {

@@ -20,15 +20,14 @@
 
 #include <Eigen/Geometry>
 #include <array>
-#include <condition_variable>
 #include <deque>
 #include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
 #include <string>
-#include <thread>
 
+#include "rcvc_depth/core/latest_worker.h"
 #include "rcvc_depth/ros/log_throttle.h"
 
 namespace rcvc_depth {
@@ -53,7 +52,6 @@ class AdaptationNodelet : public nodelet::Nodelet {
   void camera_cb(const sensor_msgs::ImageConstPtr& image,
                  const sensor_msgs::CameraInfoConstPtr& info);
   std::optional<Eigen::Isometry3d> lookup_pose(const std_msgs::Header& header);
-  void worker();
   void process(const Window& window);
   bool save_cb(std_srvs::Trigger::Request& req, std_srvs::Trigger::Response& res);
   void reject(const std::string& what, const std_msgs::Header& header);
@@ -90,11 +88,7 @@ class AdaptationNodelet : public nodelet::Nodelet {
   // Worker
   std::unique_ptr<core::OnlineAdapter> adapter_;
   std::mutex adapter_mutex_;  // worker and the save service
-  std::thread worker_;
-  std::mutex slot_mutex_;
-  std::condition_variable slot_cv_;
-  std::optional<Window> slot_;
-  bool running_ = false;
+  core::LatestWorker<Window> worker_;  // one window in the slot
 
   // Statistics, guarded by stats_mutex_
   std::mutex stats_mutex_;

@@ -19,17 +19,16 @@
 #include <tf2_ros/transform_listener.h>
 
 #include <atomic>
-#include <condition_variable>
 #include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
 #include <string>
-#include <thread>
 
 #include "rcvc_depth/DepthConfig.h"
 #include "rcvc_depth/core/camera_height_scale.h"
 #include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/latest_worker.h"
 #include "rcvc_depth/ros/log_throttle.h"
 
 namespace rcvc_depth {
@@ -53,7 +52,6 @@ class DepthNodelet : public nodelet::Nodelet {
   void camera_cb(const sensor_msgs::ImageConstPtr& image,
                  const sensor_msgs::CameraInfoConstPtr& info);
   void reconfigure_cb(DepthConfig& config, uint32_t level);
-  void worker();
   void process(const Frame& frame);
   void reject(const std::string& what, const std_msgs::Header& header);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
@@ -100,11 +98,7 @@ class DepthNodelet : public nodelet::Nodelet {
   std::unique_ptr<core::CameraHeightScale> height_scale_;  // worker thread only
   std::unique_ptr<tf2_ros::Buffer> tf_buffer_;
   std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
-  std::thread worker_;
-  std::mutex slot_mutex_;
-  std::condition_variable slot_cv_;
-  std::optional<Frame> slot_;
-  bool running_ = false;
+  core::LatestWorker<Frame> worker_;  // inference, one frame in the slot
 
   // Statistics for diagnostics, guarded by stats_mutex_
   std::mutex stats_mutex_;
