@@ -57,6 +57,8 @@ inline torch::Tensor inference_conv2d(const torch::Tensor& x, const torch::Tenso
 // counter (bumped by every in-place change: an optimiser step, copy_, a checkpoint load,
 // Trainer::restore). Copies derived from the weights for inference (folded batch norm,
 // channels-last layouts) taken at one stamp are stale once the module's stamp differs.
+// (Weights that are themselves inference tensors, made under c10::InferenceMode, have no
+// version counter: only a new storage is seen.)
 using WeightsStamp = std::vector<int64_t>;
 
 inline WeightsStamp weights_stamp(const torch::nn::Module& m) {
