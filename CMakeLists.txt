@@ -105,6 +105,33 @@ target_include_directories(rcvc_depth_ros PUBLIC ${catkin_INCLUDE_DIRS})  # its 
 target_link_libraries(rcvc_depth_ros PUBLIC rcvc_depth_cloud rcvc_depth_core ${catkin_LIBRARIES})
 add_dependencies(rcvc_depth_ros ${catkin_EXPORTED_TARGETS})
 
+# A gtest of this package: catkin_add_gtest (or add_rostest_gtest with ROSTEST file.test),
+# linked with LIBS and gtest, seeing test/support/ and RCVC_SOURCE_DIR / RCVC_PYTHON (+ DEFS);
+# each of TOOLS is built first and named by RCVC_<TOOL>_BIN (rcvc_train: RCVC_TRAIN_BIN).
+function(rcvc_test name source)
+  cmake_parse_arguments(T "" "ROSTEST" "LIBS;DEFS;TOOLS" ${ARGN})
+  if(T_ROSTEST)
+    add_rostest_gtest(${name} ${T_ROSTEST} ${source})
+    target_link_libraries(${name} ${T_LIBS} ${GTEST_LIBRARIES})
+  else()
+    catkin_add_gtest(${name} ${source})
+    target_link_libraries(${name} ${T_LIBS} gtest_main)
+  endif()
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/include
+    ${PROJECT_SOURCE_DIR}/test)
+  target_compile_definitions(${name} PRIVATE RCVC_SOURCE_DIR="${RCVC_REPO_DIR}"
+    RCVC_PYTHON="/usr/bin/python3" ${T_DEFS})
+  foreach(tool ${T_TOOLS})
+    string(TOUPPER ${tool} upper)
+    string(REGEX REPLACE "^RCVC_" "" upper ${upper})
+    target_compile_definitions(${name} PRIVATE "RCVC_${upper}_BIN=\"$<TARGET_FILE:${tool}>\"")
+    add_dependencies(${name} ${tool})
+  endforeach()
+endfunction()
+if(CATKIN_ENABLE_TESTING)
+  find_package(rostest REQUIRED)
+endif()
+
 # The depth nodelet, its tests and benchmark (ROS layer).
 include(cmake/depth_nodelet.cmake)
 
@@ -147,92 +174,30 @@ install(PROGRAMS scripts/import_monodepth2.py scripts/rcvc_checkpoint.py scripts
 # ---------------------------------------------------------------------------
 if(CATKIN_ENABLE_TESTING)
   # Paths the tests need: the source tree (scripts, shared data) and Python.
-  set(RCVC_TEST_DEFS
-    RCVC_SOURCE_DIR="${RCVC_REPO_DIR}"
-    RCVC_PYTHON="/usr/bin/python3")
-
-  catkin_add_gtest(test_core_geometry test/core/test_geometry.cpp)
-  target_link_libraries(test_core_geometry rcvc_depth_core Eigen3::Eigen gtest_main)
-
-  catkin_add_gtest(test_core_nets test/core/test_nets.cpp)
-  target_link_libraries(test_core_nets rcvc_depth_core gtest_main)
-  target_compile_definitions(test_core_nets PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_core_checkpoint test/core/test_checkpoint.cpp)
-  target_link_libraries(test_core_checkpoint rcvc_depth_core gtest_main)
-  target_compile_definitions(test_core_checkpoint PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_core_deform_conv test/core/test_deform_conv.cpp)
-  target_link_libraries(test_core_deform_conv rcvc_depth_core gtest_main)
-  target_compile_definitions(test_core_deform_conv PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_core_losses test/core/test_losses.cpp)
-  target_link_libraries(test_core_losses rcvc_depth_core gtest_main)
-  target_compile_definitions(test_core_losses PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_core_offset_net test/core/test_offset_net.cpp)
-  target_link_libraries(test_core_offset_net rcvc_depth_core gtest_main)
-  target_compile_definitions(test_core_offset_net PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_core_objective test/core/test_objective.cpp)
-  target_link_libraries(test_core_objective rcvc_depth_core gtest_main)
-
-  catkin_add_gtest(test_core_metrics test/core/test_metrics.cpp)
-  target_link_libraries(test_core_metrics rcvc_depth_core gtest_main)
-  target_compile_definitions(test_core_metrics PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_core_shipped_models test/core/test_shipped_models.cpp)
-  target_link_libraries(test_core_shipped_models rcvc_depth_cloud gtest_main)  # + camera_height
-  target_compile_definitions(test_core_shipped_models PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_core_trainer test/core/test_trainer.cpp)
-  target_link_libraries(test_core_trainer rcvc_depth_core gtest_main)
-
-  catkin_add_gtest(test_core_distributed test/core/test_distributed.cpp)
-  target_link_libraries(test_core_distributed rcvc_depth_core gtest_main)
-  target_compile_definitions(test_core_distributed PRIVATE ${RCVC_TEST_DEFS}
-    RCVC_TRAIN_BIN="$<TARGET_FILE:rcvc_train>" RCVC_SYNTH_BIN="$<TARGET_FILE:rcvc_synth>")
-  add_dependencies(test_core_distributed rcvc_train rcvc_synth)
-
-  catkin_add_gtest(test_core_adaptation test/core/test_adaptation.cpp)
-  target_link_libraries(test_core_adaptation rcvc_depth_core gtest_main)
-  target_compile_definitions(test_core_adaptation PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_core_synth test/core/test_synth.cpp)
-  target_link_libraries(test_core_synth rcvc_depth_core gtest_main)
-  target_compile_definitions(test_core_synth PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_ros_synth_bag test/ros/test_synth_bag.cpp)
-  target_link_libraries(test_ros_synth_bag rcvc_depth_ros gtest_main)
-  target_compile_definitions(test_ros_synth_bag PRIVATE ${RCVC_TEST_DEFS})
-
-  catkin_add_gtest(test_ros_bag_extract test/ros/test_bag_extract.cpp)
-  target_link_libraries(test_ros_bag_extract rcvc_depth_ros gtest_main)
-  target_compile_definitions(test_ros_bag_extract PRIVATE ${RCVC_TEST_DEFS}
-    RCVC_TRAIN_BIN="$<TARGET_FILE:rcvc_train>" RCVC_SYNTH_BIN="$<TARGET_FILE:rcvc_synth>"
-    RCVC_BAG_EXTRACT_BIN="$<TARGET_FILE:rcvc_bag_extract>" RCVC_INFO_BIN="$<TARGET_FILE:rcvc_info>")
-  add_dependencies(test_ros_bag_extract rcvc_train rcvc_synth rcvc_bag_extract rcvc_info)
-
-  add_rostest_gtest(test_synth_bag_play test/ros/synth_bag_play.test test/ros/test_synth_bag_play.cpp)
-  target_link_libraries(test_synth_bag_play rcvc_depth_ros ${GTEST_LIBRARIES})
-
-  catkin_add_gtest(test_core_cli test/core/test_cli.cpp)
-  target_link_libraries(test_core_cli rcvc_depth_core gtest_main)
-  set(rcvc_cli_tools rcvc_info rcvc_infer rcvc_eval rcvc_adapt rcvc_synth rcvc_train rcvc_bag_extract)
-  foreach(tool ${rcvc_cli_tools})
-    string(TOUPPER ${tool} tool_upper)
-    target_compile_definitions(test_core_cli PRIVATE
-      "${tool_upper}_BIN=\"$<TARGET_FILE:${tool}>\"")
-  endforeach()
-  add_dependencies(test_core_cli ${rcvc_cli_tools})
-
-  catkin_add_gtest(test_core_latest_worker test/core/test_latest_worker.cpp)
-  target_include_directories(test_core_latest_worker PRIVATE include)
-  target_link_libraries(test_core_latest_worker gtest_main pthread)
-
-  catkin_add_gtest(test_core_ros_free test/core/test_ros_free.cpp)
-  target_link_libraries(test_core_ros_free gtest_main)
-  target_compile_definitions(test_core_ros_free PRIVATE ${RCVC_TEST_DEFS})
+  rcvc_test(test_core_geometry test/core/test_geometry.cpp LIBS rcvc_depth_core Eigen3::Eigen)
+  rcvc_test(test_core_nets test/core/test_nets.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_checkpoint test/core/test_checkpoint.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_deform_conv test/core/test_deform_conv.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_losses test/core/test_losses.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_offset_net test/core/test_offset_net.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_objective test/core/test_objective.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_metrics test/core/test_metrics.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_shipped_models test/core/test_shipped_models.cpp
+    LIBS rcvc_depth_cloud)  # + camera_height
+  rcvc_test(test_core_trainer test/core/test_trainer.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_distributed test/core/test_distributed.cpp LIBS rcvc_depth_core
+    TOOLS rcvc_train rcvc_synth)
+  rcvc_test(test_core_adaptation test/core/test_adaptation.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_synth test/core/test_synth.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_cli test/core/test_cli.cpp LIBS rcvc_depth_core
+    TOOLS rcvc_info rcvc_infer rcvc_eval rcvc_adapt rcvc_synth rcvc_train rcvc_bag_extract)
+  rcvc_test(test_core_latest_worker test/core/test_latest_worker.cpp LIBS pthread)
+  rcvc_test(test_core_ros_free test/core/test_ros_free.cpp)
+  rcvc_test(test_ros_synth_bag test/ros/test_synth_bag.cpp LIBS rcvc_depth_ros)
+  rcvc_test(test_ros_bag_extract test/ros/test_bag_extract.cpp LIBS rcvc_depth_ros
+    TOOLS rcvc_train rcvc_synth rcvc_bag_extract rcvc_info)
+  rcvc_test(test_synth_bag_play test/ros/test_synth_bag_play.cpp LIBS rcvc_depth_ros
+    ROSTEST test/ros/synth_bag_play.test)
 endif()
 
 include(cmake/bench.cmake)

@@ -60,48 +60,28 @@ foreach(dir launch config rviz models)
 endforeach()
 
 if(CATKIN_ENABLE_TESTING)
-  find_package(rostest REQUIRED)
-  # RCVC_TEST_DEFS is set after this file is included: the same definitions, here.
-  set(_rcvc_depth_test_defs
-    RCVC_SOURCE_DIR="${RCVC_REPO_DIR}"
-    RCVC_DEPTH_NODE="$<TARGET_FILE:depth_node>")
-
   # Core helpers without ROS: intrinsics, back-projection, camera-height scale
   # (synthetic ground truth and real KITTI LiDAR depth).
-  catkin_add_gtest(test_depth_image test/ros/test_depth_image.cpp)
-  target_link_libraries(test_depth_image rcvc_depth_cloud gtest_main)
-  target_compile_definitions(test_depth_image PRIVATE ${_rcvc_depth_test_defs})
-
+  rcvc_test(test_depth_image test/ros/test_depth_image.cpp LIBS rcvc_depth_cloud)
   # Message conversions without a master.
-  catkin_add_gtest(test_depth_conversions test/ros/test_depth_conversions.cpp)
-  target_link_libraries(test_depth_conversions rcvc_depth_nodelet gtest_main)
-
+  rcvc_test(test_depth_conversions test/ros/test_depth_conversions.cpp LIBS rcvc_depth_nodelet)
   # The workspace (roslaunch / rosrun by package name, catkin_lint), downstream builds
   # against devel and install, and the install space launched by package name (needs
   # `catkin_make install` first: scripts/run_tests.sh).
-  catkin_add_gtest(test_install test/ros/test_install.cpp)
-  target_link_libraries(test_install gtest_main)
-  add_dependencies(test_install rcvc_info)
-  target_compile_definitions(test_install PRIVATE RCVC_SOURCE_DIR="${RCVC_REPO_DIR}"
-    RCVC_WS_PACKAGE="${CMAKE_CURRENT_SOURCE_DIR}"
-    RCVC_DEVEL_DIR="${CATKIN_DEVEL_PREFIX}" RCVC_INSTALL_DIR="${CMAKE_INSTALL_PREFIX}")
-
+  rcvc_test(test_install test/ros/test_install.cpp TOOLS rcvc_info
+    DEFS RCVC_WS_PACKAGE="${CMAKE_CURRENT_SOURCE_DIR}" RCVC_DEVEL_DIR="${CATKIN_DEVEL_PREFIX}"
+    RCVC_INSTALL_DIR="${CMAKE_INSTALL_PREFIX}")
   # The nodelet through a real roscore.
-  add_rostest_gtest(test_depth_nodelet test/ros/depth_nodelet.test test/ros/test_depth_nodelet.cpp)
-  target_link_libraries(test_depth_nodelet rcvc_depth_nodelet ${GTEST_LIBRARIES})
-  target_compile_definitions(test_depth_nodelet PRIVATE ${_rcvc_depth_test_defs})
-  add_dependencies(test_depth_nodelet depth_node)
-
+  rcvc_test(test_depth_nodelet test/ros/test_depth_nodelet.cpp LIBS rcvc_depth_nodelet
+    ROSTEST test/ros/depth_nodelet.test TOOLS depth_node
+    DEFS RCVC_DEPTH_NODE="$<TARGET_FILE:depth_node>")
   # Depth + adaptation nodelets in one manager (launch/adaptation.launch): a synthetic
   # drive with fine-tuning and hand-off, and real KITTI frames with TF poses.
-  add_rostest_gtest(test_adaptation_nodelet test/ros/adaptation_synthetic.test
-    test/ros/test_adaptation_nodelet.cpp)
+  rcvc_test(test_adaptation_nodelet test/ros/test_adaptation_nodelet.cpp LIBS rcvc_depth_ros
+    ROSTEST test/ros/adaptation_synthetic.test)
+  add_dependencies(test_adaptation_nodelet rcvc_depth_nodelet ${PROJECT_NAME}_generate_messages_cpp)
   #catkin_lint: ignore_once external_directory
   target_include_directories(test_adaptation_nodelet PRIVATE
     ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
-  target_link_libraries(test_adaptation_nodelet rcvc_depth_ros ${GTEST_LIBRARIES})
-  target_compile_definitions(test_adaptation_nodelet PRIVATE ${_rcvc_depth_test_defs})
-  add_dependencies(test_adaptation_nodelet rcvc_depth_nodelet
-    ${PROJECT_NAME}_generate_messages_cpp)
   add_rostest(test/ros/adaptation_kitti.test DEPENDENCIES test_adaptation_nodelet)
 endif()

@@ -13,9 +13,15 @@
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/nets/pose_decoder.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/test_support.h"
 
 using namespace rcvc_depth::core;
 namespace fs = std::filesystem;
+
+using rcvc_test::fresh_dir;
+using rcvc_test::read_bytes;
+using rcvc_test::write_bytes;
+using rcvc_test::run;
 
 namespace {
 
@@ -23,30 +29,6 @@ ModelCard card_with_layers(int layers) {
   ModelCard card;
   card.num_layers = layers;
   return card;
-}
-
-fs::path fresh_dir(const std::string& name) {
-  fs::path dir =
-      fs::temp_directory_path() / ("rcvc_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir;
-}
-
-std::string read_bytes(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-}
-
-void write_bytes(const fs::path& p, const std::string& bytes) {
-  std::ofstream out(p, std::ios::binary);
-  out << bytes;
-}
-
-// Runs `cmd`, returns its exit status; output goes to `log`.
-int run(const std::string& cmd, const fs::path& log) {
-  const int rc = std::system((cmd + " > '" + log.string() + "' 2>&1").c_str());
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
 }
 
 std::string error_of(const std::string& path) {

@@ -12,9 +12,11 @@
 #include <vector>
 
 #include "rcvc_depth/core/cli.h"
+#include "support/test_support.h"
 
 namespace cli = rcvc_depth::core::cli;
 namespace fs = std::filesystem;
+using rcvc_test::run;
 
 namespace {
 
@@ -68,15 +70,6 @@ std::string error_of(std::vector<std::string> words) {
   return "";
 }
 
-int run(const std::string& cmd, std::string* out) {
-  FILE* p = popen((cmd + " 2>&1").c_str(), "r");
-  std::array<char, 4096> buf;
-  out->clear();
-  while (p && fgets(buf.data(), buf.size(), p)) *out += buf.data();
-  const int rc = p ? pclose(p) : -1;
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-}
-
 }  // namespace
 
 TEST(Cli, ValuesFlagsChoicesAndPositionals) {
@@ -110,7 +103,7 @@ TEST(Cli, EveryBadCommandLineNamesTheOption) {
 }
 
 TEST(Cli, ConfigFileFirstThenTheCommandLineWins) {
-  const fs::path cfg = fs::temp_directory_path() / ("rcvc_cli_" + std::to_string(::getpid()) + ".yaml");
+  const fs::path cfg = rcvc_test::temp_path("cli.yaml");
   std::ofstream(cfg) << "# a comment\nname: \"from file\"  # trailing\nrate: 0.25\nno_keep: true\n"
                         "on: false\n\nn: 4\n";
   Values v;

@@ -20,30 +20,16 @@
 #include "rcvc_depth/core/checkpoint.h"
 #include "rcvc_depth/core/nets/deform_conv.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/test_support.h"
 
 using namespace rcvc_depth::core;
 namespace fs = std::filesystem;
 
+using rcvc_test::fresh_dir;
+using rcvc_test::read_bytes;
+using rcvc_test::run;
+
 namespace {
-
-fs::path fresh_dir(const std::string& name) {
-  fs::path dir =
-      fs::temp_directory_path() / ("rcvc_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir;
-}
-
-std::string read_bytes(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-}
-
-// Runs `cmd`, returns its exit status; output goes to `log`.
-int run(const std::string& cmd, const fs::path& log) {
-  const int rc = std::system((cmd + " > '" + log.string() + "' 2>&1").c_str());
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-}
 
 double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
   return (a - b).abs().max().item<double>();

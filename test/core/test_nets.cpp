@@ -260,7 +260,9 @@ TEST_F(NetsTest, UnfoldedDepthModelFoldsForInferenceAndFollowsItsWeights) {
     const DepthDecoderOutput want = reference(), got = fast();
     EXPECT_TRUE(model.encoder()->folded()) << "round " << round;
     // The step moved the output well past the tolerance (stale folded weights would fail).
-    if (previous.defined()) EXPECT_GT(max_abs_diff(previous, want.disp[0]), 1e-3) << round;
+    if (previous.defined()) {
+      EXPECT_GT(max_abs_diff(previous, want.disp[0]), 1e-3) << round;
+    }
     previous = want.disp[0];
     std::printf("round %d: max |feature| %.2e, max |fast - module| %.1e\n", round,
                 want.features[2].abs().max().item<double>(),
@@ -352,7 +354,9 @@ TEST_F(NetsTest, PoseNetInferencePathFollowsItsWeightsAndLeavesTraining) {
                                                       want.second.abs().max().item<double>()));
     EXPECT_LE(max_abs_diff(got.first, want.first), tol) << "round " << round;
     EXPECT_LE(max_abs_diff(got.second, want.second), tol) << "round " << round;
-    if (previous.defined()) EXPECT_GT(max_abs_diff(previous, want.second), 10 * tol) << round;
+    if (previous.defined()) {
+      EXPECT_GT(max_abs_diff(previous, want.second), 10 * tol) << round;
+    }
     previous = want.second;
     EXPECT_FALSE(pose->takes_inference_path());  // grad mode on
     const auto trained = pose->predict(pair);

@@ -12,6 +12,7 @@
 #include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
+#include "support/test_support.h"
 
 using namespace rcvc_depth::core;
 using namespace rcvc_depth::core::synth;
@@ -36,11 +37,6 @@ torch::Tensor to_tensor(const cv::Mat& m) {  // HxWxC uint8 or HxW float -> [1, 
   return torch::from_blob(f.data, {1, f.rows, f.cols, c}, torch::kFloat32)
       .permute({0, 3, 1, 2})
       .clone();
-}
-
-std::string read_file(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
 }
 
 }  // namespace
@@ -222,7 +218,7 @@ TEST_F(SynthSequence, KittiLayoutRoundTripsAndIsByteIdentical) {
     if (!e.is_regular_file()) continue;
     ++files;
     const fs::path twin = root / "b" / fs::relative(e.path(), root / "a");
-    EXPECT_EQ(read_file(e.path()), read_file(twin)) << e.path();
+    EXPECT_EQ(rcvc_test::read_bytes(e.path()), rcvc_test::read_bytes(twin)) << e.path();
   }
   EXPECT_EQ(files, 6 * 3 + 3 + 2);  // images, depth, masks; stamps, poses, calib; 2 splits
 
@@ -255,7 +251,7 @@ TEST_F(SynthSequence, KittiLayoutRoundTripsAndIsByteIdentical) {
   EXPECT_EQ(rgb.at<cv::Vec3b>(50, 60)[0], f.rgb.at<cv::Vec3b>(50, 60)[2]);  // stored as BGR
 
   // Calibration and poses parse back to what was rendered.
-  std::istringstream calib(read_file(root / "a" / "2026_01_01" / "calib_cam_to_cam.txt"));
+  std::istringstream calib(rcvc_test::read_bytes(root / "a" / "2026_01_01" / "calib_cam_to_cam.txt"));
   std::string line;
   bool found = false;
   while (std::getline(calib, line)) {
@@ -269,7 +265,7 @@ TEST_F(SynthSequence, KittiLayoutRoundTripsAndIsByteIdentical) {
     found = true;
   }
   EXPECT_TRUE(found);
-  std::istringstream poses(read_file(drive / "poses.txt"));
+  std::istringstream poses(rcvc_test::read_bytes(drive / "poses.txt"));
   int n = 0;
   while (std::getline(poses, line)) {
     std::istringstream is(line);
@@ -282,7 +278,7 @@ TEST_F(SynthSequence, KittiLayoutRoundTripsAndIsByteIdentical) {
     ++n;
   }
   EXPECT_EQ(n, 6);
-  std::istringstream split(read_file(root / "a" / "splits/synthetic/test_files.txt"));
+  std::istringstream split(rcvc_test::read_bytes(root / "a" / "splits/synthetic/test_files.txt"));
   std::getline(split, line);
   EXPECT_TRUE(line == "2026_01_01/2026_01_01_drive_0003_sync 1 l motion" ||
               line == "2026_01_01/2026_01_01_drive_0003_sync 1 l static")

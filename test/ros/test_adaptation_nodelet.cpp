@@ -291,8 +291,9 @@ TEST(AdaptationNodelet, KittiFramesWithTfPoses) {
     pub_info.publish(ci);
     pub_image.publish(im);
     ASSERT_TRUE(L.wait([&] { return L.depth.size() == size_t(i + 1); }, 30.0)) << "depth " << i;
-    if (i >= 2)
+    if (i >= 2) {
       ASSERT_TRUE(L.wait([&] { return L.consistency.size() == size_t(i - 1); }, 60.0)) << i;
+    }
   }
   ASSERT_EQ(L.consistency.size(), 7u);
   for (size_t j = 4; j < 7; ++j) EXPECT_EQ(L.consistency[j]->pose_source, "posenet") << j;

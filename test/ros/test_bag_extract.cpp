@@ -28,6 +28,7 @@
 
 #include "rcvc_depth/ros/bag_extract.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
+#include "support/test_support.h"
 
 namespace fs = std::filesystem;
 using rcvc_depth::ros_layer::BagExtractError;
@@ -35,20 +36,11 @@ using rcvc_depth::ros_layer::BagExtractOptions;
 using rcvc_depth::ros_layer::BagExtractSummary;
 using rcvc_depth::ros_layer::extract_bags;
 using rcvc_depth::ros_layer::transform_msg;
+using rcvc_test::run;
 
 namespace {
 
-const fs::path kRoot = fs::temp_directory_path() / ("rcvc_bagx_" + std::to_string(::getpid()));
-
-int run(const std::string& cmd, std::string* out = nullptr) {
-  std::string text;
-  FILE* p = popen((cmd + " 2>&1").c_str(), "r");
-  std::array<char, 4096> buf;
-  while (p && fgets(buf.data(), buf.size(), p)) text += buf.data();
-  const int rc = p ? pclose(p) : -1;
-  if (out) *out = text;
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-}
+const fs::path kRoot = rcvc_test::temp_path("bagx");
 
 std::vector<std::vector<double>> read_rows(const fs::path& path) {
   std::ifstream in(path);
@@ -65,11 +57,6 @@ std::vector<std::vector<double>> read_rows(const fs::path& path) {
 }
 
 size_t count_lines(const fs::path& path) { return read_rows(path).size(); }
-
-std::string read_text(const fs::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(in), {});
-}
 
 // The line of calib_cam_to_cam.txt that starts with `key`, as numbers.
 std::vector<double> calib_values(const fs::path& calib, const std::string& key) {
@@ -227,7 +214,7 @@ TEST_F(BagExtract, RenderedBagsGiveBackTheRenderedImagesPosesAndIntrinsics) {
       ASSERT_EQ(ia.size(), ib.size());
       ASSERT_EQ(ia.type(), ib.type());
       EXPECT_EQ(cv::norm(ia, ib, cv::NORM_INF), 0.0) << pb;
-      EXPECT_EQ(read_text(pa), read_text(pb)) << "PNG bytes differ: " << pb;
+      EXPECT_EQ(rcvc_test::read_bytes(pa), rcvc_test::read_bytes(pb)) << "PNG bytes differ: " << pb;
     }
     const auto pa = read_rows(a / drive / "poses.txt"), pb = read_rows(b / drive / "poses.txt");
     ASSERT_EQ(pa.size(), 14u);
@@ -439,7 +426,7 @@ TEST_F(BagExtract, BadInputsAreNamedErrorsAndLeaveNothingBehind) {
   }
   {  // a truncated recording (a robot switched off mid-write)
     write_bag(kRoot / "whole.bag", stream(20));
-    const std::string bytes = read_text(kRoot / "whole.bag");
+    const std::string bytes = rcvc_test::read_bytes(kRoot / "whole.bag");
     std::ofstream(kRoot / "truncated.bag", std::ios::binary)
         << bytes.substr(0, bytes.size() * 6 / 10);
     const BagExtractOptions o = options("truncated", {(kRoot / "truncated.bag").string()});
@@ -487,7 +474,7 @@ TEST_F(BagExtract, BadInputsAreNamedErrorsAndLeaveNothingBehind) {
     write_bag(kRoot / "ok.bag", stream(6));
     const BagExtractOptions o = options("existing", {(kRoot / "ok.bag").string()});
     EXPECT_NE(extract_error(o).find("exists"), std::string::npos);
-    EXPECT_EQ(read_text(kRoot / "existing/mine.txt"), "a user's file");
+    EXPECT_EQ(rcvc_test::read_bytes(kRoot / "existing/mine.txt"), "a user's file");
   }
   {  // an interrupt (SIGINT in the tool) stops and cleans up
     std::atomic<bool> stop{true};

@@ -32,6 +32,7 @@
 #include <vector>
 
 #include "rcvc_depth/core/depth_model.h"
+#include "support/test_support.h"
 
 namespace fs = std::filesystem;
 namespace enc = sensor_msgs::image_encodings;
@@ -85,13 +86,6 @@ void stop(pid_t pid) {
     kill(pid, SIGKILL);
     waitpid(pid, nullptr, 0);
   }
-}
-
-std::string read_file(const std::string& path) {
-  std::ifstream in(path);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
 }
 
 sensor_msgs::ImagePtr make_image(const ros::Time& stamp, const std::string& encoding = enc::RGB8,
@@ -203,7 +197,7 @@ class DepthNodeletTest : public ::testing::Test {
 
   void SetUp() override {
     ASSERT_TRUE(up_) << "depth_node did not come up:\n"
-                     << read_file(tmp_ + "/a.log") << read_file(tmp_ + "/b.log");
+                     << rcvc_test::read_bytes(tmp_ + "/a.log") << rcvc_test::read_bytes(tmp_ + "/b.log");
   }
 
   // Waits until node `ns` subscribes to the camera, then publishes info + image.
@@ -547,7 +541,7 @@ TEST_F(DepthNodeletTest, MissingTransportPluginIsNamedAndRawServesTheDepth) {
   ASSERT_TRUE(spin_until(
       [&] { return image.getNumSubscribers() > 0 && info.getNumSubscribers() > 0; }, 90.0))
       << "node c never subscribed to the camera:\n"
-      << read_file(log);
+      << rcvc_test::read_bytes(log);
   bool served = false;
   for (int attempt = 0; attempt < 5 && !served; ++attempt) {
     const ros::Time t = next_stamp();
@@ -555,17 +549,17 @@ TEST_F(DepthNodeletTest, MissingTransportPluginIsNamedAndRawServesTheDepth) {
     image.publish(make_image(t));
     served = spin_until([&] { return depth.at(t) != nullptr; }, 10.0);
   }
-  EXPECT_TRUE(served) << read_file(log);
-  EXPECT_EQ(waitpid(pid, nullptr, WNOHANG), 0) << "depth_node died:\n" << read_file(log);
-  EXPECT_NE(read_file(log).find("image_transport 'no_such_transport' cannot be loaded"),
+  EXPECT_TRUE(served) << rcvc_test::read_bytes(log);
+  EXPECT_EQ(waitpid(pid, nullptr, WNOHANG), 0) << "depth_node died:\n" << rcvc_test::read_bytes(log);
+  EXPECT_NE(rcvc_test::read_bytes(log).find("image_transport 'no_such_transport' cannot be loaded"),
             std::string::npos)
-      << read_file(log);
+      << rcvc_test::read_bytes(log);
   stop(pid);  // INFO goes to stdout, which a file buffers until the process ends
-  EXPECT_NE(read_file(log).find("no ~model given: using the shipped metric default '"),
+  EXPECT_NE(rcvc_test::read_bytes(log).find("no ~model given: using the shipped metric default '"),
             std::string::npos)
-      << read_file(log);
-  EXPECT_NE(read_file(log).find("/models/default_metric.rcvc'"), std::string::npos)
-      << read_file(log);
+      << rcvc_test::read_bytes(log);
+  EXPECT_NE(rcvc_test::read_bytes(log).find("/models/default_metric.rcvc'"), std::string::npos)
+      << rcvc_test::read_bytes(log);
 }
 
 // REP 118: 32FC1 depth is metres. A relative model's depth (card: not metric) must not
@@ -620,7 +614,7 @@ TEST_F(DepthNodeletTest, RelativeDepthNeverReachesTheMetricTopics) {
         [&] { return image[n.ns].getNumSubscribers() > 0 && info[n.ns].getNumSubscribers() > 0; },
         90.0))
         << "node " << n.ns << " never subscribed to the camera:\n"
-        << read_file(n.log);
+        << rcvc_test::read_bytes(n.log);
   }
   std::vector<ros::Time> sent;
   for (int i = 0; i < kFrames; ++i) {
@@ -633,7 +627,7 @@ TEST_F(DepthNodeletTest, RelativeDepthNeverReachesTheMetricTopics) {
     // Each frame's colour view (published after the depth would be) says it was processed.
     ASSERT_TRUE(spin_until(
         [&] { return color["d"].at(t) && color["e"].at(t) && relative["d"].at(t); }, 60.0))
-        << read_file(nodes[0].log) << read_file(nodes[1].log);
+        << rcvc_test::read_bytes(nodes[0].log) << rcvc_test::read_bytes(nodes[1].log);
   }
   ros::WallDuration(0.5).sleep();
   ros::spinOnce();
@@ -683,9 +677,9 @@ TEST_F(DepthNodeletTest, RelativeDepthNeverReachesTheMetricTopics) {
   EXPECT_EQ(summary["e"].first, diagnostic_msgs::DiagnosticStatus::WARN);
   EXPECT_NE(summary["e"].second.find("no valid ground fit yet"), std::string::npos)
       << summary["e"].second;
-  EXPECT_NE(read_file(nodes[0].log).find("depth/image and depth/points (metres) are not published"),
+  EXPECT_NE(rcvc_test::read_bytes(nodes[0].log).find("depth/image and depth/points (metres) are not published"),
             std::string::npos)
-      << read_file(nodes[0].log);
+      << rcvc_test::read_bytes(nodes[0].log);
   for (const auto& n : nodes) stop(n.pid);
 }
 
@@ -696,7 +690,7 @@ TEST_F(DepthNodeletTest, MissingModelIsAFatalErrorNamingThePath) {
   const int rc = wait_exit(pid, 60.0);
   if (rc == -1) stop(pid);
   EXPECT_EQ(rc, 1);
-  const std::string text = read_file(log);
+  const std::string text = rcvc_test::read_bytes(log);
   EXPECT_NE(text.find("cannot load model '" + missing + "'"), std::string::npos) << text;
   EXPECT_NE(text.find("FATAL"), std::string::npos) << text;
 }

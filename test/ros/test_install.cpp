@@ -28,6 +28,7 @@
 #include <sstream>
 #include <string>
 #include <vector>
+#include "support/test_support.h"
 
 namespace fs = std::filesystem;
 
@@ -81,13 +82,6 @@ std::vector<std::string> lines(const std::string& text) {
   return v;
 }
 
-std::string read_file(const std::string& path) {
-  std::ifstream f(path);
-  std::stringstream s;
-  s << f.rdbuf();
-  return s.str();
-}
-
 class Install : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -107,7 +101,7 @@ class Install : public ::testing::Test {
                                               "make -C '" + build + "' 2>&1 | tail -20"));
     ASSERT_EQ(b.rc, 0) << b.out;
     // The build used the space it was given, not the other one.
-    const std::string cache = read_file(build + "/CMakeCache.txt");
+    const std::string cache = rcvc_test::read_bytes(build + "/CMakeCache.txt");
     const std::string other = space == "install" ? RCVC_DEVEL_DIR : RCVC_INSTALL_DIR;
     EXPECT_EQ(cache.find(other + "/"), std::string::npos)
         << "the " << space << " build saw " << other;
@@ -152,10 +146,10 @@ TEST_F(Install, InstallSpaceLaunchesByPackageNameAndPublishesMetricDepth) {
                  "standalone:=true num_threads:=2 record_dir:='" + out + "' groundtruth_dir:='" +
                  data + "/2026_01_01/" + drive + "/proj_depth/groundtruth/image_02' > '" + out +
                  ".log' 2>&1; echo launch exit $?"));
-  const std::string summary = read_file(out + "/summary.txt");
-  ASSERT_FALSE(summary.empty()) << l.out << read_file(out + ".log");
+  const std::string summary = rcvc_test::read_bytes(out + "/summary.txt");
+  ASSERT_FALSE(summary.empty()) << l.out << rcvc_test::read_bytes(out + ".log");
   std::printf("%s", summary.c_str());
-  const std::string log = read_file(out + ".log");
+  const std::string log = rcvc_test::read_bytes(out + ".log");
   EXPECT_NE(log.find("model '" + std::string(RCVC_INSTALL_DIR) +
                      "/share/rcvc_depth/models/default_metric.rcvc': ResNet-18 320x96, metric"),
             std::string::npos)

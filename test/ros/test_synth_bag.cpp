@@ -15,20 +15,13 @@
 
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
+#include "support/test_support.h"
 
 namespace synth = rcvc_depth::core::synth;
 using rcvc_depth::ros_layer::SynthBagWriter;
 namespace fs = std::filesystem;
 
 namespace {
-
-std::string run(const std::string& cmd) {
-  std::string out;
-  std::unique_ptr<FILE, int (*)(FILE*)> pipe(popen(cmd.c_str(), "r"), pclose);
-  std::array<char, 4096> buf;
-  while (pipe && fgets(buf.data(), buf.size(), pipe.get())) out += buf.data();
-  return out;
-}
 
 }  // namespace
 
@@ -130,7 +123,8 @@ TEST_F(SynthBag, TfChainsOdomBaseLinkAndCameraLikeACar) {
 }
 
 TEST_F(SynthBag, RosbagInfoListsTheTopics) {
-  const std::string info = run("PATH=/usr/bin:$PATH rosbag info --yaml '" + path_ + "' 2>&1");
+  std::string info;
+  rcvc_test::run("PATH=/usr/bin:$PATH rosbag info --yaml '" + path_ + "'", &info);
   EXPECT_NE(info.find("messages: 36"), std::string::npos) << info;
   for (const char* t :
        {"topic: /camera/image_raw", "topic: /camera/camera_info", "topic: /tf",
