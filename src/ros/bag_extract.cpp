@@ -68,7 +68,7 @@ std::unique_ptr<rosbag::Bag> open_bag(const std::string& path) {
 // The camera model of the written images: intrinsics after rectification, and the
 // rectification maps when the camera is distorted.
 struct Calibration {
-  synth::PinholeCamera camera;
+  core::PinholeIntrinsics camera;
   cv::Mat map1, map2;  // empty: the images are written as they are
 };
 
@@ -382,7 +382,7 @@ BagExtractSummary extract_into(const BagExtractOptions& o, const std::string& ro
       core::ColorOrder order;
       const std::string bad = image_to_mat(*img, &mat, &order);
       if (!bad.empty()) throw BagExtractError(where + ": " + bad);
-      const synth::PinholeCamera& cam = s.camera;
+      const core::PinholeIntrinsics& cam = s.camera;
       if (cam.width && (int(img->width) != cam.width || int(img->height) != cam.height)) {
         throw BagExtractError(where + ": the image size changed from " + std::to_string(cam.width) +
                               "x" + std::to_string(cam.height) + " to " +
@@ -395,8 +395,8 @@ BagExtractSummary extract_into(const BagExtractOptions& o, const std::string& ro
         throw BagExtractError("camera_info on " + at(info_topic, info->header.stamp) + ": " + info_bad);
       if (!calibrated_info || !same_info(*info, *calibrated_info)) {
         const Calibration c = calibration_from(*info, *img, o.rectify, at(info_topic, info->header.stamp));
-        const synth::PinholeCamera& a = cam;
-        const synth::PinholeCamera& n = c.camera;
+        const core::PinholeIntrinsics& a = cam;
+        const core::PinholeIntrinsics& n = c.camera;
         if (calibrated_info && (a.fx != n.fx || a.fy != n.fy || a.cx != n.cx || a.cy != n.cy)) {
           std::ostringstream msg;
           msg << "camera_info on " << at(info_topic, info->header.stamp)

@@ -29,7 +29,7 @@ geometry_msgs::TransformStamped transform_msg(const Eigen::Isometry3d& T, const 
   return m;
 }
 
-SynthBagWriter::SynthBagWriter(const std::string& path, const core::synth::PinholeCamera& camera,
+SynthBagWriter::SynthBagWriter(const std::string& path, const core::PinholeIntrinsics& camera,
                                const Eigen::Isometry3d& T_base_cam, SynthBagTopics topics)
     : path_(path),
       tmp_(path + ".tmp"),

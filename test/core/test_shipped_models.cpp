@@ -133,8 +133,7 @@ GroundScore camera_height_on_unseen_town(const std::string& name) {
   const synth::Sequence seq = unseen_town();
   synth::Renderer r(seq.camera());
   synth::RenderedFrame f;
-  const synth::PinholeCamera& c = seq.camera();
-  const PinholeIntrinsics cam{c.width, c.height, c.fx, c.fy, c.cx, c.cy};
+  const PinholeIntrinsics& cam = seq.camera();
   const PinholeIntrinsics K = crop_and_resize(cam, cv::Rect(), model.card().width, model.card().height);
   CameraHeightScale height;
   std::vector<double> truth;

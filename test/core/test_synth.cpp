@@ -45,7 +45,7 @@ TEST(SynthRenderer, PlaneAtKnownDistanceHasExactDepth) {
   Scene scene;
   scene.has_ground = false;
   scene.statics.push_back(make_box({11.0, 0.0, 1.65}, {1.0, 80.0, 80.0}));  // face at x = 10
-  Renderer r(PinholeCamera::kitti_like(640, 192));
+  Renderer r(PinholeIntrinsics::kitti_like(640, 192));
   RenderedFrame f;
   r.render(scene, level_camera(), 0.0, 1.0, &f);
   double worst = 0;
@@ -60,7 +60,7 @@ TEST(SynthRenderer, PlaneAtKnownDistanceHasExactDepth) {
 
 TEST(SynthRenderer, GroundPlaneDepthIsCameraHeightTimesFyOverRow) {
   Scene scene;  // no road path: a flat textured ground at z = 0, sky above
-  const PinholeCamera cam = PinholeCamera::kitti_like(640, 192);
+  const PinholeIntrinsics cam = PinholeIntrinsics::kitti_like(640, 192);
   Renderer r(cam);
   RenderedFrame f;
   r.render(scene, level_camera(), 0.0, 1.0, &f);
@@ -86,7 +86,7 @@ TEST(SynthRenderer, GroundPlaneDepthIsCameraHeightTimesFyOverRow) {
 TEST(SynthRenderer, BoxFrontFaceAndSilhouetteAreExact) {
   Scene scene;
   scene.statics.push_back(make_box({21.0, 0.5, 1.0}, {1.0, 1.5, 1.0}));  // x in [20, 22]
-  const PinholeCamera cam = PinholeCamera::kitti_like(640, 192);
+  const PinholeIntrinsics cam = PinholeIntrinsics::kitti_like(640, 192);
   Renderer r(cam);
   RenderedFrame f;
   r.render(scene, level_camera(), 0.0, 1.0, &f);
@@ -144,7 +144,7 @@ TEST_F(SynthSequence, CameraRidesAt1p65MetresBetween5And15MetresPerSecond) {
 TEST_F(SynthSequence, TrueDepthAndPoseReprojectStaticPixelsButNotMovingOnes) {
   const Sequence seq(config(5, false));
   Renderer r(seq.camera());
-  const PinholeCamera& c = seq.camera();
+  const PinholeIntrinsics& c = seq.camera();
   torch::Tensor K = intrinsics_matrix(c.fx, c.fy, c.cx, c.cy);
   double static_sum = 0, moving_sum = 0;
   int64_t static_n = 0, moving_n = 0;

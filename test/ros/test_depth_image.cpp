@@ -116,8 +116,7 @@ TEST(CameraHeightScale, RecoversTheScaleOfSyntheticGroundTruth) {
   const synth::Sequence seq(cfg);
   synth::Renderer renderer(seq.camera());
   synth::RenderedFrame frame;
-  const synth::PinholeCamera& cam = seq.camera();
-  const core::PinholeIntrinsics k{cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy};
+  const core::PinholeIntrinsics& k = seq.camera();
   const double true_scale = 3.7;  // the "network" sees depth / 3.7
   core::CameraHeightScale est;    // 1.65 m, as the synthetic camera
   int valid = 0;

@@ -5,16 +5,10 @@
 
 #include <opencv2/core.hpp>
 
+#include "rcvc_depth/core/pinhole.h"
+
 namespace rcvc_depth {
 namespace core {
-
-// Pinhole intrinsics of an image of width x height pixels (pixel centres at integers).
-struct PinholeIntrinsics {
-  int width = 0;
-  int height = 0;
-  double fx = 0, fy = 0, cx = 0, cy = 0;
-  bool valid() const { return width > 0 && height > 0 && fx > 0 && fy > 0; }
-};
 
 // Intrinsics of the image obtained by cropping `crop` out of an image with intrinsics
 // `in` and resizing the crop to out_width x out_height. Follows cv::resize and

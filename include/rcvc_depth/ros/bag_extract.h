@@ -15,7 +15,7 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/core/synth/renderer.h"
+#include "rcvc_depth/core/pinhole.h"
 
 namespace rcvc_depth {
 namespace ros_layer {
@@ -55,7 +55,7 @@ struct BagExtractSummary {
   size_t dropped_short_drive_frames = 0;  // frames of drives too short for snippets
   int drives = 0;
   bool poses = false, rectified = false;
-  core::synth::PinholeCamera camera{0, 0, 0, 0, 0, 0};  // as written (after rectification)
+  core::PinholeIntrinsics camera{0, 0, 0, 0, 0, 0};  // as written (after rectification)
   double gap = 0;  // seconds, as used
   size_t train_entries = 0, val_entries = 0;
   std::string date, train_split, val_split;  // split paths relative to out

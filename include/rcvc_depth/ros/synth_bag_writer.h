@@ -32,7 +32,7 @@ constexpr double kSynthBagEpoch = 1700000000.0;
 class SynthBagWriter {
  public:
   // Writes to `path` + ".tmp"; close() renames it to `path`.
-  SynthBagWriter(const std::string& path, const core::synth::PinholeCamera& camera,
+  SynthBagWriter(const std::string& path, const core::PinholeIntrinsics& camera,
                  const Eigen::Isometry3d& T_base_cam, SynthBagTopics topics = {});
   ~SynthBagWriter();
 
@@ -42,7 +42,7 @@ class SynthBagWriter {
 
  private:
   std::string path_, tmp_;
-  core::synth::PinholeCamera camera_;
+  core::PinholeIntrinsics camera_;
   Eigen::Isometry3d T_base_cam_;
   SynthBagTopics topics_;
   rosbag::Bag bag_;

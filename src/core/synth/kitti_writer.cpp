@@ -75,7 +75,7 @@ std::string kitti_timestamp(const std::string& date, double seconds_of_day) {
   return s;
 }
 
-std::string kitti_calib_text(const std::string& date, const PinholeCamera& c,
+std::string kitti_calib_text(const std::string& date, const PinholeIntrinsics& c,
                              const std::string& note) {
   std::ostringstream calib;
   calib.precision(9);
@@ -114,7 +114,7 @@ cv::Mat kitti_png_to_depth(const cv::Mat& png) {
 }
 
 KittiDriveWriter::KittiDriveWriter(const std::string& root, const std::string& date,
-                                   int drive_number, const PinholeCamera& camera)
+                                   int drive_number, const PinholeIntrinsics& camera)
     : root_(root), date_(date), camera_(camera) {
   record_.folder = kitti_drive_folder(date, drive_number);
   drive_dir_ = (fs::path(root) / record_.folder).string();

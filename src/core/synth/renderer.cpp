@@ -81,7 +81,7 @@ double hit_sphere(const Primitive& p, const Eigen::Vector3d& o, const Eigen::Vec
 }
 
 // Conservative image rectangle of a primitive; false when it cannot be seen.
-bool screen_rect(const Primitive& p, const Eigen::Isometry3d& T_cam_world, const PinholeCamera& cam,
+bool screen_rect(const Primitive& p, const Eigen::Isometry3d& T_cam_world, const PinholeIntrinsics& cam,
                  int* x0, int* y0, int* x1, int* y1) {
   Eigen::Vector3d half = p.half;
   if (p.shape != Shape::kBox)
@@ -130,18 +130,7 @@ Eigen::Vector3f sky(const Eigen::Vector3d& dir) {
 
 }  // namespace
 
-PinholeCamera PinholeCamera::kitti_like(int width, int height) {
-  PinholeCamera c;
-  c.width = width;
-  c.height = height;
-  c.fx = 0.58 * width;
-  c.fy = 1.92 * height;
-  c.cx = 0.5 * width;
-  c.cy = 0.5 * height;
-  return c;
-}
-
-Renderer::Renderer(const PinholeCamera& camera) : camera_(camera) {
+Renderer::Renderer(const PinholeIntrinsics& camera) : camera_(camera) {
   const size_t n = size_t(camera.width) * camera.height;
   dirs_.resize(n);
   t_.resize(n);

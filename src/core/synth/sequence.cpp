@@ -39,7 +39,7 @@ Eigen::Isometry3d Sequence::optical_mount(double height) {
 }
 
 Sequence::Sequence(const SequenceConfig& config)
-    : config_(config), camera_(PinholeCamera::kitti_like(config.width, config.height)) {
+    : config_(config), camera_(PinholeIntrinsics::kitti_like(config.width, config.height)) {
   Rng rng(config.seed * 7919 + 17);
   const double duration = config.frames / config.rate;
   const double mid = 0.5 * (config.min_speed + config.max_speed);

@@ -33,7 +33,7 @@ struct DriveRecord {
 class KittiDriveWriter {
  public:
   KittiDriveWriter(const std::string& root, const std::string& date, int drive_number,
-                   const PinholeCamera& camera);
+                   const PinholeIntrinsics& camera);
 
   // Frame `index` at `time` seconds, with its camera-to-world pose.
   void add(int index, double time, const Eigen::Isometry3d& T_world_cam,
@@ -43,7 +43,7 @@ class KittiDriveWriter {
 
  private:
   std::string root_, date_, drive_dir_;
-  PinholeCamera camera_;
+  PinholeIntrinsics camera_;
   DriveRecord record_;
   std::vector<std::string> stamps_, poses_;
 };
@@ -64,7 +64,7 @@ std::string kitti_pose_line(const Eigen::Isometry3d& T_world_cam);
 // the seconds since that day's midnight;
 std::string kitti_timestamp(const std::string& date, double seconds_of_day);
 // calib_cam_to_cam.txt for one rectified camera as image_02 (`note` follows calib_time).
-std::string kitti_calib_text(const std::string& date, const PinholeCamera& camera,
+std::string kitti_calib_text(const std::string& date, const PinholeIntrinsics& camera,
                              const std::string& note);
 
 // KITTI depth PNG: uint16 metres x 256, 0 where depth <= 0 or not representable.

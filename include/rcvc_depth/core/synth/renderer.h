@@ -6,19 +6,12 @@
 #include <opencv2/core.hpp>
 #include <vector>
 
+#include "rcvc_depth/core/pinhole.h"
 #include "rcvc_depth/core/synth/scene.h"
 
 namespace rcvc_depth {
 namespace core {
 namespace synth {
-
-struct PinholeCamera {
-  int width = 640;
-  int height = 192;
-  double fx = 371.2, fy = 368.64, cx = 320.0, cy = 96.0;
-  // KITTI's normalised intrinsics (fx = 0.58 W, fy = 1.92 H, principal point at the centre).
-  static PinholeCamera kitti_like(int width, int height);
-};
 
 struct RenderedFrame {
   cv::Mat rgb;     // CV_8UC3, RGB order
@@ -28,17 +21,17 @@ struct RenderedFrame {
 
 class Renderer {
  public:
-  explicit Renderer(const PinholeCamera& camera);
+  explicit Renderer(const PinholeIntrinsics& camera);
 
   // T_world_cam maps the camera optical frame (x right, y down, z forward) to the
   // world; `time` places moving objects; `exposure` scales every radiance.
   void render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, double time,
               double exposure, RenderedFrame* out);
 
-  const PinholeCamera& camera() const { return camera_; }
+  const PinholeIntrinsics& camera() const { return camera_; }
 
  private:
-  PinholeCamera camera_;
+  PinholeIntrinsics camera_;
   std::vector<Primitive> prims_;
   std::vector<Eigen::Vector3d> dirs_;  // world ray per pixel, camera-z component 1
   std::vector<double> t_;

@@ -41,7 +41,7 @@ class Sequence {
   double speed(int i) const { return speeds_.at(i); }
 
   const Scene& scene() const { return scene_; }
-  const PinholeCamera& camera() const { return camera_; }
+  const PinholeIntrinsics& camera() const { return camera_; }
   const SequenceConfig& config() const { return config_; }
 
   void render(int i, Renderer* renderer, RenderedFrame* out) const;
@@ -51,7 +51,7 @@ class Sequence {
 
  private:
   SequenceConfig config_;
-  PinholeCamera camera_;
+  PinholeIntrinsics camera_;
   Scene scene_;
   Eigen::Isometry3d base_to_camera_;
   std::vector<double> times_, exposures_, speeds_;
