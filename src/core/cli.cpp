@@ -42,6 +42,17 @@ bool parse_bool(const std::string& v) {
   throw std::invalid_argument("not true or false: '" + v + "'");
 }
 
+std::vector<std::string> split_list(const std::string& text) {
+  std::vector<std::string> out;
+  std::istringstream in(text);
+  std::string item;
+  while (std::getline(in, item, ',')) {
+    item = trim(item, " \t");
+    if (!item.empty()) out.push_back(item);
+  }
+  return out;
+}
+
 Parser::Parser(std::string program, std::string synopsis, std::string about)
     : program_(std::move(program)), synopsis_(std::move(synopsis)), about_(std::move(about)) {}
 

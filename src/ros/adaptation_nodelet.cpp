@@ -8,6 +8,7 @@
 
 #include "rcvc_depth/Consistency.h"
 #include "rcvc_depth/core/adaptation.h"
+#include "rcvc_depth/core/cli.h"
 #include "rcvc_depth/core/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/camera_subscription.h"
@@ -16,22 +17,6 @@
 
 namespace rcvc_depth {
 namespace ros_layer {
-
-namespace {
-
-std::vector<std::string> split_list(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream in(s);
-  std::string item;
-  while (std::getline(in, item, ',')) {
-    item.erase(0, item.find_first_not_of(" \t"));
-    item.erase(item.find_last_not_of(" \t") + 1);
-    if (!item.empty()) out.push_back(item);
-  }
-  return out;
-}
-
-}  // namespace
 
 AdaptationNodelet::~AdaptationNodelet() {
   worker_.stop();
@@ -92,7 +77,7 @@ void AdaptationNodelet::onInit() {
   pnh.param("learning_rate", cfg.learning_rate, cfg.learning_rate);
   std::string parts;
   pnh.param<std::string>("train_parts", parts, "encoder,decoder,pose");
-  cfg.train_parts = split_list(parts);
+  cfg.train_parts = core::cli::split_list(parts);
   pnh.param("steps_per_window", cfg.steps_per_window, cfg.steps_per_window);
   pnh.param("max_update_rate", cfg.max_update_rate, cfg.max_update_rate);
   pnh.param("holdout_every", cfg.holdout_every, cfg.holdout_every);

@@ -30,20 +30,6 @@ struct Options {
   std::string export_path;
 };
 
-std::vector<std::string> split_list(const std::string& s) {
-  std::vector<std::string> out;
-  size_t start = 0;
-  while (start <= s.size()) {
-    const size_t end = s.find(',', start);
-    const std::string item =
-        s.substr(start, end == std::string::npos ? std::string::npos : end - start);
-    if (!item.empty()) out.push_back(item);
-    if (end == std::string::npos) break;
-    start = end + 1;
-  }
-  return out;
-}
-
 // The option table; the checks across options are main's.
 void add_options(cli::Parser& p, Options* o) {
   AdaptationConfig& a = o->adapt;
@@ -66,7 +52,7 @@ void add_options(cli::Parser& p, Options* o) {
       .number("lr", &a.learning_rate, "learning rate")
       .custom("train-parts", "LIST", "comma list of encoder,decoder,pose,offset",
               "encoder,decoder,pose",
-              [o](const std::string& v) { o->adapt.train_parts = split_list(v); })
+              [o](const std::string& v) { o->adapt.train_parts = cli::split_list(v); })
       .number("steps-per-window", &a.steps_per_window, "optimiser steps per window")
       .number("holdout-every", &a.holdout_every, "every N-th window is held out for the guard")
       .number("guard", &a.guard_threshold, "relative worsening that rolls back")

@@ -266,11 +266,7 @@ int main(int argc, char** argv) {
   try {
     if (s.data.empty()) throw std::invalid_argument("--data is required");
     if (s.pose_source != "dataset") s.trainer.objective.pose_supervision = 0;
-    for (size_t a = 0; a < s.train_parts.size();) {
-      const size_t b = std::min(s.train_parts.find(',', a), s.train_parts.size());
-      if (b > a) s.trainer.train_parts.push_back(s.train_parts.substr(a, b - a));
-      a = b + 1;
-    }
+    s.trainer.train_parts = cli::split_list(s.train_parts);
     if (s.export_only && (s.init.empty() || s.export_path.empty()))
       throw std::invalid_argument("--export-only needs --init and --export");
     if (!s.master.empty()) parse_master(s.master, &s.dist);

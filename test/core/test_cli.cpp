@@ -141,6 +141,13 @@ TEST(Cli, HelpListsEveryOptionWithItsDefault) {
   EXPECT_LE(widest, 100u) << h;
 }
 
+TEST(Cli, SplitListTrimsAndDropsEmptyItems) {
+  EXPECT_EQ(cli::split_list(" encoder, decoder,,pose ,\toffset,"),
+            (std::vector<std::string>{"encoder", "decoder", "pose", "offset"}));
+  EXPECT_TRUE(cli::split_list("").empty());
+  EXPECT_TRUE(cli::split_list(" , ").empty());
+}
+
 // Every tool: --help exits 0 with its usage line; an unknown option and a bad number exit
 // 2 with the option named (issue 19).
 TEST(Cli, EveryToolAnswersTheSameWay) {

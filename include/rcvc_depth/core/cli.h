@@ -90,6 +90,10 @@ class Parser {
 // anything else throws std::invalid_argument.
 bool parse_bool(const std::string& value);
 
+// "encoder, decoder,,pose" -> {"encoder", "decoder", "pose"}: comma-separated items,
+// blanks around them trimmed, empty ones dropped (option values, ROS parameters).
+std::vector<std::string> split_list(const std::string& text);
+
 }  // namespace cli
 }  // namespace core
 }  // namespace rcvc_depth
