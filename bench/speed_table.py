@@ -94,6 +94,63 @@ class Cpp:
         self.p.wait()
 
 
+class Ort(Cpp):
+    """ONNX Runtime (CPU) through ``node bench/ort_serve.js``: the same line protocol."""
+
+    def __init__(self, ort_dir, threads):
+        env = dict(os.environ, RCVC_ORT_DIR=ort_dir)
+        self.p = subprocess.Popen(["node", os.path.join(HERE, "ort_serve.js")],
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                  text=True, bufsize=1, env=env)
+        self.ready = self._read()
+        self.threads = threads
+        with open(os.path.join(ort_dir, "node_modules", "onnxruntime-node",
+                               "package.json")) as f:
+            self.version = json.load(f)["version"]
+
+
+class DispNet(nn.Module):
+    """DepthNet with the four disparities as a tuple: what the ONNX export traces."""
+
+    def __init__(self, enc, dec):
+        super().__init__()
+        self.enc, self.dec = enc, dec
+
+    def forward(self, x):
+        out = self.dec(self.enc(x))
+        return tuple(out[("disp", s)] for s in range(4))
+
+
+def ort_prepare(ort, enc, dec, x, ref, w, h, tmp):
+    """Exports the network at w x h (opset 13, fixed shape), loads it, checks parity."""
+    key = "%dx%d" % (w, h)
+    onnx_path = os.path.join(tmp, "depthnet_%s.onnx" % key)
+    with torch.no_grad():
+        # The wrapper in eval mode: export restores the wrapper's mode afterwards, and a
+        # wrapper left in train mode would put enc and dec in train mode too (batch norm
+        # would then update its statistics on every later forward).
+        torch.onnx.export(DispNet(enc, dec).eval(), torch.zeros(1, 3, h, w), onnx_path,
+                          opset_version=13, input_names=["image"],
+                          output_names=["disp_%d" % s for s in range(4)])
+    if enc.training or dec.training:
+        raise RuntimeError("the ONNX export left the PyTorch model in train mode")
+    ort("load", key, onnx_path, ort.threads)
+    frames_bin = os.path.join(tmp, "frames_%s.bin" % key)
+    x.numpy().astype(np.float32).tofile(frames_bin)
+    ort("frames", key, frames_bin, x.shape[0], w, h)
+    out_bin = os.path.join(tmp, "ort_%s.bin" % key)
+    ort("parity", key, out_bin)
+    got, at, worst = np.fromfile(out_bin, np.float32), 0, 0.0
+    for i in range(x.shape[0]):
+        for s in range(4):
+            r = ref[s][i].numpy().ravel()
+            worst = max(worst, float(np.abs(got[at:at + r.size] - r).max()))
+            at += r.size
+    if at != got.size:
+        raise RuntimeError("ONNX Runtime parity: %d values, expected %d" % (got.size, at))
+    return key, worst
+
+
 def time_ms(reps, f, warmup=2):
     for i in range(warmup):
         f(i)
@@ -263,6 +320,8 @@ def main():
     ap.add_argument("--skip", default="", help="comma list of rows to skip: "
                     "forward,roofline,deform,vda,train,nodelet,adaptation")
     ap.add_argument("--json", help="write every measurement here")
+    ap.add_argument("--ort", help="folder holding node_modules/onnxruntime-node: adds ONNX "
+                    "Runtime (CPU) on the same weights to the forward rows")
     a = ap.parse_args()
     skip = set(s for s in a.skip.split(",") if s)
 
@@ -281,6 +340,7 @@ def main():
                      OrderedDict((k, v.numpy()) for k, v in frames.items()))
 
     cpp = Cpp(a.bench, a.threads)
+    ort = Ort(a.ort, a.threads) if a.ort else None
     cpp("load", a.model)
     cpp("frames", frames_path)
     rows = []  # (section, what, ours, theirs, ratio / note)
@@ -313,7 +373,10 @@ def main():
                 float((torch.from_numpy(got["disp_%d" % s]) - ref[s]).abs().max())
                 for s in range(4))
             cpp("kernels", "onednn")
-            entry.update(ours=[], ours_ref=[], ours_lt=[], torch=[])
+            entry.update(ours=[], ours_ref=[], ours_lt=[], torch=[], ort=[])
+            if ort:
+                entry["ort_key"], entry["parity_ort"] = ort_prepare(ort, enc, dec, x, ref, w, h,
+                                                                    tmp)
             fwd["%dx%d" % (w, h)] = entry
 
         roof = OrderedDict(nchw=[], cl=[])
@@ -336,6 +399,8 @@ def main():
                     e["torch"] += time_ms(a.reps, lambda i: dec(enc(x[i % N_FRAMES:i % N_FRAMES + 1])))
                 e.setdefault("torch_faults", []).append(
                     (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / (a.reps + 2))
+                if ort:
+                    e["ort"] += ort("forward", e["ort_key"], a.reps)["ms"]
                 if r == a.rounds - 1:  # once: a fresh process costs seconds
                     e["torch_default_malloc"] = torch_default_malloc(
                         a.model, frames_path, w, h, a.reps * 2, a.threads)
@@ -370,6 +435,13 @@ def main():
             rows.append(("forward", "  ours without the fast path (the folded forward before)",
                          "%.2f FPS (%s)" % (1e3 / ours_ref, fmt_ms(ours_ref)), "",
                          "%.2fx (fast path: %.2fx it)" % (theirs / ours_ref, ours_ref / ours)))
+            if ort:
+                ort_ms = median(e["ort"])
+                e["median_ms"]["onnxruntime"] = ort_ms
+                rows.append(("forward", "  ONNX Runtime %s CPU, same weights (ONNX opset 13, fixed "
+                             "shape; parity %.1e)" % (ort.version, e["parity_ort"]), "",
+                             "%.2f FPS (%s)" % (1e3 / ort_ms, fmt_ms(ort_ms)),
+                             "%.2fx" % (ort_ms / ours)))
             rows.append(("forward", "  PyTorch in a plain python3 (glibc malloc defaults; "
                          "page faults per forward)", "",
                          "%.2f FPS (%s; %.0f faults)" % (1e3 / theirs_dm, fmt_ms(theirs_dm),
@@ -431,6 +503,8 @@ def main():
         rows.append(("train", "Trainer::step, DFA+VDA, batch 4 at 320x96 (random init)",
                      fmt_ms(median(tr["ms"])), "", "median of %d steps" % len(tr["ms"])))
     cpp.close()
+    if ort:
+        ort.close()
 
     # -- 4. VDA (a process per measurement) -------------------------------------------
     if "vda" not in skip:

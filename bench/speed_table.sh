@@ -20,4 +20,16 @@ fi
 # the process instead of returning it to the kernel; give the PyTorch side the same glibc
 # malloc settings so that the ratios compare the forward code, not the allocator.
 export MALLOC_MMAP_THRESHOLD_=$((1 << 30)) MALLOC_TRIM_THRESHOLD_=$((1 << 30))
-exec /usr/bin/python3 "$RCVC_ROOT/bench/speed_table.py" --bench "$bin" "$@"
+# ONNX Runtime (CPU), a benchmark-only dependency: the npm package's CPU libraries, without
+# its install script (which would download a GPU build). No npm or no network: no column.
+ort_dir="$RCVC_ROOT/build/ort"
+ort=()
+if [[ ! -d "$ort_dir/node_modules/onnxruntime-node" ]] && command -v npm > /dev/null; then
+  mkdir -p "$ort_dir"
+  (cd "$ort_dir" && npm install --ignore-scripts --no-audit --no-fund onnxruntime-node@1.20.1) ||
+    echo "speed_table: could not install onnxruntime-node: no ONNX Runtime rows" >&2
+fi
+if [[ -d "$ort_dir/node_modules/onnxruntime-node" ]] && command -v node > /dev/null; then
+  ort=(--ort "$ort_dir")
+fi
+exec /usr/bin/python3 "$RCVC_ROOT/bench/speed_table.py" --bench "$bin" "${ort[@]}" "$@"
