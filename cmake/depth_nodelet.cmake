@@ -25,6 +25,7 @@ target_link_libraries(rcvc_depth_cloud PUBLIC rcvc_depth_core ${PCL_LIBRARIES})
 add_library(rcvc_depth_nodelet SHARED
   src/ros/cloud_conversions.cpp
   src/ros/depth_nodelet.cpp
+  src/ros/depth_nodelet_frame.cpp
   src/ros/adaptation_nodelet.cpp
 )
 # The generated headers (Consistency.h, DepthConfig.h) are in the devel include folder.

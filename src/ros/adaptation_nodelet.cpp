@@ -299,9 +299,7 @@ void AdaptationNodelet::reject(const std::string& what, const std_msgs::Header& 
   bool log = false;
   {
     std::lock_guard<std::mutex> lock(stats_mutex_);
-    ++stats_.rejected;
-    last_error_ = what;
-    log = log_throttle_.should_log(what);
+    log = log_throttle_.drop(what, &stats_.rejected, &last_error_);
   }
   if (log)
     NODELET_ERROR("adaptation: dropped frame (stamp %.3f, frame '%s'): %s", header.stamp.toSec(),

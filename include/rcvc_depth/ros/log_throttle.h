@@ -25,6 +25,14 @@ class LogThrottle {
     return true;
   }
 
+  // An input a nodelet drops: counted, kept as the last error for the diagnostics, and
+  // whether to log it now. Under the caller's lock, as should_log.
+  bool drop(const std::string& what, long* count, std::string* last_error) {
+    ++*count;
+    *last_error = what;
+    return should_log(what);
+  }
+
  private:
   double period_;
   std::map<std::string, ros::WallTime> last_;
