@@ -86,19 +86,15 @@ Calibration calibration_from(const sensor_msgs::CameraInfo& info, const sensor_m
                           ": binning or a region of interest is set; only full images are "
                           "supported (record the camera without binning / ROI)");
   }
+  // The written camera: P's intrinsics when P is set, else K's (image_geometry's rule, as
+  // the depth nodelet reads camera_info); for a distorted camera, what it is rectified onto.
   Calibration c;
+  c.camera = intrinsics_from(info);
   c.camera.width = int(img.width);
   c.camera.height = int(img.height);
   const bool distorted =
       std::any_of(info.D.begin(), info.D.end(), [](double d) { return d != 0.0; });
-  if (!distorted) {
-    const core::PinholeIntrinsics k = intrinsics_from(info);
-    c.camera.fx = k.fx;
-    c.camera.fy = k.fy;
-    c.camera.cx = k.cx;
-    c.camera.cy = k.cy;
-    return c;
-  }
+  if (!distorted) return c;
   std::ostringstream d;
   for (size_t i = 0; i < info.D.size(); ++i) d << (i ? ", " : "") << info.D[i];
   const std::string what = "camera_info on " + where + ": the camera is distorted (model '" +
@@ -109,12 +105,9 @@ Calibration calibration_from(const sensor_msgs::CameraInfo& info, const sensor_m
   cv::Mat R = cv::Mat::eye(3, 3, CV_64F);
   if (std::any_of(info.R.begin(), info.R.end(), [](double r) { return r != 0.0; }))
     R = cv::Mat(3, 3, CV_64F, const_cast<double*>(info.R.data())).clone();
-  cv::Mat P = K.clone();  // the rectified camera: P's 3x3 when P is set, as image_geometry
-  if (info.P[0] > 0 && info.P[5] > 0) {
-    P = (cv::Mat_<double>(3, 3) << info.P[0], info.P[1], info.P[2], info.P[4], info.P[5],
-         info.P[6], info.P[8], info.P[9], info.P[10]);
-  }
-  const cv::Size size(c.camera.width, c.camera.height);
+  const core::PinholeIntrinsics& k = c.camera;
+  const cv::Mat P = (cv::Mat_<double>(3, 3) << k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1);
+  const cv::Size size(k.width, k.height);
   const std::string& m = info.distortion_model;
   if ((m == "plumb_bob" || m == "rational_polynomial") &&
       (info.D.size() == 4 || info.D.size() == 5 || info.D.size() == 8 || info.D.size() == 12 ||
@@ -128,10 +121,6 @@ Calibration calibration_from(const sensor_msgs::CameraInfo& info, const sensor_m
                           "rational_polynomial with 4, 5, 8, 12 or 14 coefficients, equidistant "
                           "with 4)");
   }
-  c.camera.fx = P.at<double>(0, 0);
-  c.camera.fy = P.at<double>(1, 1);
-  c.camera.cx = P.at<double>(0, 2);
-  c.camera.cy = P.at<double>(1, 2);
   return c;
 }
 

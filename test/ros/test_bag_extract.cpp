@@ -121,6 +121,19 @@ sensor_msgs::CameraInfo camera_info(const ros::Time& stamp, int w, int h, double
 }
 
 
+// A mono8 image message of a continuous CV_8UC1 image.
+sensor_msgs::Image mono8_msg(const ros::Time& stamp, const std::string& frame, const cv::Mat& gray) {
+  sensor_msgs::Image m;
+  m.header.stamp = stamp;
+  m.header.frame_id = frame;
+  m.width = gray.cols;
+  m.height = gray.rows;
+  m.encoding = "mono8";
+  m.step = gray.cols;
+  m.data.assign(gray.data, gray.data + gray.total());
+  return m;
+}
+
 // A small bag on /camera/image_raw + /camera/camera_info + /tf (odom -> cam, 1 m a frame
 // along z): the test of each bad input changes one thing.
 void write_bag(const fs::path& path, const std::vector<Frame>& frames) {
@@ -331,14 +344,7 @@ TEST_F(BagExtract, ADistortedCameraIsRectifiedOntoItsPinholeProjection) {
     rosbag::Bag bag((kRoot / "distorted.bag").string(), rosbag::bagmode::Write);
     for (int i = 0; i < 3; ++i) {
       const ros::Time stamp = stamp_at(0.1 * i);
-      sensor_msgs::Image m;
-      m.header.stamp = stamp;
-      m.header.frame_id = "cam";
-      m.width = W;
-      m.height = H;
-      m.encoding = "mono8";
-      m.step = W;
-      m.data.assign(img8.data, img8.data + W * H);
+      const sensor_msgs::Image m = mono8_msg(stamp, "cam", img8);
       sensor_msgs::CameraInfo info = camera_info(stamp, W, H, fx, fy, cx, cy);
       info.D = {k1, k2, p1, p2, k3};
       bag.write("/camera/image_raw", stamp, m);
@@ -450,13 +456,7 @@ TEST_F(BagExtract, BadInputsAreNamedErrorsAndLeaveNothingBehind) {
     rosbag::Bag bag((kRoot / "fisheye.bag").string(), rosbag::bagmode::Write);
     for (int i = 0; i < 3; ++i) {
       const ros::Time stamp = stamp_at(0.1 * i);
-      sensor_msgs::Image m;
-      m.header.stamp = stamp;
-      m.width = 8;
-      m.height = 8;
-      m.encoding = "mono8";
-      m.step = 8;
-      m.data.assign(64, 9);
+      const sensor_msgs::Image m = mono8_msg(stamp, "", cv::Mat(8, 8, CV_8UC1, cv::Scalar(9)));
       sensor_msgs::CameraInfo info = camera_info(stamp, 8, 8, 5, 5, 4, 4);
       info.distortion_model = "mei";
       info.D = {0.1, 0.0, 0.0, 0.0, 0.0};
@@ -532,14 +532,7 @@ TEST_F(BagExtract, RealKittiFramesExtractAndFineTuneWithTheLossGoingDown) {
       tf2_msgs::TFMessage tf;
       tf.transforms.push_back(transform_msg(T, stamp, "odom", "base_link"));
       bag.write("/tf", stamp, tf);
-      sensor_msgs::Image m;
-      m.header.stamp = stamp;
-      m.header.frame_id = "camera_gray_left";
-      m.width = g.cols;
-      m.height = g.rows;
-      m.encoding = "mono8";
-      m.step = g.cols;
-      m.data.assign(g.data, g.data + g.total());
+      const sensor_msgs::Image m = mono8_msg(stamp, "camera_gray_left", g);
       bag.write("/kitti/camera_gray_left/image_raw", stamp, m);
       sensor_msgs::CameraInfo info = camera_info(stamp, g.cols, g.rows, P0[0], P0[5], P0[2], P0[6]);
       bag.write("/kitti/camera_gray_left/camera_info", stamp, info);
