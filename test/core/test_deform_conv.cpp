@@ -14,6 +14,7 @@
 #include <fstream>
 #include <iostream>
 #include <mutex>
+#include <sstream>
 #include <string>
 #include <unordered_map>
 
@@ -137,6 +138,7 @@ TEST_F(DeformConvReference, MatchesTorchvisionForwardAndGradients) {
   const Checkpoint ref = Checkpoint::load_tensors((dir_ / "cases.rcvc").string());
   EXPECT_NE(ref.card_text.find("format: rcvc-reference"), std::string::npos) << ref.card_text;
   int cases = 0;
+  double all_abs = 0, all_rel = 0;
   for (;; ++cases) {
     const std::string p = "case" + std::to_string(cases) + ".";
     if (!ref.find(p + "input")) break;
@@ -157,26 +159,45 @@ TEST_F(DeformConvReference, MatchesTorchvisionForwardAndGradients) {
     ASSERT_EQ(out.sizes(), get("output").sizes()) << p;
     (out * get("grad_output")).sum().backward();
 
-    const double d_out = max_abs(out, get("output"));
-    const double d_input = max_abs(input.grad(), get("grad_input"));
-    const double d_offset = max_abs(offset.grad(), get("grad_offset"));
-    const double d_weight = max_abs(weight.grad(), get("grad_weight"));
-    const double d_bias = bias.defined() ? max_abs(bias.grad(), get("grad_bias")) : 0.0;
-    std::cout << p << " max |diff| output " << d_out << ", grad input " << d_input << ", offset "
-              << d_offset << ", weight " << d_weight << ", bias " << d_bias << " ("
+    // Per tensor max |ours - torchvision| and the same over max |torchvision|.
+    double worst_abs = 0, worst_rel = 0;
+    std::string line;
+    auto compare = [&](const std::string& what, const torch::Tensor& ours,
+                       const std::string& name) {
+      const torch::Tensor theirs = get(name);
+      const double d = max_abs(ours, theirs);
+      const double rel = d / std::max(theirs.abs().max().item<double>(), 1e-30);
+      std::ostringstream o;
+      o << ", " << what << " " << d << " (rel " << rel << ")";
+      line += o.str();
+      worst_abs = std::max(worst_abs, d);
+      worst_rel = std::max(worst_rel, rel);
+      // README: forward and gradients equal torchvision to <= 1e-5, relative to the largest
+      // value of each tensor (float32 accumulation: the weight gradient sums B*Ho*Wo products
+      // and reaches 1e-5 in absolute terms on the 24x80 case).
+      EXPECT_LE(rel, 1e-5) << p << what;
+    };
+    compare("output", out, "output");
+    compare("grad input", input.grad(), "grad_input");
+    compare("offset", offset.grad(), "grad_offset");
+    compare("weight", weight.grad(), "grad_weight");
+    if (bias.defined()) compare("bias", bias.grad(), "grad_bias");
+    std::cout << p << " " << input.sizes() << " max |diff|" << line.substr(1) << " ("
               << 100 * get("outside_fraction").item<double>() << "% outside, "
               << 100 * get("integer_fraction").item<double>() << "% on integer points)"
               << std::endl;
-    EXPECT_LE(d_out, 1e-4) << p;
-    EXPECT_LE(d_input, 1e-4) << p;
-    EXPECT_LE(d_offset, 1e-4) << p;
-    EXPECT_LE(d_weight, 1e-4) << p;
-    EXPECT_LE(d_bias, 1e-4) << p;
+    all_abs = std::max(all_abs, worst_abs);
+    all_rel = std::max(all_rel, worst_rel);
     // The references are not trivial.
     EXPECT_GT(get("output").abs().max().item<double>(), 0.5) << p;
     EXPECT_GT(get("grad_offset").abs().max().item<double>(), 0.1) << p;
   }
-  EXPECT_GE(cases, 6);
+  std::cout << "worst over " << cases << " cases: max |diff| " << all_abs << ", relative "
+            << all_rel << std::endl;
+  EXPECT_GE(cases, 7);
+  // The OffsetNet-sized case (64 channels at 24x80, 8 groups) is there.
+  EXPECT_EQ(ref.find("case6.input")->sizes(), (std::vector<int64_t>{2, 64, 24, 80}));
+  EXPECT_EQ(ref.find("case6.offset")->size(1), 2 * 8 * 9);
   // Case 0 has many samples outside the image; case 1 samples only on integer points,
   // where the offset gradient is one-sided.
   EXPECT_GT(ref.find("case0.outside_fraction")->item<double>(), 0.2);

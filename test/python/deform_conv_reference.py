@@ -21,7 +21,9 @@ for each case ``caseN``:
 The inputs are drawn as float32 and the reference is computed in float64 from
 those exact values, then rounded to float32 for the file: the saved results
 are within float32 rounding (~6e-8 relative) of the exact values, so a C++
-float32 implementation can be held to 1e-4.
+float32 implementation can be held to 1e-5 of each tensor's largest value (its
+own float32 accumulation measured <= 3.8e-6 of that; in absolute terms the
+weight gradient of the 64-channel 24x80 case, ~170 at most, differs by 5.5e-4).
 """
 
 import argparse
@@ -56,6 +58,10 @@ CASES = [
     # A one-row image (grid_sample's normalisation divides by H - 1).
     dict(B=1, C=2, O=2, H=1, W=5, G=1, kh=3, kw=3, stride=1, padding=1, dilation=1,
          std=0.7, integer=False, bias=True),
+    # OffsetNet's f_dc at 320x96: 64 channels in and out at 1/4 resolution (24x80), 8
+    # groups; the weight gradient sums 2 * 24 * 80 products per entry.
+    dict(B=2, C=64, O=64, H=24, W=80, G=8, kh=3, kw=3, stride=1, padding=1, dilation=1,
+         std=1.0, integer=False, bias=True),
 ]
 
 
