@@ -189,6 +189,8 @@ if(CATKIN_ENABLE_TESTING)
   rcvc_test(test_core_distributed test/core/test_distributed.cpp LIBS rcvc_depth_core
     TOOLS rcvc_train rcvc_synth)
   rcvc_test(test_core_adaptation test/core/test_adaptation.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_train_resume test/core/test_train_resume.cpp LIBS rcvc_depth_core
+    TOOLS rcvc_train rcvc_synth)  # rcvc_train --resume after kill -9 and Ctrl-C
   rcvc_test(test_core_synth test/core/test_synth.cpp LIBS rcvc_depth_core)
   rcvc_test(test_core_cli test/core/test_cli.cpp LIBS rcvc_depth_core
     TOOLS rcvc_info rcvc_infer rcvc_eval rcvc_adapt rcvc_synth rcvc_train rcvc_bag_extract)

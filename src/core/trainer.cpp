@@ -1,9 +1,14 @@
 #include "rcvc_depth/core/trainer.h"
 
 #include <ATen/record_function.h>
+#include <fcntl.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cerrno>
+#include <cstring>
 #include <cmath>
 #include <filesystem>
 #include <stdexcept>
@@ -228,20 +233,106 @@ LossTerms Trainer::step(const TrainBatch& batch, int epoch,
   return L;
 }
 
+namespace {
+
+// Flushes a folder to the disk (a rename in it is durable once it is); best effort.
+void sync_path(const std::string& dir) {
+  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY);
+  if (fd >= 0) {
+    ::fsync(fd);
+    ::close(fd);
+  }
+}
+
+bool is_optimizer_file(const std::string& name) {
+  return name == "optimizer.pt" || name.rfind("optimizer_step", 0) == 0;
+}
+
+}  // namespace
+
+// The pair is committed by one rename: the optimiser state goes to a file of its own
+// (optimizer_step<step>_<pid>_<ns>_<n>.pt, fsynced), then checkpoint.rcvc, whose card names
+// that file and its size, is renamed over the old one (Checkpoint::save: temporary file,
+// fsync, rename). Until that rename the old checkpoint.rcvc and the optimiser file it
+// names are untouched; the files no checkpoint names any more are removed afterwards.
 void Trainer::save(const std::string& dir) const {
   fs::create_directories(dir);
-  checkpoint().save(dir + "/checkpoint.rcvc");
-  torch::serialize::OutputArchive archive;
-  optimizer_->save(archive);
-  const std::string tmp = dir + "/optimizer.pt.tmp" + std::to_string(::getpid());
-  archive.save_to(tmp);
-  fs::rename(tmp, dir + "/optimizer.pt");
+  static std::atomic<uint64_t> counter{0};
+  std::string name;
+  do {  // a name no earlier save used (the one checkpoint.rcvc names stays untouched)
+    const auto ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                        std::chrono::system_clock::now().time_since_epoch())
+                        .count();
+    name = "optimizer_step" + std::to_string(step_) + "_" + std::to_string(::getpid()) + "_" +
+           std::to_string(ns) + "_" + std::to_string(counter++) + ".pt";
+  } while (fs::exists(dir + "/" + name));
+  const std::string opt = dir + "/" + name, tmp = opt + ".tmp";
+  {
+    torch::serialize::OutputArchive archive;
+    optimizer_->save(archive);
+    // Streamed through checked write()s (a full disk is an error, not a short file). After
+    // an error the writer is told every byte went (a short count makes LibTorch's zip
+    // writer abort in its destructor) and the error is raised once it returns.
+    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    if (fd < 0) throw CheckpointError(opt + ": cannot write: " + std::strerror(errno));
+    int err = 0;
+    try {
+      archive.save_to([&](const void* data, size_t n) -> size_t {
+        for (size_t off = 0; off < n && !err;) {
+          const ssize_t w = ::write(fd, static_cast<const char*>(data) + off, n - off);
+          if (w < 0 && errno != EINTR) err = errno;
+          if (w > 0) off += size_t(w);
+        }
+        return n;
+      });
+    } catch (const std::exception&) {
+      if (!err) err = EIO;
+    }
+    if (!err && ::fsync(fd) != 0) err = errno;
+    if (::close(fd) != 0 && !err) err = errno;
+    if (!err && ::rename(tmp.c_str(), opt.c_str()) != 0) err = errno;
+    if (err) {
+      ::unlink(tmp.c_str());
+      throw CheckpointError(opt + ": cannot write the optimiser state: " + std::strerror(err));
+    }
+    sync_path(dir);  // the file is there before a checkpoint names it
+  }
+  Checkpoint ckpt = checkpoint();
+  ckpt.card.extra["optimizer"] = name;
+  ckpt.card.extra["optimizer_bytes"] = std::to_string(fs::file_size(opt));
+  try {
+    ckpt.save(dir + "/checkpoint.rcvc");  // the commit
+  } catch (...) {
+    std::error_code ec;
+    fs::remove(opt, ec);
+    throw;
+  }
+  sync_path(dir);
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(dir, ec)) {
+    const std::string f = e.path().filename().string();
+    if (is_optimizer_file(f) && f != name) fs::remove(e.path(), ec);
+  }
 }
 
 bool Trainer::resume(const std::string& dir) {
   const std::string path = dir + "/checkpoint.rcvc";
   if (!fs::exists(path)) return false;
   const Checkpoint ckpt = Checkpoint::load(path);
+  // The optimiser state: the file checkpoint.rcvc names, or (layout of before) optimizer.pt.
+  std::string opt = dir + "/optimizer.pt";
+  const auto named = ckpt.card.extra.find("optimizer");
+  if (named != ckpt.card.extra.end()) {
+    opt = dir + "/" + named->second;
+    const auto bytes = ckpt.card.extra.find("optimizer_bytes");
+    std::error_code ec;
+    const auto size = fs::file_size(opt, ec);
+    if (ec) throw CheckpointError(opt + ": the optimiser state " + path + " names is missing");
+    if (bytes != ckpt.card.extra.end() && std::to_string(size) != bytes->second) {
+      throw CheckpointError(opt + ": the optimiser state has " + std::to_string(size) +
+                            " bytes, " + path + " says " + bytes->second);
+    }
+  }
   load_module_state(*depth_->encoder(), ckpt, "encoder");
   load_module_state(*depth_->decoder(), ckpt, "depth");
   load_module_state(*pose_->encoder, ckpt, "pose_encoder");
@@ -249,9 +340,9 @@ bool Trainer::resume(const std::string& dir) {
   load_module_state(*offset_, ckpt, "offset");
   step_ = std::stoll(ckpt.card.extra.count("step") ? ckpt.card.extra.at("step") : "0");
   epoch_ = std::stoi(ckpt.card.extra.count("epoch") ? ckpt.card.extra.at("epoch") : "0");
-  if (fs::exists(dir + "/optimizer.pt")) {
+  if (fs::exists(opt)) {
     torch::serialize::InputArchive archive;
-    archive.load_from(dir + "/optimizer.pt");
+    archive.load_from(opt);
     optimizer_->load(archive);
   }
   return true;

@@ -108,6 +108,8 @@ void add_options(cli::Parser& p, Settings& s) {
        "offset (default: all)")
       .text("trained-on", &s.trained_on, "text for the model card")
       .flag("resume", &s.resume, "continue from <out>/checkpoint.rcvc")
+      .flag("freeze-batch-norm", &t.freeze_batch_norm, "batch norm keeps its running statistics "
+       "(eval mode) while training")
       .number("gradient-report", &s.gradient_report, "instead of training: on this many batches, print each weighted loss "
        "term's gradient norm into DepthNet (with --resume: of the checkpoint)")
       .text("export", &s.export_path, "after training, write the depth model (fp16) here")
@@ -401,8 +403,9 @@ int main(int argc, char** argv) {
     std::vector<std::vector<double>> history;
     if (trainer.global_step() > 0 && fs::exists(csv)) {  // keep the curve across resumes
       std::ifstream in(csv);
-      std::string line;
+      std::string line, kept;
       std::getline(in, line);
+      kept = line + "\n";
       while (std::getline(in, line)) {
         std::vector<double> r;
         std::istringstream is(line);
@@ -412,7 +415,18 @@ int main(int argc, char** argv) {
           if (col == 0 || (col >= 3 && col <= 9)) r.push_back(std::stod(cell));
           ++col;
         }
-        if (r.size() == names.size() && r[0] <= trainer.global_step()) history.push_back(r);
+        if (r.size() == names.size() && r[0] <= trainer.global_step()) {
+          history.push_back(r);
+          kept += line + "\n";
+        }
+      }
+      in.close();
+      // Rows of steps after the checkpoint (a run killed between two checkpoints) are
+      // trained again: they go, so that every step has one row.
+      if (lead) {
+        const std::string tmp = csv + ".tmp";
+        std::ofstream(tmp, std::ios::trunc) << kept;
+        fs::rename(tmp, csv);
       }
     }
     std::ofstream log;

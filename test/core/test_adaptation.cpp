@@ -3,11 +3,13 @@
 // KITTI frames.
 #include <gtest/gtest.h>
 #include <signal.h>
+#include <poll.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <atomic>
 #include <chrono>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
@@ -17,6 +19,7 @@
 #include "rcvc_depth/core/model_registry.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/test_support.h"
 
 using namespace rcvc_depth::core;
 namespace fs = std::filesystem;
@@ -175,65 +178,207 @@ TEST(Adaptation, RegistryReadersOnlySeeWholeModels) {
   EXPECT_EQ(reg.version("test_swap"), 4u);
 }
 
-TEST(Adaptation, CheckpointKilledMidWriteLeavesThePreviousLoadable) {
-  const fs::path dir = fs::temp_directory_path() / ("rcvc_adapt_ckpt_" + std::to_string(getpid()));
-  fs::remove_all(dir);
+namespace {
+
+// The files of `dir` whose name contains `part`.
+std::vector<fs::path> files_with(const fs::path& dir, const std::string& part) {
+  std::vector<fs::path> out;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    if (e.path().filename().string().find(part) != std::string::npos) out.push_back(e.path());
+  }
+  return out;
+}
+
+// The largest element-wise difference between two states (same model): 0 when equal.
+double state_difference(const TrainerState& a, const TrainerState& b) {
+  if (a.tensors.size() != b.tensors.size()) return INFINITY;
+  double worst = 0;
+  for (size_t i = 0; i < a.tensors.size(); ++i) {
+    if (a.tensors[i].sizes() != b.tensors[i].sizes()) return INFINITY;
+    worst = std::max(worst, (a.tensors[i].to(torch::kFloat64) - b.tensors[i].to(torch::kFloat64))
+                                .abs()
+                                .max()
+                                .item<double>());
+  }
+  return worst;
+}
+
+}  // namespace
+
+// A child process writes checkpoints of distinct steps in a loop, each step with weights of
+// its own (a marker weight = the step), and reports each finished save on a pipe; it is
+// killed with SIGKILL while a write is under way (its own temporary file exists), 0, 30 and
+// 150 ms after that write began. Then: every file under a final name loads and holds the
+// step its name says; a restart resumes from the last save the child reported finished
+// (or the one after it, when the kill fell between its rename and its report) with exactly
+// the weights written at that step; and with a half-written file under a newer final name
+// (what a writer without temporary file + rename leaves) it passes over that file, names
+// it, and takes the next.
+TEST(Adaptation, CheckpointKilledMidWriteLeavesTheNewestFinishedOneToResumeFrom) {
+  const fs::path dir = rcvc_test::fresh_dir("adapt_ckpt");
   AdaptationConfig c;
   c.model_path = kModel;
   c.checkpoint_dir = dir.string();
   OnlineAdapter a(c);
+  {
+    torch::NoGradGuard no_grad;  // weights and statistics no model file has
+    for (auto& p : a.trainer().parameters()) p.mul_(1.01).add_(1e-3);
+    for (auto& b : a.trainer().buffers()) {
+      if (b.is_floating_point()) b.mul_(1.02);
+    }
+  }
+  torch::Tensor marker_param = a.trainer().depth().decoder()->parameters().back();
+  ASSERT_EQ(marker_param.scalar_type(), torch::kFloat32);
+  float* marker = marker_param.data_ptr<float>();
+  // Step s: the trainer's step and the marker weight (a plain store: the forked child runs
+  // no torch kernel for it).
+  auto set_step = [&](int64_t s) {
+    a.trainer().restore_step(s);
+    *marker = static_cast<float>(s);
+  };
+  auto expected_state = [&](int64_t s) {
+    set_step(s);
+    return a.trainer().state();
+  };
+  auto step_prefix = [](int64_t s) {
+    char p[40];
+    std::snprintf(p, sizeof(p), "adapt_step%08lld_", static_cast<long long>(s));
+    return std::string(p);
+  };
+  const int64_t base = a.step() + 1;
+  set_step(base);
   const std::string first = a.save_checkpoint();
   ASSERT_TRUE(fs::exists(first));
+  const uintmax_t full_size = fs::file_size(first);
+  int64_t newest = base;
+  int round = 0, saves_finished = 1;  // with `first`
+  // Round r: the child is killed 0, 30 or 150 ms after it began its (r+1)-th save, r
+  // saves having finished.
   for (int delay_ms : {0, 30, 150}) {
-    // The child writes checkpoints in a loop (a save runs no parallel torch op, so a
-    // forked child of this multi-threaded process may run it).
+    const int saves_before = round;
+    ++round;
+    ASSERT_TRUE(files_with(dir, ".tmp.").empty()) << "a leftover of the round before";
+    int fds[2];
+    ASSERT_EQ(::pipe(fds), 0);
+    const int64_t round_base = base + 1000 * round;
     const pid_t pid = fork();
     ASSERT_GE(pid, 0);
     if (pid == 0) {
-      for (;;) a.save_checkpoint();
-    }
-    // Wait until the child is inside a write (its temporary file exists), then kill it.
-    bool mid_write = false;
-    const auto t0 = std::chrono::steady_clock::now();
-    while (!mid_write && std::chrono::steady_clock::now() - t0 < std::chrono::seconds(60)) {
-      for (const auto& e : fs::directory_iterator(dir)) {
-        if (e.path().filename().string().find(".tmp.") != std::string::npos) mid_write = true;
+      // A save runs no parallel torch op, so a forked child of this multi-threaded process
+      // may run it.
+      ::close(fds[0]);
+      for (int64_t s = round_base;; ++s) {
+        set_step(s);
+        a.save_checkpoint();
+        if (::write(fds[1], &s, sizeof(s)) != sizeof(s)) ::_exit(3);
       }
-      if (!mid_write) std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    }
+    ::close(fds[1]);
+    int64_t reported = -1, s = 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    auto timed_out = [&] { return std::chrono::steady_clock::now() - t0 > std::chrono::seconds(120); };
+    for (int k = 0; k < saves_before && !timed_out(); ++k) {
+      pollfd pfd{fds[0], POLLIN, 0};
+      if (::poll(&pfd, 1, 120000) == 1 && ::read(fds[0], &s, sizeof(s)) == sizeof(s)) {
+        reported = s;
+        ++saves_finished;
+      }
+    }
+    EXPECT_EQ(reported, saves_before > 0 ? round_base + saves_before - 1 : -1);
+    // Wait until this child is inside its next write (its temporary file exists), then
+    // kill it.
+    const std::string own_tmp = ".tmp." + std::to_string(pid);
+    const std::string next_prefix = step_prefix(round_base + saves_before);
+    bool mid_write = false;
+    while (!mid_write && !timed_out()) {
+      for (const auto& f : files_with(dir, own_tmp))
+        mid_write = mid_write || f.filename().string().rfind(next_prefix, 0) == 0;
+      if (!mid_write) std::this_thread::sleep_for(std::chrono::microseconds(500));
     }
     std::this_thread::sleep_for(std::chrono::milliseconds(delay_ms));
-    bool still_writing = false;
-    for (const auto& e : fs::directory_iterator(dir)) {
-      if (e.path().filename().string().find(".tmp.") != std::string::npos) still_writing = true;
-    }
     kill(pid, SIGKILL);
     int status = 0;
     waitpid(pid, &status, 0);
-    EXPECT_TRUE(mid_write) << "the child never started a write";
+    EXPECT_TRUE(mid_write) << "the child never started its next write";
     EXPECT_TRUE(WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL);
-    if (delay_ms == 0) {
-      EXPECT_TRUE(still_writing);
+    while (::read(fds[0], &s, sizeof(s)) == sizeof(s)) {
+      reported = s;
+      ++saves_finished;
     }
-    // Every finished checkpoint loads, the newest one is found, the partial one is not
-    // taken for a checkpoint.
+    ::close(fds[0]);
+    // Killed inside a write: its temporary file is still there (not yet renamed).
+    const std::vector<fs::path> killed = files_with(dir, own_tmp);
+    EXPECT_EQ(killed.size(), 1u) << "delay " << delay_ms << " ms: not killed mid-write";
+    // The newest finished checkpoint: the last one reported, or the one after it when the
+    // kill came between its rename and the report.
+    int64_t expected = reported >= 0 ? reported : newest;
+    const int64_t next = reported >= 0 ? reported + 1 : round_base;
+    for (const auto& f : files_with(dir, step_prefix(next))) {
+      if (f.filename().string().find(".tmp.") == std::string::npos) expected = next;
+    }
+    if (expected == next) ++saves_finished;  // renamed, killed before its report
+    newest = expected;
+    std::printf("round %d (killed %d ms into save %d): %lld saves finished, newest step %lld\n",
+                round, delay_ms, saves_before + 1,
+                reported >= 0 ? static_cast<long long>(reported - round_base + 1) : 0LL,
+                static_cast<long long>(expected));
+
+    // Every file under a final name is whole and holds the step its name says.
     int finished = 0;
     for (const auto& e : fs::directory_iterator(dir)) {
       const std::string name = e.path().filename().string();
       if (name.find(".tmp.") != std::string::npos) continue;
       ++finished;
-      EXPECT_NO_THROW(Checkpoint::load(e.path().string())) << name;
+      try {
+        const Checkpoint ck = Checkpoint::load(e.path().string());
+        EXPECT_EQ(name.rfind(step_prefix(std::stoll(ck.card.extra.at("step"))), 0), 0u) << name;
+      } catch (const std::exception& ex) {
+        ADD_FAILURE() << name << " does not load: " << ex.what();
+      }
     }
-    EXPECT_GE(finished, 1);
-    std::vector<std::string> skipped;
-    const std::string latest = OnlineAdapter::latest_checkpoint(dir.string(), &skipped);
-    EXPECT_FALSE(latest.empty());
-    EXPECT_TRUE(skipped.empty());
+    EXPECT_EQ(finished, saves_finished);
     EXPECT_NO_THROW(Checkpoint::load(first));
+
+    // A restart resumes from the newest finished checkpoint, with its weights.
+    const TrainerState want = expected_state(expected);
+    c.resume = true;
+    {
+      OnlineAdapter resumed(c);
+      EXPECT_EQ(resumed.step(), expected);
+      EXPECT_EQ(fs::path(resumed.resumed_from()).filename().string().rfind(step_prefix(expected), 0),
+                0u)
+          << resumed.resumed_from();
+      EXPECT_TRUE(resumed.resume_skipped().empty());
+      const double diff = state_difference(resumed.trainer().state(), want);
+      EXPECT_EQ(diff, 0.0) << "resumed weights differ from those saved at step " << expected;
+      if (round == 1) std::printf("resumed vs saved weights and statistics: max |diff| %.3g\n", diff);
+    }
+    // The newest is damaged (a half-written file under a newer final name): it is passed
+    // over and named, and the one before it is taken. (Last round only: a restart costs.)
+    if (round < 3) {
+      for (const auto& k : killed) fs::remove(k);
+      continue;
+    }
+    const fs::path damaged = dir / (step_prefix(expected + 1) + "20991231T235959Z.rcvc");
+    if (!killed.empty()) {
+      fs::copy_file(killed[0], damaged);
+    } else {
+      fs::copy_file(first, damaged);
+    }
+    fs::resize_file(damaged, std::min<uintmax_t>(fs::file_size(damaged), full_size * 2 / 3));
+    {
+      OnlineAdapter resumed(c);
+      EXPECT_EQ(resumed.step(), expected);
+      ASSERT_EQ(resumed.resume_skipped().size(), 1u);
+      EXPECT_EQ(resumed.resume_skipped()[0].rfind(damaged.string() + ": ", 0), 0u)
+          << resumed.resume_skipped()[0];
+      EXPECT_EQ(state_difference(resumed.trainer().state(), want), 0.0);
+    }
+    c.resume = false;
+    // Clean up this round's leftovers: the damaged file and the killed child's temporary.
+    fs::remove(damaged);
+    for (const auto& k : killed) fs::remove(k);
   }
-  // A restart resumes from the newest checkpoint.
-  c.resume = true;
-  OnlineAdapter resumed(c);
-  EXPECT_EQ(resumed.resumed_from(), OnlineAdapter::latest_checkpoint(dir.string()));
   fs::remove_all(dir);
 }
 

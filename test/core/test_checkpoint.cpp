@@ -90,7 +90,36 @@ TEST(Checkpoint, SaveIsAtomicAndLeavesNoTemporaryFile) {
   }
   EXPECT_EQ(files, 1);
   EXPECT_EQ(read_bytes(path).size(), first.size());
-  // An unwritable target fails with the target named, and the old file survives.
+  // A save over the SAME file that fails half-way (no file may grow past half the size:
+  // a full disk) throws naming the target, leaves the old bytes as they were and no
+  // temporary file.
+  {
+    torch::NoGradGuard no_grad;  // other weights: the failed save would write other bytes
+    for (auto& p : model.encoder()->parameters()) p.add_(0.5);
+  }
+  std::string err;
+  {
+    rcvc_test::FileSizeLimit limit(first.size() / 2);
+    ASSERT_TRUE(limit.ok());
+    try {
+      model.save(path.string());
+    } catch (const CheckpointError& e) {
+      err = e.what();
+    }
+  }
+  ASSERT_FALSE(err.empty()) << "a save past the file size limit did not fail";
+  EXPECT_NE(err.find(path.string()), std::string::npos) << err;
+  EXPECT_TRUE(read_bytes(path) == first) << "the old file was changed by a failed save";
+  EXPECT_NO_THROW(DepthModel::load(path.string()));
+  files = 0;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    ++files;
+    EXPECT_EQ(e.path().filename(), "m.rcvc");
+  }
+  EXPECT_EQ(files, 1);
+  std::printf("failed save over the file (limit %zu of %zu bytes): %s; old bytes kept\n",
+              first.size() / 2, first.size(), err.c_str());
+  // An unwritable target (a missing folder) fails with the target named.
   const std::string bad = (dir / "no_such_dir" / "m.rcvc").string();
   try {
     model.save(bad);
@@ -98,7 +127,6 @@ TEST(Checkpoint, SaveIsAtomicAndLeavesNoTemporaryFile) {
   } catch (const CheckpointError& e) {
     EXPECT_NE(std::string(e.what()).find(bad), std::string::npos) << e.what();
   }
-  EXPECT_EQ(read_bytes(path), first);
   fs::remove_all(dir);
 }
 

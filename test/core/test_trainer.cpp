@@ -4,13 +4,16 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <cmath>
 #include <filesystem>
+#include <set>
 
 #include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/synth/kitti_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/core/trainer.h"
+#include "support/test_support.h"
 
 using namespace rcvc_depth::core;
 namespace fs = std::filesystem;
@@ -130,7 +133,6 @@ TEST_F(TrainerTest, SameSeedSameLossesAndResumeContinues) {
   const std::string dir = root_ + "/ckpt";
   a.save(dir);
   EXPECT_TRUE(fs::exists(dir + "/checkpoint.rcvc"));
-  EXPECT_TRUE(fs::exists(dir + "/optimizer.pt"));
   Trainer c(trainer_config());
   ASSERT_TRUE(c.resume(dir));
   EXPECT_EQ(c.global_step(), 4);
@@ -138,6 +140,166 @@ TEST_F(TrainerTest, SameSeedSameLossesAndResumeContinues) {
   EXPECT_EQ(run(2, a, 4), run(2, c, 4));
   Trainer fresh(trainer_config());
   EXPECT_FALSE(fresh.resume(root_ + "/nothing_here"));
+}
+
+namespace {
+
+// Adam's state of every trained parameter, in the optimiser's order.
+struct AdamView {
+  std::vector<int64_t> steps;
+  std::vector<torch::Tensor> moments;  // exp_avg, exp_avg_sq of each parameter (copies)
+};
+
+AdamView adam_of(const Trainer& t) {
+  AdamView out;
+  const auto& states = t.optimizer().state();
+  for (const auto& p : t.parameters()) {
+    const auto it = states.find(c10::guts::to_string(p.unsafeGetTensorImpl()));
+    if (it == states.end()) {
+      out.steps.push_back(0);
+      continue;
+    }
+    const auto& a = static_cast<const torch::optim::AdamParamState&>(*it->second);
+    out.steps.push_back(a.step());
+    out.moments.push_back(a.exp_avg().clone());
+    out.moments.push_back(a.exp_avg_sq().clone());
+  }
+  return out;
+}
+
+double max_difference(const std::vector<torch::Tensor>& a, const std::vector<torch::Tensor>& b) {
+  if (a.size() != b.size()) return INFINITY;
+  double worst = 0;
+  for (size_t i = 0; i < a.size(); ++i) {
+    if (a[i].sizes() != b[i].sizes()) return INFINITY;
+    worst = std::max(worst, (a[i].to(torch::kFloat64) - b[i].to(torch::kFloat64)).abs().max().item<double>());
+  }
+  return worst;
+}
+
+std::set<std::string> names_in(const fs::path& dir) {
+  std::set<std::string> out;
+  for (const auto& e : fs::directory_iterator(dir)) out.insert(e.path().filename().string());
+  return out;
+}
+
+}  // namespace
+
+// Trainer::save commits checkpoint.rcvc and the optimiser state as one pair: a save that
+// fails while writing the optimiser state (no file may grow past 1.5x the checkpoint: the
+// state is ~2x) or at the commit itself (checkpoint.rcvc's temporary file cannot be
+// created) leaves the previous pair, byte for byte, and nothing else; resuming gives that
+// pair's step, weights and Adam moments exactly. A save that succeeds leaves one
+// checkpoint.rcvc and the one optimiser file it names. A directory of the layout of before
+// (checkpoint.rcvc naming nothing + optimizer.pt) still resumes (a save there removes
+// optimizer.pt: it is an optimiser file no checkpoint names); a named state that is
+// gone is a CheckpointError naming it.
+TEST_F(TrainerTest, CheckpointAndOptimiserStateAreCommittedAsOnePair) {
+  const KittiDataset ds(data());
+  DataLoader loader(ds, 2, 1, 0);
+  Trainer a(trainer_config());
+  auto train = [&](int n) {
+    for (int i = 0; i < n; ++i) {
+      const int64_t s = a.global_step();
+      a.step(loader.get(int(s / 2), size_t(s % 2)), int(s / 2));
+    }
+  };
+  const fs::path dir = fs::path(root_) / "pair";
+  fs::remove_all(dir);
+  train(2);
+  a.save(dir.string());
+  const TrainerState w2 = a.state();
+  const AdamView m2 = adam_of(a);
+  const std::string ck2 = rcvc_test::read_bytes(dir / "checkpoint.rcvc");
+  const std::set<std::string> files2 = names_in(dir);
+  ASSERT_EQ(files2.size(), 2u);
+  std::string opt_name;
+  for (const auto& f : files2) {
+    if (f != "checkpoint.rcvc") opt_name = f;
+  }
+  const uintmax_t ck_size = ck2.size(), opt_size = fs::file_size(dir / opt_name);
+  std::printf("pair at step 2: checkpoint.rcvc %ju bytes, %s %ju bytes\n", ck_size,
+              opt_name.c_str(), opt_size);
+  ASSERT_GT(opt_size, ck_size * 3 / 2 + 1000);  // Adam's two moments per weight
+  train(2);  // step 4: other weights, other moments
+
+  auto expect_pair_at_step_2 = [&](const char* what) {
+    EXPECT_EQ(names_in(dir), files2) << what;
+    EXPECT_TRUE(rcvc_test::read_bytes(dir / "checkpoint.rcvc") == ck2) << what;
+    Trainer r(trainer_config());
+    ASSERT_TRUE(r.resume(dir.string())) << what;
+    EXPECT_EQ(r.global_step(), 2) << what;
+    EXPECT_EQ(max_difference(r.state().tensors, w2.tensors), 0.0) << what;
+    const AdamView m = adam_of(r);
+    EXPECT_EQ(m.steps, m2.steps) << what;
+    EXPECT_EQ(max_difference(m.moments, m2.moments), 0.0) << what;
+  };
+  // (1) The disk fills while the optimiser state is written.
+  {
+    std::string err;
+    {
+      rcvc_test::FileSizeLimit limit(ck_size * 3 / 2);
+      ASSERT_TRUE(limit.ok());
+      try {
+        a.save(dir.string());
+      } catch (const std::exception& e) {
+        err = e.what();
+      }
+    }
+    EXPECT_FALSE(err.empty()) << "a save past the file size limit did not fail";
+    std::printf("save failing in the optimiser state: %s\n", err.c_str());
+    expect_pair_at_step_2("failed in the optimiser state");
+  }
+  // (2) The commit itself fails: checkpoint.rcvc's temporary file cannot be created.
+  {
+    const fs::path blocker = dir / ("checkpoint.rcvc.tmp." + std::to_string(::getpid()));
+    fs::create_directories(blocker);
+    EXPECT_THROW(a.save(dir.string()), CheckpointError);
+    fs::remove(blocker);
+    expect_pair_at_step_2("failed at the commit");
+  }
+  // (3) A save that succeeds: one checkpoint, the one optimiser file it names.
+  a.save(dir.string());
+  {
+    const std::set<std::string> files4 = names_in(dir);
+    EXPECT_EQ(files4.size(), 2u);
+    EXPECT_EQ(files4.count(opt_name), 0u);  // the old state is gone
+    Trainer r(trainer_config());
+    ASSERT_TRUE(r.resume(dir.string()));
+    EXPECT_EQ(r.global_step(), 4);
+    EXPECT_EQ(max_difference(r.state().tensors, a.state().tensors), 0.0);
+    EXPECT_EQ(max_difference(adam_of(r).moments, adam_of(a).moments), 0.0);
+    EXPECT_EQ(adam_of(r).steps, std::vector<int64_t>(adam_of(a).steps.size(), 4));
+  }
+  // (4) The layout of before: checkpoint.rcvc naming no optimiser file, optimizer.pt.
+  const fs::path old = fs::path(root_) / "old_layout";
+  fs::remove_all(old);
+  fs::create_directories(old);
+  a.checkpoint().save((old / "checkpoint.rcvc").string());
+  {
+    torch::serialize::OutputArchive archive;
+    a.optimizer().save(archive);
+    archive.save_to((old / "optimizer.pt").string());
+  }
+  {
+    Trainer r(trainer_config());
+    ASSERT_TRUE(r.resume(old.string()));
+    EXPECT_EQ(r.global_step(), 4);
+    EXPECT_EQ(max_difference(adam_of(r).moments, adam_of(a).moments), 0.0);
+  }
+  // (5) The optimiser file the checkpoint names is gone: a named error, no silent reset.
+  for (const auto& f : names_in(dir)) {
+    if (f != "checkpoint.rcvc") fs::remove(dir / f);
+  }
+  Trainer r(trainer_config());
+  try {
+    r.resume(dir.string());
+    ADD_FAILURE() << "resume without the named optimiser state did not fail";
+  } catch (const CheckpointError& e) {
+    EXPECT_NE(std::string(e.what()).find("optimizer_step4_"), std::string::npos) << e.what();
+  }
+  fs::remove_all(dir);
+  fs::remove_all(old);
 }
 
 // Known poses: the dataset's relative pose of each source frame equals the rendered

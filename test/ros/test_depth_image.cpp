@@ -17,6 +17,7 @@
 #include "rcvc_depth/core/camera_height_scale.h"
 #include "rcvc_depth/core/depth_image.h"
 #include "rcvc_depth/core/synth/sequence.h"
+#include "support/test_support.h"
 
 namespace core = rcvc_depth::core;
 namespace synth = rcvc_depth::core::synth;
@@ -199,8 +200,7 @@ cv::Mat kitti_lidar_depth(const std::string& root, const std::string& id,
 // to 10 % and the smoothed estimate, as the nodelet publishes it, to 5 %.
 TEST(CameraHeightScale, RecoversKittiCameraHeightFromLidarDepth) {
   const std::string root = std::string(RCVC_SOURCE_DIR) + "/../shared/data/real/kitti_object";
-  std::ifstream probe(root + "/calib/000000.txt");
-  if (!probe) GTEST_SKIP() << "no KITTI object frames at " << root;
+  RCVC_REQUIRE_DATA(root + "/calib/000000.txt");  // skipped without; in CI a failure
   const double true_scale = 0.25;  // the "network" sees metres x 4
   core::CameraHeightScale est;
   for (const std::string id : {"000000", "000001", "000002"}) {

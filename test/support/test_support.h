@@ -1,17 +1,27 @@
-// What the tests share: temporary folders, reading and writing files, running a command.
-// Standard library only.
+// What the tests share: temporary folders, reading and writing files, running a command,
+// free ports, test data that must be there in CI. Standard library and POSIX only (the
+// RCVC_REQUIRE_DATA macro expands to gtest's macros where it is used).
 #pragma once
 
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <sys/resource.h>
+#include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <array>
+#include <chrono>
+#include <csignal>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <stdexcept>
 #include <string>
+#include <thread>
+#include <vector>
 
 namespace rcvc_test {
 
@@ -57,4 +67,107 @@ inline int run(const std::string& cmd, std::string* out) {
   return p ? exit_status(pclose(p)) : -1;
 }
 
+// Starts args[0] with args (no shell), stdout and stderr into the file `log`,
+// OMP_WAIT_POLICY=PASSIVE; returns its pid.
+inline pid_t spawn(const std::vector<std::string>& args, const std::string& log) {
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    ::dup2(fd, 1);
+    ::dup2(fd, 2);
+    std::vector<char*> argv;
+    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
+    argv.push_back(nullptr);
+    ::setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
+    ::execv(argv[0], argv.data());
+    ::_exit(127);
+  }
+  return pid;
+}
+
+// Waits up to `seconds` for a spawned process; its exit status, 128 + the signal that
+// ended it, or -1 on timeout (it is killed then).
+inline int wait_for(pid_t pid, double seconds) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  while (std::chrono::steady_clock::now() < end) {
+    int status = 0;
+    if (::waitpid(pid, &status, WNOHANG) == pid) {
+      return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ::kill(pid, SIGKILL);
+  ::waitpid(pid, nullptr, 0);
+  return -1;
+}
+
+// While it lives, no file this process writes can grow past `bytes` (RLIMIT_FSIZE, SIGXFSZ
+// ignored): a write beyond fails with EFBIG, as on a full disk, for root too. Print
+// nothing to a file meanwhile.
+class FileSizeLimit {
+ public:
+  explicit FileSizeLimit(rlim_t bytes) {
+    ::getrlimit(RLIMIT_FSIZE, &old_);
+    old_handler_ = std::signal(SIGXFSZ, SIG_IGN);
+    rlimit r = old_;
+    r.rlim_cur = bytes;
+    ok_ = ::setrlimit(RLIMIT_FSIZE, &r) == 0;
+  }
+  ~FileSizeLimit() {
+    ::setrlimit(RLIMIT_FSIZE, &old_);
+    std::signal(SIGXFSZ, old_handler_);
+  }
+  bool ok() const { return ok_; }
+  FileSizeLimit(const FileSizeLimit&) = delete;
+  FileSizeLimit& operator=(const FileSizeLimit&) = delete;
+
+ private:
+  rlimit old_{};
+  void (*old_handler_)(int) = nullptr;
+  bool ok_ = false;
+};
+
+// True in CI: the environment variable CI is set to anything but "", "0" or "false"
+// (.ci/run runs `CI=true make test`).
+inline bool in_ci() {
+  const char* v = std::getenv("CI");
+  if (!v) return false;
+  const std::string s(v);
+  return !(s.empty() || s == "0" || s == "false" || s == "False" || s == "FALSE");
+}
+
+// A TCP port on 127.0.0.1 that was free just now: the kernel picks it (bind to port 0),
+// so tests in parallel do not collide on fixed numbers. (Another process may take it
+// before the caller binds it; the kernel hands out ports in turn, so that is rare.)
+inline int free_port() {
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  if (fd < 0) throw std::runtime_error("free_port: no socket");
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  a.sin_port = 0;
+  socklen_t len = sizeof(a);
+  const bool ok = ::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof(a)) == 0 &&
+                  ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len) == 0;
+  ::close(fd);
+  if (!ok) throw std::runtime_error("free_port: bind/getsockname failed");
+  return ntohs(a.sin_port);
+}
+
 }  // namespace rcvc_test
+
+// In a test body: when the data file or folder `path` (outside this repository, e.g.
+// ../shared/data) is missing, the test is skipped, and in CI (rcvc_test::in_ci()) it
+// fails instead, so a CI run never goes green without the data its tests need.
+#define RCVC_REQUIRE_DATA(path)                                                             \
+  do {                                                                                      \
+    const std::string rcvc_required_path_ = (path);                                         \
+    if (!std::filesystem::exists(rcvc_required_path_)) {                                    \
+      if (::rcvc_test::in_ci()) {                                                           \
+        FAIL() << "test data missing (CI is set, so this fails): " << rcvc_required_path_; \
+      } else {                                                                              \
+        GTEST_SKIP() << "test data missing: " << rcvc_required_path_                        \
+                     << " (skipped; with CI set this fails)";                               \
+      }                                                                                     \
+    }                                                                                       \
+  } while (0)

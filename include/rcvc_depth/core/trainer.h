@@ -1,6 +1,6 @@
 // Self-supervised training of DepthNet + PoseNet + OffsetNet with the paper's objective:
 // Adam, a step schedule (paper: 8e-5 for 10 epochs, then 8e-6 for 30), checkpoints
-// (weights + optimiser state, atomic) and resume. Shared by rcvc_train and online
+// (weights + optimiser state, committed together) and resume. Shared by rcvc_train and online
 // adaptation.
 #pragma once
 
@@ -88,11 +88,18 @@ class Trainer {
   std::vector<torch::Tensor> parameters() const;
   std::vector<torch::Tensor> buffers();
 
-  // <dir>/checkpoint.rcvc (all networks, card with step and epoch) and
-  // <dir>/optimizer.pt, each written to a temporary file and renamed.
+  // <dir>/checkpoint.rcvc (all networks, card with step and epoch) and the optimiser
+  // state <dir>/optimizer_step<step>_<pid>_<ns>_<n>.pt, committed together: the optimiser file
+  // is written and fsynced first, then checkpoint.rcvc (naming it and its size in the
+  // card) replaces the old one by one rename; the optimiser files it no longer names are
+  // removed after. A failed or killed save leaves the previous pair as it was.
   void save(const std::string& dir) const;
-  // Loads both when present; returns false when there is nothing to resume.
+  // Loads checkpoint.rcvc and the optimiser state it names (a checkpoint of before that
+  // names none: <dir>/optimizer.pt when present); a named state that is missing or of
+  // another size is a CheckpointError. Returns false when there is nothing to resume.
   bool resume(const std::string& dir);
+  // The optimiser (its moments and step counts: the tests check a resumed pair).
+  const torch::optim::Adam& optimizer() const { return *optimizer_; }
 
   int64_t global_step() const { return step_; }
   // Restarts the step count (fine-tuning from another run's weights: --init).
