@@ -13,6 +13,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <ctime>
 #include <cstdio>
 #include <map>
 #include <string>
@@ -28,6 +29,14 @@ using namespace rcvc_depth::core;
 namespace prof = torch::autograd::profiler;
 
 namespace {
+
+// The process's CPU time (all threads, user + system): a step's work, less disturbed than the
+// wall clock when other jobs share the cores.
+double cpu_ms() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return ts.tv_sec * 1e3 + ts.tv_nsec * 1e-6;
+}
 
 double now_ms() {
   return std::chrono::duration<double, std::milli>(
@@ -109,17 +118,19 @@ int main(int argc, char** argv) {
     return trainer.step(b, 0, {}, known_poses ? &b.poses : nullptr);
   };
   for (int i = 0; i < 2; ++i) step(i);  // warm-up
-  std::vector<double> ms;
+  std::vector<double> ms, cpu;
   for (int i = 0; i < reps; ++i) {
-    const double t0 = now_ms();
+    const double t0 = now_ms(), c0 = cpu_ms();
     step(i);
     ms.push_back(now_ms() - t0);
+    cpu.push_back(cpu_ms() - c0);
   }
   std::printf(
       "bench_train_step: Trainer::step, DFA + VDA, %s poses, batch %d at %dx%d, %d threads: "
-      "median %.1f ms (%d steps; min %.1f, max %.1f)\n",
+      "median %.1f ms (%d steps; min %.1f, max %.1f); CPU time %.1f ms per step\n",
       known_poses ? "known" : "PoseNet", batch_size, width, height, threads, rcvc_bench::median(ms),
-      reps, *std::min_element(ms.begin(), ms.end()), *std::max_element(ms.begin(), ms.end()));
+      reps, *std::min_element(ms.begin(), ms.end()), *std::max_element(ms.begin(), ms.end()),
+      rcvc_bench::median(cpu));
   if (load_ms >= 0)
     std::printf("data loading (one loader thread, %s): %.1f ms per batch\n", data.c_str(), load_ms);
   if (profile_steps <= 0) return 0;
@@ -136,6 +147,9 @@ int main(int argc, char** argv) {
   std::map<std::string, long> calls;
   std::map<std::string, double> conv_by_shape;  // convolution forward/backward by shapes
   std::map<std::string, long> conv_calls;
+  double conv_gflop = 0;  // forward work of every convolution that had a backward, per step
+  std::map<std::string, double> copy_by_caller;  // aten::copy_ by enclosing operator and shapes
+  std::map<std::string, long> copy_calls;
   auto shape_text = [](const prof::LegacyEvent& e) {
     std::string t;
     for (const auto& s : e.shapes()) {
@@ -171,6 +185,23 @@ int main(int argc, char** argv) {
           conv_by_shape[key] += us - o.children;
           conv_calls[key] += 1;
         }
+        const auto shapes = o.e->shapes();  // (a copy)
+        if (name == "aten::convolution_backward" && shapes.size() >= 3) {
+          // [grad_output][input][weight]: 2 * outputs * in-channels * kh * kw flops forward.
+          const auto& go = shapes[0];
+          const auto& wt = shapes[2];
+          if (go.size() == 4 && wt.size() == 4) {
+            double outputs = 1;
+            for (auto d : go) outputs *= double(d);
+            conv_gflop += 2.0 * outputs * double(wt[1] * wt[2] * wt[3]) / 1e9;
+          }
+        }
+        if (name == "aten::copy_") {
+          const std::string caller = stack.empty() ? "(top)" : stack.back().e->name();
+          const std::string key = caller + " " + shape_text(*o.e);
+          copy_by_caller[key] += us - o.children;
+          copy_calls[key] += 1;
+        }
         if (!stack.empty()) stack.back().children += us;
       }
     }
@@ -183,6 +214,31 @@ int main(int argc, char** argv) {
                            "rcvc::vda", "rcvc::backward", "rcvc::adam"}) {
     const double v = inclusive.count(part) ? inclusive[part] / 1000.0 / n : 0.0;
     std::printf("| %s | %.1f | %.1f %% |\n", part, v, 100.0 * v / profiled_ms);
+  }
+  // The convolutions' floor: their work at the rate one mid-size convolution reaches alone
+  // (forward + backward, batch 4, 64 -> 64 3x3 at 80x24, channels-last), timed here.
+  {
+    auto x = torch::randn({4, 64, 24, 80}).contiguous(torch::MemoryFormat::ChannelsLast);
+    x.requires_grad_(true);
+    auto w = (torch::randn({64, 64, 3, 3}) * 0.05).requires_grad_(true);
+    auto g = torch::randn({4, 64, 24, 80}).contiguous(torch::MemoryFormat::ChannelsLast);
+    std::vector<double> t;
+    for (int i = 0; i < 12; ++i) {
+      const double t0 = now_ms();
+      torch::autograd::grad({torch::conv2d(x, w, {}, 1, 1)}, {x, w}, {g});
+      t.push_back(now_ms() - t0);
+    }
+    const double rate = 3 * 2.0 * 4 * 64 * 24 * 80 * 64 * 9 / 1e9 / (rcvc_bench::median(t) / 1e3);
+    const double conv_self = (self["aten::convolution_backward"] + self["aten::mkldnn_convolution"]) /
+                             1000.0 / profile_steps;
+    std::printf(
+        "\nconvolution work per step: %.1f GFLOP forward + ~%.1f backward = %.1f GFLOP; "
+        "one 64 -> 64 3x3 convolution alone runs at %.0f GFLOP/s (forward + backward), so the "
+        "convolutions alone need >= %.0f ms per step at that rate; profiled they took %.0f ms "
+        "(%.0f GFLOP/s)\n",
+        conv_gflop / profile_steps, 2 * conv_gflop / profile_steps, 3 * conv_gflop / profile_steps,
+        rate, 3 * conv_gflop / profile_steps / rate * 1e3, conv_self,
+        3 * conv_gflop / profile_steps / (conv_self / 1e3));
   }
   std::vector<std::pair<double, std::string>> ops;
   for (const auto& kv : self) {
@@ -202,6 +258,15 @@ int main(int argc, char** argv) {
   for (size_t i = 0; i < convs.size() && i < 25; ++i) {
     std::printf("| %s | %.1f | %.0f |\n", convs[i].second.c_str(), convs[i].first / 1000.0 / n,
                 double(conv_calls[convs[i].second]) / n);
+  }
+  std::vector<std::pair<double, std::string>> copies;
+  for (const auto& kv : copy_by_caller) copies.push_back({kv.second, kv.first});
+  std::sort(copies.rbegin(), copies.rend());
+  std::printf(
+      "\n| aten::copy_ (caller, shapes) | ms per step | calls per step |\n|---|---|---|\n");
+  for (size_t i = 0; i < copies.size() && i < 20; ++i) {
+    std::printf("| %s | %.1f | %.0f |\n", copies[i].second.c_str(), copies[i].first / 1000.0 / n,
+                double(copy_calls[copies[i].second]) / n);
   }
   return 0;
 }
