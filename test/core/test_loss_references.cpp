@@ -123,14 +123,15 @@ TEST_F(PhotometricReference, SsimReprojectionMinimumAutomaskAndSmoothnessMatchMo
               << "; automask differs at " << n_differ << " pixels (ties within " << tie << ")"
               << std::endl;
     // Per pixel float32 shows in SSIM's E[x^2] - mu^2 (measured <= 3.6e-6); the means are
-    // within 1e-7. A wrong constant, weight or window moves values by 1e-3 or more.
+    // within 1e-7 (bound 5e-7). A wrong constant, weight or window moves values by 1e-3 or
+    // more; a missing identity tie-break (1e-5) moves the loss by 2e-6 to 9e-6.
     EXPECT_LE(d_ssim, 1e-5) << p;
     EXPECT_LE(d_rep, 1e-5) << p;
     EXPECT_LE(d_ident, 1e-5) << p;
     EXPECT_LE(d_min, 1e-5) << p;
-    EXPECT_LE(d_loss, 1e-6) << p;
-    EXPECT_LE(d_nomask, 1e-6) << p;
-    EXPECT_LE(d_smooth, 1e-6) << p;
+    EXPECT_LE(d_loss, 5e-7) << p;
+    EXPECT_LE(d_nomask, 5e-7) << p;
+    EXPECT_LE(d_smooth, 5e-7) << p;
     EXPECT_LE(tie, 1e-6) << p;
     // Both branches of the mask occur.
     const double kept = c("automask").mean().item<double>();
