@@ -123,8 +123,9 @@ TEST_F(PhotometricReference, SsimReprojectionMinimumAutomaskAndSmoothnessMatchMo
               << "; automask differs at " << n_differ << " pixels (ties within " << tie << ")"
               << std::endl;
     // Per pixel float32 shows in SSIM's E[x^2] - mu^2 (measured <= 3.6e-6); the means are
-    // within 1e-7 (bound 5e-7). A wrong constant, weight or window moves values by 1e-3 or
-    // more; a missing identity tie-break (1e-5) moves the loss by 2e-6 to 9e-6.
+    // within 1e-7 (bound 5e-7). C1 not squared, the 0.85/0.15 weights swapped or replicate
+    // padding moved values by 1.6e-3 or more; a missing identity tie-break (1e-5) moved the
+    // loss by 2e-6 to 9e-6 (docs/testing.md).
     EXPECT_LE(d_ssim, 1e-5) << p;
     EXPECT_LE(d_rep, 1e-5) << p;
     EXPECT_LE(d_ident, 1e-5) << p;
