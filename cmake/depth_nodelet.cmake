@@ -76,6 +76,10 @@ if(CATKIN_ENABLE_TESTING)
   rcvc_test(test_depth_nodelet test/ros/test_depth_nodelet.cpp LIBS rcvc_depth_nodelet
     ROSTEST test/ros/depth_nodelet.test TOOLS depth_node
     DEFS RCVC_DEPTH_NODE="$<TARGET_FILE:depth_node>")
+  # scale_mode camera_height end to end: the shipped relative model on an unseen town.
+  rcvc_test(test_camera_height_nodelet test/ros/test_camera_height_nodelet.cpp
+    LIBS rcvc_depth_core ${catkin_LIBRARIES} ROSTEST test/ros/camera_height_nodelet.test
+    TOOLS depth_node)
   # Depth + adaptation nodelets in one manager (launch/adaptation.launch): a synthetic
   # drive with fine-tuning and hand-off, and real KITTI frames with TF poses.
   rcvc_test(test_adaptation_nodelet test/ros/test_adaptation_nodelet.cpp LIBS rcvc_depth_ros

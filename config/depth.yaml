@@ -44,6 +44,8 @@ ground_roi_top: 0.55        # fit rows below this fraction of the image height
 ground_max_tilt_deg: 15.0   # reject planes tilted more than this from the camera's level
 ground_window: 15           # frames in the median smoothing window
 ground_min_inlier_ratio: 0.25  # share of the region's points that must lie on the plane
+ground_min_texture: 0.01    # no fit when the image's ground region varies less (std, share of
+                            # full scale): a blank frame's "road" is the network's prior
 publish_relative: false     # true: also depth_relative/image + depth_relative/camera_info,
                             # 32FC1 in the model's own units before any scale (any scale_mode)
 

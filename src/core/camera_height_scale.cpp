@@ -8,8 +8,11 @@
 #include <pcl/sample_consensus/model_types.h>
 #include <pcl/segmentation/sac_segmentation.h>
 
+#include <opencv2/core.hpp>
+
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <vector>
 
 namespace rcvc_depth {
@@ -123,8 +126,33 @@ GroundFit fit_ground_plane(const cv::Mat& depth, const PinholeIntrinsics& K,
 
 CameraHeightScale::CameraHeightScale(GroundPlaneConfig config) : config_(config) {}
 
-GroundFit CameraHeightScale::update(const cv::Mat& depth, const PinholeIntrinsics& K) {
-  GroundFit g = fit_ground_plane(depth, K, config_);
+double ground_texture(const cv::Mat& image, double roi_top) {
+  if (image.empty()) return 0.0;
+  const int top = std::clamp(static_cast<int>(std::lround(roi_top * image.rows)), 0, image.rows - 1);
+  const cv::Mat region = image.rowRange(top, image.rows);
+  cv::Scalar mean, stddev;
+  cv::meanStdDev(region, mean, stddev);
+  const double full = image.depth() == CV_8U ? 255.0 : image.depth() == CV_16U ? 65535.0 : 1.0;
+  double spread = 0.0;
+  for (int c = 0; c < std::min(region.channels(), 4); ++c) spread = std::max(spread, stddev[c]);
+  return spread / full;
+}
+
+GroundFit CameraHeightScale::update(const cv::Mat& depth, const PinholeIntrinsics& K,
+                                    const cv::Mat& image) {
+  GroundFit g;
+  const double texture =
+      image.empty() || config_.min_texture <= 0.0 ? 1.0 : ground_texture(image, config_.roi_top);
+  if (texture < config_.min_texture) {
+    char why[200];
+    std::snprintf(why, sizeof why,
+                  "the image's ground region has no texture (brightness spread %.4f of full "
+                  "scale, below %.4f): its depth is the network's prior, not a measurement",
+                  texture, config_.min_texture);
+    g.reason = why;
+  } else {
+    g = fit_ground_plane(depth, K, config_);
+  }
   if (!g.valid) {
     ++rejected_fits_;
     return g;

@@ -68,6 +68,7 @@ void DepthNodelet::onInit() {
     pnh.param("ground_max_tilt_deg", g.max_tilt_deg, g.max_tilt_deg);
     pnh.param("ground_window", g.window, g.window);
     pnh.param("ground_min_inlier_ratio", g.min_inlier_ratio, g.min_inlier_ratio);
+    pnh.param("ground_min_texture", g.min_texture, g.min_texture);
     height_scale_ = std::make_unique<core::CameraHeightScale>(g);
     // A frame without a ground plane is normal here (the fit says why, in diagnostics);
     // PCL would print its RANSAC failures on every such frame.

@@ -86,7 +86,7 @@ void DepthNodelet::process(const Frame& frame) {
     scale = cfg.scale_factor;
   } else if (scale_mode_ == ScaleMode::kCameraHeight) {
     height_scale_->set_camera_height(cfg.camera_height);
-    const core::GroundFit fit = height_scale_->update(depth, K);
+    const core::GroundFit fit = height_scale_->update(depth, K, image);
     scale = height_scale_->scale();
     scale_valid = height_scale_->has_scale();
     fits_valid = height_scale_->valid_fits();

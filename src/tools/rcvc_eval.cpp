@@ -333,7 +333,7 @@ int main(int argc, char** argv) {
           height_K.fy = Kn[1][1].item<double>() * pred.rows;
           height_K.cy = Kn[1][2].item<double>() * pred.rows;
         }
-        height->update(pred, height_K);
+        height->update(pred, height_K, image);
       }
       const ImageEval r = evaluate_image(gt, pred, opt);
       groups["all"].push_back(r);

@@ -131,13 +131,13 @@ TEST(CameraHeightScale, RecoversTheScaleOfSyntheticGroundTruth) {
     worst = std::max(worst, std::abs(est.last_raw_scale() / true_scale - 1.0));
   }
   std::printf(
-      "synthetic: %d/%d valid fits, worst single-frame error %.2f %%, smoothed scale "
-      "%.4f (true %.4f, error %.2f %%)\n",
+      "synthetic: %d/%d valid fits, worst single-frame error %.4f %%, smoothed scale "
+      "%.5f (true %.4f, error %.4f %%)\n",
       valid, seq.size(), 100 * worst, est.scale(), true_scale,
       100 * std::abs(est.scale() / true_scale - 1.0));
   EXPECT_GE(valid, seq.size() - 2);
-  EXPECT_LT(worst, 0.05);
-  EXPECT_NEAR(est.scale() / true_scale, 1.0, 0.05);
+  EXPECT_LT(worst, 2e-4);  // the README: within 0.02 %
+  EXPECT_NEAR(est.scale() / true_scale, 1.0, 2e-4);
 }
 
 namespace {
@@ -196,13 +196,14 @@ cv::Mat kitti_lidar_depth(const std::string& root, const std::string& id,
 }  // namespace
 
 // KITTI's colour camera is 1.65 m above the road. Frame 000002 climbs a street whose
-// slope changes ahead of the car (one plane fits it worst), so single frames are held
-// to 10 % and the smoothed estimate, as the nodelet publishes it, to 5 %.
+// slope changes ahead of the car (one plane fits it worst). Held to the README's figures.
 TEST(CameraHeightScale, RecoversKittiCameraHeightFromLidarDepth) {
   const std::string root = std::string(RCVC_SOURCE_DIR) + "/../shared/data/real/kitti_object";
   RCVC_REQUIRE_DATA(root + "/calib/000000.txt");  // skipped without; in CI a failure
   const double true_scale = 0.25;  // the "network" sees metres x 4
   core::CameraHeightScale est;
+  // The README's figures, per frame and smoothed (measured 4.53 %, 1.25 %, 8.33 %; 1.25 %).
+  const std::map<std::string, double> bound{{"000000", 0.046}, {"000001", 0.013}, {"000002", 0.084}};
   for (const std::string id : {"000000", "000001", "000002"}) {
     core::PinholeIntrinsics K;
     const cv::Mat depth = kitti_lidar_depth(root, id, &K);
@@ -215,11 +216,52 @@ TEST(CameraHeightScale, RecoversKittiCameraHeightFromLidarDepth) {
         "%.4f (true %.4f, error %.2f %%)\n",
         id.c_str(), fit.points, fit.inliers, fit.tilt_deg, fit.height / 4.0, scale, true_scale,
         100 * std::abs(scale / true_scale - 1.0));
-    EXPECT_NEAR(scale / true_scale, 1.0, 0.10) << id;
+    EXPECT_NEAR(scale / true_scale, 1.0, bound.at(id)) << id;
   }
   std::printf("KITTI smoothed scale over the three frames: %.4f (error %.2f %%)\n", est.scale(),
               100 * std::abs(est.scale() / true_scale - 1.0));
-  EXPECT_NEAR(est.scale() / true_scale, 1.0, 0.05);
+  EXPECT_NEAR(est.scale() / true_scale, 1.0, 0.013);
+}
+
+// A network predicts a road from any image, a blank one too (the shipped relative model
+// gave a valid-looking ground on uniform grey frames: test_camera_height_nodelet). With the
+// image, a ground region without texture is no fit, whatever the depth says.
+TEST(CameraHeightScale, AGroundRegionWithoutTextureIsNoFit) {
+  const core::PinholeIntrinsics k{320, 96, 185.6, 184.32, 159.5, 47.5};
+  cv::Mat road(96, 320, CV_32FC1, cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  for (int v = 50; v < 96; ++v)
+    for (int u = 0; u < 320; ++u) road.at<float>(v, u) = 1.65f * k.fy / (v - k.cy);
+  // Spread by value: uniform 0; half the rows 0, half 255 -> 0.5 of full scale; 16-bit and
+  // float scaled by their own full scale; rows above roi_top do not count.
+  const cv::Mat grey(96, 320, CV_8UC3, cv::Scalar::all(128));
+  EXPECT_EQ(core::ground_texture(grey, 0.55), 0.0);
+  cv::Mat stripes(96, 320, CV_8UC1, cv::Scalar(0));
+  for (int v = 0; v < 96; v += 2) stripes.row(v).setTo(255);
+  EXPECT_NEAR(core::ground_texture(stripes, 0.5), 0.5, 1e-9);
+  cv::Mat stripes16, stripesf;
+  stripes.convertTo(stripes16, CV_16UC1, 257.0);
+  stripes.convertTo(stripesf, CV_32FC1, 1.0 / 255.0);
+  EXPECT_NEAR(core::ground_texture(stripes16, 0.5), 0.5, 1e-9);
+  EXPECT_NEAR(core::ground_texture(stripesf, 0.5), 0.5, 1e-6);
+  cv::Mat sky_texture = grey.clone();
+  cv::randu(sky_texture.rowRange(0, 40), 0, 256);  // texture above the region only
+  EXPECT_EQ(core::ground_texture(sky_texture, 0.55), 0.0);
+
+  core::CameraHeightScale est;
+  const core::GroundFit blank = est.update(road, k, grey);
+  EXPECT_FALSE(blank.valid);
+  EXPECT_NE(blank.reason.find("no texture"), std::string::npos) << blank.reason;
+  EXPECT_EQ(est.rejected_fits(), 1);
+  EXPECT_FALSE(est.has_scale());
+  cv::Mat asphalt(96, 320, CV_8UC3);
+  cv::randn(asphalt, cv::Scalar::all(100), cv::Scalar::all(12));  // ~0.047 of full scale
+  EXPECT_TRUE(est.update(road, k, asphalt).valid);
+  EXPECT_TRUE(est.update(road, k).valid);  // without an image: no check
+  EXPECT_NEAR(est.scale(), 1.0, 1e-3);
+  core::GroundPlaneConfig off;
+  off.min_texture = 0.0;
+  core::CameraHeightScale unchecked(off);
+  EXPECT_TRUE(unchecked.update(road, k, grey).valid);
 }
 
 TEST(CameraHeightScale, RejectsAFrameWithoutGroundAndKeepsTheSmoothedScale) {

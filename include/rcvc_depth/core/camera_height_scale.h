@@ -26,6 +26,10 @@ struct GroundPlaneConfig {
   double min_inlier_ratio = 0.25;  // of the sampled points, for a fit to count
   int min_inliers = 150;
   int window = 15;  // the smoothed scale is the median of the last `window` valid fits
+  // With the camera image: a ground region whose brightness varies less than this (standard
+  // deviation, share of the full scale: 0.01 = 2.55 of 255) has nothing a network can
+  // measure (a lens cap, a blank or saturated frame), only its prior: no fit. 0: no check.
+  double min_texture = 0.01;
 };
 
 struct GroundFit {
@@ -38,6 +42,11 @@ struct GroundFit {
   std::string reason;  // why the fit is invalid ("" when valid)
 };
 
+// The brightness spread of an image's ground region (rows below roi_top of its height): the
+// largest per-channel standard deviation as a share of the full scale (255 for 8-bit, 65535
+// for 16-bit, 1 for float images).
+double ground_texture(const cv::Mat& image, double roi_top);
+
 // One RANSAC fit on one depth image (NaN / 0 = no depth), K at the image's size.
 GroundFit fit_ground_plane(const cv::Mat& depth, const PinholeIntrinsics& K,
                            const GroundPlaneConfig& config);
@@ -47,8 +56,10 @@ class CameraHeightScale {
   explicit CameraHeightScale(GroundPlaneConfig config = {});
 
   // Fits the ground on `depth` (any consistent unit) and, when the fit is valid, adds
-  // camera_height / height to the window. Returns the fit.
-  GroundFit update(const cv::Mat& depth, const PinholeIntrinsics& K);
+  // camera_height / height to the window. Returns the fit. With the camera `image` the
+  // depth was predicted from, a ground region without texture (min_texture) is no fit.
+  GroundFit update(const cv::Mat& depth, const PinholeIntrinsics& K,
+                   const cv::Mat& image = cv::Mat());
 
   bool has_scale() const { return !window_.empty(); }
   double scale() const;  // median of the window; 1 before the first valid fit
