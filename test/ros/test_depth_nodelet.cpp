@@ -32,6 +32,7 @@
 #include <vector>
 
 #include "rcvc_depth/core/depth_model.h"
+#include "support/node_test_support.h"
 #include "support/test_support.h"
 
 namespace fs = std::filesystem;
@@ -42,51 +43,15 @@ namespace {
 constexpr uint32_t kW = 640, kH = 192;  // camera; the model is 320 x 96
 const std::string kFrame = "cam_optical";
 
-bool spin_until(const std::function<bool()>& done, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  while (ros::ok() && !done() && ros::WallTime::now() < end) {
-    ros::spinOnce();
-    ros::WallDuration(0.005).sleep();
-  }
-  ros::spinOnce();
-  return done();
-}
+using rcvc_test::Latest;
+using rcvc_test::spin_until;
+using rcvc_test::wait_exit;
 
 pid_t spawn(const std::vector<std::string>& args, const std::string& log) {
-  const pid_t pid = fork();
-  if (pid == 0) {
-    const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-    dup2(fd, 1);
-    dup2(fd, 2);
-    std::vector<char*> argv;
-    argv.push_back(const_cast<char*>(RCVC_DEPTH_NODE));
-    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    execv(RCVC_DEPTH_NODE, argv.data());
-    _exit(127);
-  }
-  return pid;
+  return rcvc_test::spawn_node(RCVC_DEPTH_NODE, args, log);
 }
 
-// Exit status of `pid` once it ends (-1 after `seconds`).
-int wait_exit(pid_t pid, double seconds) {
-  const ros::WallTime end = ros::WallTime::now() + ros::WallDuration(seconds);
-  int status = 0;
-  while (ros::WallTime::now() < end) {
-    if (waitpid(pid, &status, WNOHANG) == pid) return WIFEXITED(status) ? WEXITSTATUS(status) : -2;
-    ros::WallDuration(0.05).sleep();
-  }
-  return -1;
-}
-
-void stop(pid_t pid) {
-  if (pid <= 0) return;
-  kill(pid, SIGINT);
-  if (wait_exit(pid, 10.0) == -1) {
-    kill(pid, SIGKILL);
-    waitpid(pid, nullptr, 0);
-  }
-}
+void stop(pid_t pid) { rcvc_test::stop_node(pid); }
 
 sensor_msgs::ImagePtr make_image(const ros::Time& stamp, const std::string& encoding = enc::RGB8,
                                  uint32_t w = kW, uint32_t h = kH) {
@@ -120,21 +85,6 @@ sensor_msgs::CameraInfoPtr make_info(const ros::Time& stamp, uint32_t w = kW, ui
   c->P = {0.58 * w, 0, 0.5 * w - 0.5, 0, 0, 1.92 * h, 0.5 * h - 0.5, 0, 0, 0, 1, 0};
   return c;
 }
-
-// The latest message of each type on one topic, by stamp.
-template <typename M>
-struct Latest {
-  std::map<ros::Time, boost::shared_ptr<const M>> by_stamp;
-  ros::Subscriber sub;
-  void listen(ros::NodeHandle& nh, const std::string& topic) {
-    sub = nh.subscribe<M>(
-        topic, 50, [this](const boost::shared_ptr<const M>& m) { by_stamp[m->header.stamp] = m; });
-  }
-  boost::shared_ptr<const M> at(const ros::Time& t) const {
-    auto it = by_stamp.find(t);
-    return it == by_stamp.end() ? nullptr : it->second;
-  }
-};
 
 ros::Time next_stamp() {
   static int n = 0;
