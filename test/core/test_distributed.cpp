@@ -9,6 +9,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdlib>
 #include <algorithm>
 #include <filesystem>
@@ -17,53 +18,62 @@
 #include <sstream>
 #include <thread>
 
+#include "rcvc_depth/core/checkpoint.h"
 #include "rcvc_depth/core/dataset.h"
 #include "rcvc_depth/core/distributed.h"
+#include "rcvc_depth/core/trainer.h"
+#include "support/test_support.h"
 
 using namespace rcvc_depth::core;
 namespace fs = std::filesystem;
 
 namespace {
 
-int test_port(int k) { return 20000 + int(::getpid() % 20000) + k * 7; }
+using rcvc_test::spawn;
+using rcvc_test::wait_for;
 
-// Runs a program with its output to `log`; returns the pid.
-pid_t spawn(const std::vector<std::string>& args, const std::string& log) {
-  const pid_t pid = ::fork();
-  if (pid == 0) {
-    const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-    ::dup2(fd, 1);
-    ::dup2(fd, 2);
-    std::vector<char*> argv;
-    for (const auto& a : args) argv.push_back(const_cast<char*>(a.c_str()));
-    argv.push_back(nullptr);
-    ::setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
-    ::execv(argv[0], argv.data());
-    ::_exit(127);
+std::string slurp(const std::string& path) { return rcvc_test::read_bytes(path); }
+
+// Every parameter and buffer of two checkpoints of the same model: the largest
+// difference of the weights, and the root-mean-square of the differences.
+struct WeightDiff {
+  double max_abs = 0, rms = 0;
+};
+
+WeightDiff weight_diff(const Checkpoint& a, const Checkpoint& b) {
+  WeightDiff d;
+  double sq = 0, n = 0;
+  EXPECT_EQ(a.tensors.size(), b.tensors.size());
+  for (size_t i = 0; i < std::min(a.tensors.size(), b.tensors.size()); ++i) {
+    EXPECT_EQ(a.tensors[i].first, b.tensors[i].first);
+    if (!a.tensors[i].second.is_floating_point()) continue;
+    const torch::Tensor x = a.tensors[i].second.to(torch::kFloat64) - b.tensors[i].second.to(torch::kFloat64);
+    d.max_abs = std::max(d.max_abs, x.abs().max().item<double>());
+    sq += x.square().sum().item<double>();
+    n += double(x.numel());
   }
-  return pid;
+  d.rms = std::sqrt(sq / std::max(n, 1.0));
+  return d;
 }
 
-// Waits up to `seconds`; returns the exit status, or -1 on timeout (the process is killed).
-int wait_for(pid_t pid, double seconds) {
-  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
-  while (std::chrono::steady_clock::now() < end) {
-    int status = 0;
-    if (::waitpid(pid, &status, WNOHANG) == pid) {
-      return WIFEXITED(status) ? WEXITSTATUS(status) : 128 + WTERMSIG(status);
-    }
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+// Adam's moments (exp_avg and exp_avg_sq of every trained parameter) in a trainer
+// resumed from `dir` (checkpoint.rcvc and the optimiser state it names).
+std::vector<torch::Tensor> adam_moments(const std::string& dir) {
+  TrainerConfig tc;
+  tc.card.width = 96;
+  tc.card.height = 64;
+  Trainer t(tc);
+  EXPECT_TRUE(t.resume(dir)) << dir;
+  std::vector<torch::Tensor> out;
+  const auto& states = t.optimizer().state();
+  for (const auto& p : t.parameters()) {
+    const auto it = states.find(c10::guts::to_string(p.unsafeGetTensorImpl()));
+    if (it == states.end()) continue;
+    const auto& a = static_cast<const torch::optim::AdamParamState&>(*it->second);
+    out.push_back(a.exp_avg().to(torch::kFloat64));
+    out.push_back(a.exp_avg_sq().to(torch::kFloat64));
   }
-  ::kill(pid, SIGKILL);
-  ::waitpid(pid, nullptr, 0);
-  return -1;
-}
-
-std::string slurp(const std::string& path) {
-  std::ifstream in(path);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
+  return out;
 }
 
 struct TraceLine {
@@ -91,14 +101,12 @@ std::vector<TraceLine> read_trace(const std::string& path) {
 class DistributedTraining : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    root_ = new std::string(fs::temp_directory_path() /
-                            ("rcvc_dist_" + std::to_string(::getpid())));
-    fs::remove_all(*root_);
+    root_ = new std::string(rcvc_test::fresh_dir("dist").string());
     const pid_t p = spawn({RCVC_SYNTH_BIN, "--out", *root_ + "/data", "--drives", "1",
                            "--test-drives", "0", "--frames", "14", "--width", "128", "--height",
                            "64"},
-                          *root_ + "_synth.log");
-    ASSERT_EQ(wait_for(p, 120), 0) << slurp(*root_ + "_synth.log");
+                          *root_ + "/synth.log");
+    ASSERT_EQ(wait_for(p, 120), 0) << slurp(*root_ + "/synth.log");
   }
   static void TearDownTestSuite() {
     fs::remove_all(*root_);
@@ -186,7 +194,7 @@ TEST(DistributedSampler, RanksTakeDisjointSlicesOfTheGlobalBatch) {
 
 TEST(Distributed, BucketedAveragingAndBroadcastInOneProcess) {
   // Two ranks as two threads of this process, over loopback.
-  const int port = test_port(1);
+  const int port = rcvc_test::free_port();  // the kernel picks a free one
   std::vector<std::vector<torch::Tensor>> params(2);
   std::vector<int> buckets(2);
   std::vector<std::string> errors(2);
@@ -230,7 +238,7 @@ TEST(Distributed, BucketedAveragingAndBroadcastInOneProcess) {
 TEST_F(DistributedTraining, TwoRanksMatchOneProcessWithTheSameGlobalBatch) {
   const std::string dir = *root_ + "/two";
   fs::create_directories(dir);
-  const int port = test_port(2), steps = 5;
+  const int port = rcvc_test::free_port(), steps = 5;
   const pid_t r0 = spawn(rank_args(train_args(dir + "/out", steps, 1), 0, port, dir + "/t0"),
                          dir + "/r0.log");
   const pid_t r1 = spawn(rank_args(train_args(dir + "/out", steps, 1), 1, port, dir + "/t1"),
@@ -274,10 +282,98 @@ TEST_F(DistributedTraining, TwoRanksMatchOneProcessWithTheSameGlobalBatch) {
   EXPECT_EQ(std::count(csv.begin(), csv.end(), '\n'), steps + 1);
 }
 
+// With batch norm frozen (--freeze-batch-norm: running statistics, no batch statistics)
+// and L_DF as the plain squared error (--plain-df: the default divides by the feature
+// variance averaged over the batch, so a batch of 2 is not the mean of two batches of 1;
+// with it the losses differed by 0.35 %), the objective is a mean over the samples and a
+// step of 2 ranks x batch 1 is the step of 1 process x batch 2 up to float rounding: after
+// 3 steps rank 0's checkpoint holds the single process's weights, and its optimiser state
+// the same Adam moments. The moments are what catches a wrong average: Adam's step
+// m / sqrt(v) hardly changes when every gradient is doubled (a sum instead of the mean),
+// its first moment doubles.
+TEST_F(DistributedTraining, TwoRanksWithFrozenBatchNormEndWithTheWeightsOfOneProcess) {
+  const std::string dir = *root_ + "/frozen";
+  fs::create_directories(dir);
+  const int port = rcvc_test::free_port(), steps = 3;
+  auto frozen = [](std::vector<std::string> a) {
+    a.push_back("--freeze-batch-norm");
+    a.push_back("--plain-df");
+    return a;
+  };
+  const pid_t r0 = spawn(rank_args(frozen(train_args(dir + "/out", steps, 1)), 0, port, dir + "/t0"),
+                         dir + "/r0.log");
+  const pid_t r1 = spawn(rank_args(frozen(train_args(dir + "/out", steps, 1)), 1, port, dir + "/t1"),
+                         dir + "/r1.log");
+  ASSERT_EQ(wait_for(r0, 300), 0) << slurp(dir + "/r0.log");
+  ASSERT_EQ(wait_for(r1, 60), 0) << slurp(dir + "/r1.log");
+  std::vector<std::string> one = frozen(train_args(dir + "/single", steps, 2));
+  one.push_back("--step-trace");
+  one.push_back(dir + "/ts");
+  ASSERT_EQ(wait_for(spawn(one, dir + "/s.log"), 300), 0) << slurp(dir + "/s.log");
+  // The weights before the first step: one step at learning rate 0 (frozen statistics).
+  std::vector<std::string> start = frozen(train_args(dir + "/start", 1, 2));
+  start.push_back("--learning-rate");
+  start.push_back("0");
+  ASSERT_EQ(wait_for(spawn(start, dir + "/0.log"), 300), 0) << slurp(dir + "/0.log");
+
+  const Checkpoint c2 = Checkpoint::load(dir + "/out/checkpoint.rcvc");
+  const Checkpoint c1 = Checkpoint::load(dir + "/single/checkpoint.rcvc");
+  const Checkpoint c0 = Checkpoint::load(dir + "/start/checkpoint.rcvc");
+  EXPECT_EQ(c2.card.extra.at("step"), std::to_string(steps));
+  EXPECT_EQ(c1.card.extra.at("step"), std::to_string(steps));
+  const WeightDiff ranks_vs_one = weight_diff(c2, c1), moved = weight_diff(c1, c0);
+  const std::vector<torch::Tensor> m2 = adam_moments(dir + "/out"), m1 = adam_moments(dir + "/single");
+  ASSERT_EQ(m2.size(), m1.size());
+  ASSERT_FALSE(m1.empty());
+  // Per tensor: the largest |difference| relative to the moment's largest entry; over all
+  // tensors: the norm of the differences relative to the norm of the moments.
+  double worst_m = 0, worst_v = 0, dm2 = 0, nm2 = 0, dv2 = 0, nv2 = 0;
+  for (size_t i = 0; i < m1.size(); ++i) {
+    const double scale = std::max(m1[i].abs().max().item<double>(), 1e-30);
+    const double d = (m2[i] - m1[i]).abs().max().item<double>() / scale;
+    const double dd = (m2[i] - m1[i]).square().sum().item<double>(),
+                 nn = m1[i].square().sum().item<double>();
+    if (i % 2 == 0) {
+      worst_m = std::max(worst_m, d);
+      dm2 += dd;
+      nm2 += nn;
+    } else {
+      worst_v = std::max(worst_v, d);
+      dv2 += dd;
+      nv2 += nn;
+    }
+  }
+  const double rel_m = std::sqrt(dm2 / nm2), rel_v = std::sqrt(dv2 / nv2);
+  const auto t0 = read_trace(dir + "/t0"), ts = read_trace(dir + "/ts");
+  ASSERT_EQ(t0.size(), size_t(steps));
+  ASSERT_EQ(ts.size(), size_t(steps));
+  double worst_loss = 0;
+  for (int i = 0; i < steps; ++i) {
+    EXPECT_EQ(t0[i].buffers, ts[i].buffers) << "frozen statistics moved at step " << i + 1;
+    worst_loss = std::max(worst_loss, std::abs(t0[i].mean_loss - ts[i].mean_loss) / ts[i].mean_loss);
+  }
+  std::printf(
+      "frozen batch norm, plain L_DF, 2 ranks x 1 vs 1 process x 2, %d steps: weights max "
+      "|diff| %.3g, rms %.3g; the steps moved them max %.3g, rms %.3g (ratio of rms %.3g); Adam exp_avg: "
+      "norm of diff / norm %.3g, per tensor max %.3g; exp_avg_sq %.3g, %.3g; loss max relative "
+      "diff %.3g\n",
+      steps, ranks_vs_one.max_abs, ranks_vs_one.rms, moved.max_abs, moved.rms,
+      ranks_vs_one.rms / moved.rms, rel_m, worst_m, rel_v, worst_v, worst_loss);
+  EXPECT_GT(moved.rms, 0.0);
+  EXPECT_LT(ranks_vs_one.rms, 2e-3 * moved.rms);  // measured 2.8e-4
+  // A sum instead of the mean doubles exp_avg (relative difference 1) and quadruples
+  // exp_avg_sq (3).
+  EXPECT_LT(rel_m, 1e-3);
+  EXPECT_LT(rel_v, 1e-3);
+  EXPECT_LT(worst_m, 1e-2);  // measured 1.8e-3
+  EXPECT_LT(worst_v, 1e-2);  // measured 1.4e-3
+  EXPECT_LT(worst_loss, 1e-5);
+}
+
 TEST_F(DistributedTraining, KillingOneRankStopsTheOtherWithAMessage) {
   const std::string dir = *root_ + "/kill";
   fs::create_directories(dir);
-  const int port = test_port(3);
+  const int port = rcvc_test::free_port();
   const pid_t r0 =
       spawn(rank_args(train_args(dir + "/out", 1000, 1), 0, port, dir + "/t0"), dir + "/r0.log");
   const pid_t r1 =
