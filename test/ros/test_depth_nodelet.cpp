@@ -218,6 +218,39 @@ TEST_F(DepthNodeletTest, SubscribesToTheCameraOnlyWhileAnOutputHasSubscribers) {
   }
 }
 
+// depth/camera_info alone is an output too (a consumer that reads only the intrinsics, or
+// subscribes to it first): the camera is subscribed and the info arrives for each frame.
+// With two subscribers on one output, the first leaving keeps the camera subscribed.
+TEST_F(DepthNodeletTest, CameraInfoAloneAndTwoSubscribersKeepTheCameraSubscribed) {
+  auto& image = pub_image_["a"];
+  auto& info = pub_info_["a"];
+  ASSERT_TRUE(spin_until([&] { return image.getNumSubscribers() == 0; }, 5.0));
+  {
+    Latest<sensor_msgs::CameraInfo> depth_info;
+    depth_info.listen(*nh_, "/a/depth/camera_info");
+    ASSERT_TRUE(spin_until(
+        [&] { return image.getNumSubscribers() == 1 && info.getNumSubscribers() == 1; }, 10.0))
+        << "depth/camera_info alone does not subscribe to the camera";
+    const ros::Time t = next_stamp();
+    publish("a", make_image(t), make_info(t));
+    ASSERT_TRUE(spin_until([&] { return depth_info.at(t) != nullptr; }, 60.0))
+        << "no depth/camera_info for a frame while it is the only output subscribed";
+    EXPECT_EQ(depth_info.at(t)->width, 320u);
+  }
+  ASSERT_TRUE(spin_until([&] { return image.getNumSubscribers() == 0; }, 10.0));
+  auto nothing = boost::function<void(const sensor_msgs::ImageConstPtr&)>([](const auto&) {});
+  ros::Subscriber first = nh_->subscribe<sensor_msgs::Image>("/a/depth/image", 1, nothing);
+  ros::Subscriber second = nh_->subscribe<sensor_msgs::Image>("/a/depth/image", 1, nothing);
+  ASSERT_TRUE(spin_until([&] { return image.getNumSubscribers() == 1; }, 10.0));
+  first.shutdown();
+  // The disconnect of the first reaches the node; the camera stays subscribed.
+  ros::WallDuration(1.0).sleep();
+  EXPECT_FALSE(spin_until([&] { return image.getNumSubscribers() == 0; }, 2.0))
+      << "unsubscribed from the camera while depth/image still has a subscriber";
+  second.shutdown();
+  EXPECT_TRUE(spin_until([&] { return image.getNumSubscribers() == 0; }, 10.0));
+}
+
 TEST_F(DepthNodeletTest, OutputsCarryTheInputHeaderAndCameraInfoMatchesTheirSize) {
   Latest<sensor_msgs::Image> depth, color;
   Latest<sensor_msgs::CameraInfo> info;
