@@ -387,11 +387,29 @@ TEST_F(DepthNodeletTest, CropInputSizeFixedScaleAndTargetFrame) {
   EXPECT_DOUBLE_EQ(ci->K[0], in->K[0]);
   EXPECT_DOUBLE_EQ(ci->K[2], in->K[2]);
   EXPECT_DOUBLE_EQ(ci->K[5], in->K[5]);  // the crop starts at row 0
-  std::vector<float> z(reinterpret_cast<const float*>(d->data.data()),
-                       reinterpret_cast<const float*>(d->data.data()) + 640 * 160);
-  std::nth_element(z.begin(), z.begin() + z.size() / 2, z.end());
-  // The untrained net's depth sits near 0.2 model units; scale 2 doubles it.
-  EXPECT_GT(z[z.size() / 2], 0.3);
+  // The value: exactly 2x the model's own inference on the cropped image at the crop's size.
+  {
+    rcvc_depth::core::DepthModel model = rcvc_depth::core::DepthModel::load(model_);
+    model.eval();
+    const auto in_image = make_image(t);
+    const cv::Mat rgb(static_cast<int>(in_image->height), static_cast<int>(in_image->width),
+                      CV_8UC3, const_cast<uint8_t*>(in_image->data.data()), in_image->step);
+    torch::Tensor expected;
+    {
+      c10::InferenceMode guard;
+      expected = model.infer(rgb(cv::Rect(0, 0, 640, 160)), rcvc_depth::core::ColorOrder::kRGB,
+                             true)
+                     .depth.squeeze();
+    }
+    const torch::Tensor got =
+        torch::from_blob(const_cast<uint8_t*>(d->data.data()), {160, 640}, torch::kFloat32).clone();
+    const double ratio = (got / expected).median().item<double>();
+    const double err = (got - 2.0 * expected).abs().max().item<double>();
+    std::printf("fixed scale 2: published / model's own depth, median %.6f, max |diff| %.2e\n",
+                ratio, err);
+    EXPECT_NEAR(ratio, 2.0, 1e-5);
+    EXPECT_LT(err, 1e-5 * expected.max().item<double>() * 2.0);
+  }
   const auto pc = points.at(t);
   EXPECT_EQ(pc->header.frame_id, "b_base");
   EXPECT_EQ(pc->header.stamp, t);
