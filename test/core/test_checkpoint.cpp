@@ -109,7 +109,8 @@ TEST(Checkpoint, SaveIsAtomicAndLeavesNoTemporaryFile) {
   }
   ASSERT_FALSE(err.empty()) << "a save past the file size limit did not fail";
   EXPECT_NE(err.find(path.string()), std::string::npos) << err;
-  EXPECT_TRUE(read_bytes(path) == first) << "the old file was changed by a failed save";
+  const bool kept = read_bytes(path) == first;
+  EXPECT_TRUE(kept) << "the old file was changed by a failed save";
   EXPECT_NO_THROW(DepthModel::load(path.string()));
   files = 0;
   for (const auto& e : fs::directory_iterator(dir)) {
@@ -117,8 +118,8 @@ TEST(Checkpoint, SaveIsAtomicAndLeavesNoTemporaryFile) {
     EXPECT_EQ(e.path().filename(), "m.rcvc");
   }
   EXPECT_EQ(files, 1);
-  std::printf("failed save over the file (limit %zu of %zu bytes): %s; old bytes kept\n",
-              first.size() / 2, first.size(), err.c_str());
+  std::printf("failed save over the file (limit %zu of %zu bytes): %s; old bytes %s\n",
+              first.size() / 2, first.size(), err.c_str(), kept ? "kept" : "LOST");
   // An unwritable target (a missing folder) fails with the target named.
   const std::string bad = (dir / "no_such_dir" / "m.rcvc").string();
   try {
