@@ -7,8 +7,11 @@
 #include <sensor_msgs/image_encodings.h>
 
 #include <cmath>
+#include <cstring>
 #include <limits>
+#include <opencv2/imgproc.hpp>
 
+#include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/ros/cloud_conversions.h"
 #include "rcvc_depth/ros/image_conversions.h"
 
@@ -65,6 +68,85 @@ TEST(ImageToMat, AcceptsColourGrayAnd16BitEncodings) {
     EXPECT_EQ(mat.step[0], m.step) << c.encoding;
     EXPECT_EQ(order, c.order) << c.encoding;
     EXPECT_EQ(rl::to_bgr8(mat, order).type(), CV_8UC3) << c.encoding;
+  }
+}
+
+// Channel order and bit depth by value: one random picture written in every accepted colour
+// encoding reads back as the same colours (to_bgr8, what the cloud is painted with) and
+// gives the network the same input tensor (DepthModel::preprocess); mono is the grey level
+// in all three channels. 16-bit values are the 8-bit ones x 257 (full scale to full scale).
+TEST(ImageToMat, EveryEncodingGivesTheSameColoursAndNetworkInput) {
+  const int w = 8, h = 6;
+  cv::Mat rgb(h, w, CV_8UC3);
+  cv::randu(rgb, 0, 256);
+  auto encode = [&](const std::string& encoding) {
+    const int ch = enc::numChannels(encoding), bytes = enc::bitDepth(encoding) / 8;
+    // Source channel (index into R, G, B; 3 = alpha) of each output channel.
+    std::vector<int> from;
+    if (encoding == enc::RGB8 || encoding == enc::RGB16) from = {0, 1, 2};
+    if (encoding == enc::BGR8 || encoding == enc::BGR16) from = {2, 1, 0};
+    if (encoding == enc::RGBA8 || encoding == enc::RGBA16) from = {0, 1, 2, 3};
+    if (encoding == enc::BGRA8 || encoding == enc::BGRA16) from = {2, 1, 0, 3};
+    sensor_msgs::Image m = image(encoding, w, h, ch * bytes);
+    for (int v = 0; v < h; ++v)
+      for (int u = 0; u < w; ++u)
+        for (int c = 0; c < ch; ++c) {
+          const cv::Vec3b p = rgb.at<cv::Vec3b>(v, u);
+          const int value = from[c] == 3 ? 255 : p[from[c]];
+          uint8_t* dst = &m.data[v * m.step + (u * ch + c) * bytes];
+          if (bytes == 1) {
+            *dst = static_cast<uint8_t>(value);
+          } else {
+            const uint16_t v16 = static_cast<uint16_t>(value * 257);
+            std::memcpy(dst, &v16, 2);  // is_bigendian = 0: host order here
+          }
+        }
+    return m;
+  };
+  core::ModelCard card;
+  card.width = 64;
+  card.height = 32;
+  card.num_layers = 18;
+  torch::manual_seed(0);
+  const core::DepthModel model(card);
+  cv::Mat expected_bgr;
+  cv::cvtColor(rgb, expected_bgr, cv::COLOR_RGB2BGR);
+  const torch::Tensor reference = model.preprocess(rgb, core::ColorOrder::kRGB);
+  for (const std::string e : {enc::RGB8, enc::BGR8, enc::RGBA8, enc::BGRA8, enc::RGB16, enc::BGR16,
+                              enc::RGBA16, enc::BGRA16}) {
+    const sensor_msgs::Image m = encode(e);
+    cv::Mat mat;
+    core::ColorOrder order;
+    ASSERT_EQ(rl::image_to_mat(m, &mat, &order), "") << e;
+    const cv::Mat bgr = rl::to_bgr8(mat, order);
+    EXPECT_EQ(cv::norm(bgr, expected_bgr, cv::NORM_INF), 0.0) << e << ": colours differ";
+    const double d = (model.preprocess(mat, order) - reference).abs().max().item<double>();
+    EXPECT_LT(d, 1e-6) << e << ": the network sees another input";
+  }
+  // Mono: the grey level replicated.
+  cv::Mat gray;
+  cv::cvtColor(rgb, gray, cv::COLOR_RGB2GRAY);
+  for (const std::string e : {enc::MONO8, enc::MONO16}) {
+    sensor_msgs::Image m = image(e, w, h, enc::bitDepth(e) / 8);
+    for (int v = 0; v < h; ++v)
+      for (int u = 0; u < w; ++u) {
+        const int g = gray.at<uint8_t>(v, u);
+        if (e == enc::MONO8) {
+          m.data[v * m.step + u] = static_cast<uint8_t>(g);
+        } else {
+          const uint16_t g16 = static_cast<uint16_t>(g * 257);
+          std::memcpy(&m.data[v * m.step + 2 * u], &g16, 2);
+        }
+      }
+    cv::Mat mat;
+    core::ColorOrder order;
+    ASSERT_EQ(rl::image_to_mat(m, &mat, &order), "") << e;
+    cv::Mat expected;
+    cv::cvtColor(gray, expected, cv::COLOR_GRAY2BGR);
+    EXPECT_EQ(cv::norm(rl::to_bgr8(mat, order), expected, cv::NORM_INF), 0.0) << e;
+    const torch::Tensor x = model.preprocess(mat, order);
+    EXPECT_EQ(x.size(1), 3) << e;
+    EXPECT_LT((x.select(1, 0) - x.select(1, 2)).abs().max().item<double>(), 1e-7) << e;
   }
 }
 
