@@ -278,10 +278,45 @@ TEST_F(SynthSequence, KittiLayoutRoundTripsAndIsByteIdentical) {
     ++n;
   }
   EXPECT_EQ(n, 6);
+  // Each test line's tag from its own motion mask, by the 0.5 % rule.
   std::istringstream split(rcvc_test::read_bytes(root / "a" / "splits/synthetic/test_files.txt"));
-  std::getline(split, line);
-  EXPECT_TRUE(line == "2026_01_01/2026_01_01_drive_0003_sync 1 l motion" ||
-              line == "2026_01_01/2026_01_01_drive_0003_sync 1 l static")
-      << line;
+  int lines = 0;
+  while (std::getline(split, line)) {
+    std::istringstream is(line);
+    std::string folder, side, tag;
+    int index = -1;
+    is >> folder >> index >> side >> tag;
+    const cv::Mat mask = cv::imread(
+        (drive / "motion_mask/image_02" / kitti_frame_name(index)).string(), cv::IMREAD_UNCHANGED);
+    ASSERT_FALSE(mask.empty()) << line;
+    const double share = cv::countNonZero(mask) / double(mask.total());
+    EXPECT_EQ(tag, share >= 0.005 ? "motion" : "static") << line << " (moving share " << share << ")";
+    ++lines;
+  }
+  EXPECT_EQ(lines, 2);  // frames 1 and 3 of 6 (stride 2, first and last left out)
+  fs::remove_all(root);
+}
+
+// The motion / static tag by value: frames whose masks show 0.4 %, 0.5 % and 0.6 % moving
+// pixels are tagged static, motion, motion.
+TEST(KittiDriveWriter, TagsAFrameMotionFromHalfAPercentOfMovingPixels) {
+  const fs::path root = rcvc_test::fresh_dir("rcvc_motion_tag");
+  const PinholeIntrinsics k = PinholeIntrinsics::kitti_like(100, 40);  // 4000 pixels
+  KittiDriveWriter w(root.string(), "2026_01_01", 1, k);
+  const std::vector<int> moving = {0, 16, 20, 24, 0};  // 0 %, 0.4 %, 0.5 %, 0.6 %, 0 %
+  for (int i = 0; i < int(moving.size()); ++i) {
+    RenderedFrame f;
+    f.rgb = cv::Mat(k.height, k.width, CV_8UC3, cv::Scalar::all(90));
+    f.depth = cv::Mat(k.height, k.width, CV_32FC1, cv::Scalar(10.0f));
+    f.moving = cv::Mat(k.height, k.width, CV_8UC1, cv::Scalar(0));
+    for (int p = 0; p < moving[size_t(i)]; ++p) f.moving.at<uint8_t>(p % k.height, p / k.height) = 255;
+    w.add(i, 0.1 * i, Eigen::Isometry3d::Identity(), f);
+  }
+  const DriveRecord r = w.finish();
+  write_splits(root.string(), "t", {}, {r}, 1);
+  EXPECT_EQ(rcvc_test::read_bytes(root / "splits/t/test_files.txt"),
+            "2026_01_01/2026_01_01_drive_0001_sync 1 l static\n"
+            "2026_01_01/2026_01_01_drive_0001_sync 2 l motion\n"
+            "2026_01_01/2026_01_01_drive_0001_sync 3 l motion\n");
   fs::remove_all(root);
 }
