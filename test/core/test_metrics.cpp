@@ -9,9 +9,12 @@
 #include <string>
 #include <opencv2/imgcodecs.hpp>
 
+#include "rcvc_depth/core/checkpoint.h"
 #include "rcvc_depth/core/metrics.h"
+#include "support/test_support.h"
 
 using namespace rcvc_depth::core;
+namespace fs = std::filesystem;
 
 TEST(Metrics, SevenMetricsMatchHandComputedValues) {
   const std::vector<double> gt = {10.0, 20.0, 5.0, 40.0};
@@ -90,24 +93,54 @@ TEST(Metrics, VelodyneScanProjectsOntoRealKittiImages) {
     cv::minMaxLoc(depth, &lo, &hi, nullptr, nullptr, depth > 0);
     EXPECT_GT(lo, 0.5);
     EXPECT_LT(hi, 125.0);
-    // Each depth equals the point's camera z: check the nearest return per pixel again.
-    const Eigen::Matrix<double, 3, 4> P = calib.P2 * calib.R0 * calib.velo_to_cam;
-    int checked = 0, matched = 0;
-    for (size_t i = 0; i < scan.size(); i += 97) {
-      const auto& s = scan[i];
-      if (s.x() < 0) continue;
-      const Eigen::Vector3d q = P * Eigen::Vector4d(s.x(), s.y(), s.z(), 1.0);
-      if (q.z() <= 0) continue;
-      const int u = int(std::lround(q.x() / q.z())) - 1, v = int(std::lround(q.y() / q.z())) - 1;
-      if (u < 0 || v < 0 || u >= image.cols || v >= image.rows) continue;
-      ++checked;
-      const float d = depth.at<float>(v, u);
-      EXPECT_LE(d, q.z() + 1e-4);  // nearest return kept
-      matched += std::abs(d - q.z()) < 1e-4;
-    }
-    EXPECT_GT(checked, 100);
-    EXPECT_GT(matched, checked * 0.8) << id;  // most sampled points are their pixel's nearest
     // Camera z of a point is its forward distance: close to the LiDAR x (offset < 0.5 m).
+  }
+}
+
+// The Velodyne ground truth against an independent reference: Monodepth2's
+// generate_depth_map written in float64 numpy (test/python/velodyne_reference.py: LiDAR
+// x >= 0, P2 R0 Tr, round - 1, nearest depth per pixel) on the three real object frames.
+TEST(Metrics, VelodyneDepthEqualsMonodepth2sGenerateDepthMap) {
+  const std::string root = std::string(RCVC_SOURCE_DIR) + "/../shared/data/real/kitti_object";
+  RCVC_REQUIRE_DATA(root + "/velodyne/000000.bin");
+  const fs::path dir = rcvc_test::fresh_dir("rcvc_velodyne_reference");
+  const std::string cmd = std::string(RCVC_PYTHON) + " " + RCVC_SOURCE_DIR +
+                          "/test/python/velodyne_reference.py --root " + root + " --out " +
+                          (dir / "reference.rcvc").string() + " 000000 000001 000002";
+  ASSERT_EQ(rcvc_test::run(cmd, dir / "reference.log"), 0)
+      << rcvc_test::read_bytes(dir / "reference.log");
+  const Checkpoint ref = Checkpoint::load_tensors((dir / "reference.rcvc").string());
+  for (const std::string id : {"000000", "000001", "000002"}) {
+    const cv::Mat image = cv::imread(root + "/image_2/" + id + ".png", cv::IMREAD_COLOR);
+    const cv::Mat ours =
+        velodyne_depth(read_velodyne(root + "/velodyne/" + id + ".bin"),
+                       read_kitti_object_calib(root + "/calib/" + id + ".txt"), image.cols, image.rows);
+    const torch::Tensor* r = ref.find("depth_" + id);
+    ASSERT_NE(r, nullptr) << id;
+    ASSERT_EQ(r->size(0), ours.rows);
+    ASSERT_EQ(r->size(1), ours.cols);
+    const torch::Tensor theirs = r->contiguous();
+    const float* t = theirs.data_ptr<float>();
+    int both = 0, only_ours = 0, only_theirs = 0;
+    double worst = 0;
+    for (int v = 0; v < ours.rows; ++v)
+      for (int u = 0; u < ours.cols; ++u) {
+        const float a = ours.at<float>(v, u), b = t[size_t(v) * ours.cols + u];
+        if (a > 0 && b > 0) {
+          ++both;
+          worst = std::max(worst, double(std::abs(a - b)) / b);
+        } else if (a > 0) {
+          ++only_ours;
+        } else if (b > 0) {
+          ++only_theirs;
+        }
+      }
+    std::printf("%s: %d pixels with depth in both, %d only ours, %d only the reference, worst "
+                "relative difference %.2e\n",
+                id.c_str(), both, only_ours, only_theirs, worst);
+    EXPECT_GT(both, 10000) << id;
+    EXPECT_EQ(only_ours + only_theirs, 0) << id;
+    EXPECT_LT(worst, 1e-6) << id;
   }
 }
 
