@@ -22,6 +22,8 @@
 #include <string>
 #include <vector>
 
+#include <opencv2/imgproc.hpp>
+
 #include "rcvc_depth/core/depth_model.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/image_conversions.h"
@@ -32,6 +34,7 @@ namespace {
 
 struct Options {
   std::string bag, model = "untrained:640x192";
+  std::string output_size = "model";  // the nodelet's ~output_size: model or input
   int frames = 30, threads = 0;
   double rate = 10.0;  // the bag's camera rate, for the real-time pass
 };
@@ -89,10 +92,12 @@ int main(int argc, char** argv) {
       o.threads = std::stoi(next());
     else if (a == "--rate")
       o.rate = std::stod(next());
+    else if (a == "--output-size")
+      o.output_size = next();
     else {
       std::fprintf(stderr,
                    "usage: bench_depth_nodelet --bag FILE [--model FILE|untrained:WxH] "
-                   "[--frames N] [--threads N] [--rate HZ]\n");
+                   "[--frames N] [--threads N] [--rate HZ] [--output-size model|input]\n");
       return 2;
     }
   }
@@ -134,6 +139,21 @@ int main(int argc, char** argv) {
     const auto t1 = std::chrono::steady_clock::now();
     return std::chrono::duration<double, std::milli>(t1 - t0).count();
   };
+  // The forward alone at the model's size: frame k resized to it beforehand (untimed), so
+  // what the whole path adds for a large camera (conversion, resize, depth resize, cloud)
+  // is the difference.
+  auto bare_model_size = [&](size_t k) {
+    cv::Mat mat, small;
+    core::ColorOrder order;
+    rcvc_depth::ros_layer::image_to_mat(images[k % n], &mat, &order);
+    cv::resize(mat, small, cv::Size(model.card().width, model.card().height), 0, 0,
+               cv::INTER_AREA);
+    c10::InferenceMode guard;
+    const auto t0 = std::chrono::steady_clock::now();
+    model.infer(small, order, false);
+    const auto t1 = std::chrono::steady_clock::now();
+    return std::chrono::duration<double, std::milli>(t1 - t0).count();
+  };
   const int threads = core::configure_threads(o.threads);  // OpenMP's count is per thread
   bare(0);
   if (!bare_error.empty()) {
@@ -145,7 +165,7 @@ int main(int argc, char** argv) {
   ros::NodeHandle nh("bench");
   ros::param::set("/bench/depth_nodelet/model", o.model);
   ros::param::set("/bench/depth_nodelet/num_threads", o.threads);
-  ros::param::set("/bench/depth_nodelet/output_size", std::string("model"));
+  ros::param::set("/bench/depth_nodelet/output_size", o.output_size);
   nodelet::Loader loader(false);
   if (!loader.load("/bench/depth_nodelet", "rcvc_depth/DepthNodelet", nodelet::M_string(),
                    nodelet::V_string())) {
@@ -216,9 +236,10 @@ int main(int argc, char** argv) {
       ros::WallDuration(0.0005).sleep();
     }
   };
-  std::vector<double> bare_ms, loop_ms, overhead_ms;
+  std::vector<double> bare_ms, loop_ms, overhead_ms, forward_ms;
   double loop_s = 0;
   for (size_t k = 0; k < n + 2; ++k) {
+    const double f = bare_model_size(k);
     const double b = bare(k);
     const ros::WallTime t0 = ros::WallTime::now();
     const double l = through_nodelet(k);
@@ -229,6 +250,7 @@ int main(int argc, char** argv) {
     if (k < 2) continue;  // warm-up
     loop_s += (ros::WallTime::now() - t0).toSec();
     bare_ms.push_back(b);
+    forward_ms.push_back(f);
     loop_ms.push_back(l);
     overhead_ms.push_back(l - b);
   }
@@ -260,6 +282,11 @@ int main(int argc, char** argv) {
       "  bare DepthModel::infer:  median %.1f ms/frame (mean %.1f, p90 %.1f) = %.2f "
       "frames/s\n",
       b50, mean(bare_ms), percentile(bare_ms, 0.9), 1e3 / b50);
+  const double f50 = percentile(forward_ms, 0.5);
+  std::printf(
+      "  bare forward at the model's size (the frame resized beforehand): median %.1f ms; "
+      "the nodelet's whole path (output_size %s) is %.2fx that\n",
+      f50, o.output_size.c_str(), l50 / f50);
   std::printf(
       "  nodelet, closed loop:    median end-to-end latency %.1f ms (mean %.1f, p90 %.1f)"
       " = %.2f frames/s (%.2f over the whole loop), all outputs subscribed\n",

@@ -1,5 +1,6 @@
 #include "rcvc_depth/core/depth_model.h"
 
+#include <opencv2/core/utility.hpp>
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
 
@@ -93,25 +94,9 @@ DepthOutput DepthModel::infer(const torch::Tensor& images, bool resize_to_input)
 
 torch::Tensor DepthModel::preprocess(const cv::Mat& image, ColorOrder order) const {
   if (image.empty()) throw std::invalid_argument("DepthModel: empty image");
-  cv::Mat rgb;
   const int ch = image.channels();
-  const bool bgr = order == ColorOrder::kBGR;
-  switch (ch) {
-    case 1:
-      cv::cvtColor(image, rgb, cv::COLOR_GRAY2RGB);
-      break;
-    case 3:
-      if (bgr)
-        cv::cvtColor(image, rgb, cv::COLOR_BGR2RGB);
-      else
-        rgb = image;
-      break;
-    case 4:
-      cv::cvtColor(image, rgb, bgr ? cv::COLOR_BGRA2RGB : cv::COLOR_RGBA2RGB);
-      break;
-    default:
-      throw std::invalid_argument("DepthModel: unsupported channel count " + std::to_string(ch));
-  }
+  if (ch != 1 && ch != 3 && ch != 4)
+    throw std::invalid_argument("DepthModel: unsupported channel count " + std::to_string(ch));
   double scale = 1.0;
   switch (image.depth()) {
     case CV_8U:
@@ -126,14 +111,29 @@ torch::Tensor DepthModel::preprocess(const cv::Mat& image, ColorOrder order) con
     default:
       throw std::invalid_argument("DepthModel: unsupported pixel depth (need 8U, 16U or 32F)");
   }
-  cv::Mat f;
-  rgb.convertTo(f, CV_32FC3, scale);
+  const bool bgr = order == ColorOrder::kBGR;
+  // The values of converting to RGB, then to float, then resizing, in an order that touches
+  // each camera pixel once: the channel reorder (and grey's replication) commutes with the
+  // per-channel resize, so it runs at the model's size; the float conversion runs on row
+  // stripes in parallel. Four channels drop alpha first (a resize of 4 would cost more).
+  cv::Mat src = image;
+  if (ch == 4) cv::cvtColor(image, src, bgr ? cv::COLOR_BGRA2RGB : cv::COLOR_RGBA2RGB);
+  cv::Mat f(src.rows, src.cols, CV_MAKETYPE(CV_32F, src.channels()));
+  cv::parallel_for_(cv::Range(0, src.rows), [&](const cv::Range& rows) {
+    src.rowRange(rows).convertTo(f.rowRange(rows), f.type(), scale);
+  });
   cv::Mat resized;
   const bool shrink = f.cols > card_.width || f.rows > card_.height;
   cv::resize(f, resized, cv::Size(card_.width, card_.height), 0, 0,
              shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
-  torch::Tensor t =
-      torch::from_blob(resized.data, {1, card_.height, card_.width, 3}, torch::kFloat32);
+  cv::Mat rgb = resized;
+  if (src.channels() == 1) {
+    cv::cvtColor(resized, rgb, cv::COLOR_GRAY2RGB);
+  } else if (ch == 3 && bgr) {
+    cv::cvtColor(resized, rgb, cv::COLOR_BGR2RGB);
+  }
+  if (!rgb.isContinuous()) rgb = rgb.clone();
+  torch::Tensor t = torch::from_blob(rgb.data, {1, card_.height, card_.width, 3}, torch::kFloat32);
   return t.permute({0, 3, 1, 2}).contiguous();
 }
 

@@ -121,12 +121,15 @@ void DepthNodelet::process(const Frame& frame) {
     const cv::Mat xyz = core::backproject(depth, K, d, cfg.min_depth, cfg.max_depth);
     cv::Mat bgr;
     if (publish_rgb_) {
-      cv::Mat full = to_bgr8(image, order);
-      if (full.size() != depth.size()) {
-        const bool shrink = full.cols > depth.cols || full.rows > depth.rows;
-        cv::resize(full, full, depth.size(), 0, 0, shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
+      // Resized in the camera's own encoding first, then converted at the depth's size: the
+      // same colours for 8-bit images (the resize works per channel), without converting
+      // every pixel of a large camera (1936x1216: 2.3 Mpx for a 320x96 cloud).
+      cv::Mat sized = image;
+      if (image.size() != depth.size()) {
+        const bool shrink = image.cols > depth.cols || image.rows > depth.rows;
+        cv::resize(image, sized, depth.size(), 0, 0, shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
       }
-      bgr = decimate(full, d);
+      bgr = decimate(to_bgr8(sized, order), d);
     }
     CloudOptions options;
     options.voxel_leaf = cfg.voxel_leaf;

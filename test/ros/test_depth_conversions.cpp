@@ -150,6 +150,55 @@ TEST(ImageToMat, EveryEncodingGivesTheSameColoursAndNetworkInput) {
   }
 }
 
+// DepthModel::preprocess equals the plain order of operations (to RGB at the camera's size,
+// to float, resize) exactly for colour, for shrinking and enlarging, every depth; grey to one
+// float32 ulp.
+TEST(Preprocess, EqualsConvertThenResizeExactly) {
+  core::ModelCard card;
+  card.width = 320;
+  card.height = 96;
+  torch::manual_seed(0);
+  const core::DepthModel model(card);
+  cv::RNG rng(5);
+  for (const cv::Size size : {cv::Size(1936, 1216), cv::Size(640, 192), cv::Size(200, 60)}) {
+    for (const int type : {CV_8UC1, CV_8UC3, CV_8UC4, CV_16UC3, CV_32FC3}) {
+      for (const core::ColorOrder order : {core::ColorOrder::kRGB, core::ColorOrder::kBGR}) {
+        cv::Mat image(size, type);
+        if (CV_MAT_DEPTH(type) == CV_32F)
+          rng.fill(image, cv::RNG::UNIFORM, 0.0, 1.0);
+        else
+          rng.fill(image, cv::RNG::UNIFORM, 0, CV_MAT_DEPTH(type) == CV_8U ? 256 : 65536);
+        const bool bgr = order == core::ColorOrder::kBGR;
+        cv::Mat rgb;
+        if (image.channels() == 1)
+          cv::cvtColor(image, rgb, cv::COLOR_GRAY2RGB);
+        else if (image.channels() == 4)
+          cv::cvtColor(image, rgb, bgr ? cv::COLOR_BGRA2RGB : cv::COLOR_RGBA2RGB);
+        else if (bgr)
+          cv::cvtColor(image, rgb, cv::COLOR_BGR2RGB);
+        else
+          rgb = image;
+        const double scale = CV_MAT_DEPTH(type) == CV_8U    ? 1.0 / 255.0
+                             : CV_MAT_DEPTH(type) == CV_16U ? 1.0 / 65535.0
+                                                            : 1.0;
+        cv::Mat f, resized;
+        rgb.convertTo(f, CV_32FC3, scale);
+        const bool shrink = f.cols > card.width || f.rows > card.height;
+        cv::resize(f, resized, cv::Size(card.width, card.height), 0, 0,
+                   shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
+        const torch::Tensor expected =
+            torch::from_blob(resized.data, {1, card.height, card.width, 3}, torch::kFloat32)
+                .permute({0, 3, 1, 2});
+        const double d = (model.preprocess(image, order) - expected).abs().max().item<double>();
+        // Grey is resized as one channel and replicated after: OpenCV's integer-factor area
+        // kernel for one channel rounds differently, by at most one float32 ulp of 1.
+        EXPECT_LE(d, type == CV_8UC1 ? 1.2e-7 : 0.0) << size << " type " << type
+                                                     << (bgr ? " bgr" : " rgb");
+      }
+    }
+  }
+}
+
 TEST(ImageToMat, NamesWhatIsWrong) {
   cv::Mat mat;
   core::ColorOrder order;
