@@ -370,6 +370,38 @@ TEST_F(DistributedTraining, TwoRanksWithFrozenBatchNormEndWithTheWeightsOfOnePro
   EXPECT_LT(worst_loss, 1e-5);
 }
 
+// --resume across ranks: a rank that finds a different step (here rank 1's --out has no
+// checkpoint, rank 0's one of step 1) refuses to start, naming both steps; rank 0 stops
+// with it; nothing is trained, rank 0's log.csv stays as it was.
+TEST_F(DistributedTraining, ARankThatResumesFromAnotherStepRefusesToStart) {
+  const std::string dir = *root_ + "/refuse";
+  fs::create_directories(dir);
+  ASSERT_EQ(wait_for(spawn(train_args(dir + "/out0", 1, 1), dir + "/first.log"), 300), 0)
+      << slurp(dir + "/first.log");
+  const std::string before = slurp(dir + "/out0/log.csv");
+  const int port = rcvc_test::free_port();
+  auto resume = [](std::vector<std::string> a) {
+    a.push_back("--resume");
+    return a;
+  };
+  const pid_t r0 = spawn(rank_args(resume(train_args(dir + "/out0", 3, 1)), 0, port, dir + "/t0"),
+                         dir + "/r0.log");
+  const pid_t r1 = spawn(rank_args(resume(train_args(dir + "/out1", 3, 1)), 1, port, dir + "/t1"),
+                         dir + "/r1.log");
+  const int c0 = wait_for(r0, 300), c1 = wait_for(r1, 60);
+  const std::string log1 = slurp(dir + "/r1.log");
+  const size_t at = log1.find("rcvc_train: error");
+  std::printf("rank 0 exited %d, rank 1 exited %d: %s", c0, c1,
+              at == std::string::npos ? "(no error line)\n" : log1.substr(at).c_str());
+  EXPECT_NE(c1, 0) << log1;
+  EXPECT_NE(log1.find("rank 1 is at step 0, rank 0 at 1"), std::string::npos) << log1;
+  EXPECT_NE(log1.find("every rank needs"), std::string::npos) << log1;
+  EXPECT_NE(c0, 0) << slurp(dir + "/r0.log");  // rank 0 does not train alone
+  EXPECT_TRUE(read_trace(dir + "/t0").empty());  // no step trained
+  EXPECT_TRUE(read_trace(dir + "/t1").empty());
+  EXPECT_EQ(slurp(dir + "/out0/log.csv"), before);
+}
+
 TEST_F(DistributedTraining, KillingOneRankStopsTheOtherWithAMessage) {
   const std::string dir = *root_ + "/kill";
   fs::create_directories(dir);
