@@ -240,33 +240,23 @@ int main(int argc, char** argv) {
         rate, 3 * conv_gflop / profile_steps / rate * 1e3, conv_self,
         3 * conv_gflop / profile_steps / (conv_self / 1e3));
   }
-  std::vector<std::pair<double, std::string>> ops;
-  for (const auto& kv : self) {
-    if (kv.first.rfind("rcvc::", 0) != 0) ops.push_back({kv.second, kv.first});
-  }
-  std::sort(ops.rbegin(), ops.rend());
-  std::printf("\n| operator (self time) | ms per step | calls per step |\n|---|---|---|\n");
-  for (size_t i = 0; i < ops.size() && i < 25; ++i) {
-    std::printf("| %s | %.1f | %.0f |\n", ops[i].second.c_str(), ops[i].first / 1000.0 / n,
-                double(calls[ops[i].second]) / n);
-  }
-  std::vector<std::pair<double, std::string>> convs;
-  for (const auto& kv : conv_by_shape) convs.push_back({kv.second, kv.first});
-  std::sort(convs.rbegin(), convs.rend());
-  std::printf(
-      "\n| convolution (input, weight shapes) | ms per step | calls per step |\n|---|---|---|\n");
-  for (size_t i = 0; i < convs.size() && i < 25; ++i) {
-    std::printf("| %s | %.1f | %.0f |\n", convs[i].second.c_str(), convs[i].first / 1000.0 / n,
-                double(conv_calls[convs[i].second]) / n);
-  }
-  std::vector<std::pair<double, std::string>> copies;
-  for (const auto& kv : copy_by_caller) copies.push_back({kv.second, kv.first});
-  std::sort(copies.rbegin(), copies.rend());
-  std::printf(
-      "\n| aten::copy_ (caller, shapes) | ms per step | calls per step |\n|---|---|---|\n");
-  for (size_t i = 0; i < copies.size() && i < 20; ++i) {
-    std::printf("| %s | %.1f | %.0f |\n", copies[i].second.c_str(), copies[i].first / 1000.0 / n,
-                double(copy_calls[copies[i].second]) / n);
-  }
+  // A markdown table of the `rows` largest entries of `us` (microseconds over the profiled
+  // steps) with their call counts, per step.
+  auto table = [n](const char* title, const std::map<std::string, double>& us,
+                   const std::map<std::string, long>& count, size_t rows) {
+    std::vector<std::pair<double, std::string>> v;
+    for (const auto& kv : us) v.push_back({kv.second, kv.first});
+    std::sort(v.rbegin(), v.rend());
+    std::printf("\n| %s | ms per step | calls per step |\n|---|---|---|\n", title);
+    for (size_t i = 0; i < v.size() && i < rows; ++i)
+      std::printf("| %s | %.1f | %.0f |\n", v[i].second.c_str(), v[i].first / 1000.0 / n,
+                  double(count.at(v[i].second)) / n);
+  };
+  std::map<std::string, double> ops;
+  for (const auto& kv : self)
+    if (kv.first.rfind("rcvc::", 0) != 0) ops.insert(kv);
+  table("operator (self time)", ops, calls, 25);
+  table("convolution (input, weight shapes)", conv_by_shape, conv_calls, 25);
+  table("aten::copy_ (caller, shapes)", copy_by_caller, copy_calls, 20);
   return 0;
 }
