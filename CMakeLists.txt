@@ -197,6 +197,7 @@ if(CATKIN_ENABLE_TESTING)
   rcvc_test(test_core_tool_outputs test/core/test_tool_outputs.cpp LIBS rcvc_depth_core TOOLS rcvc_eval rcvc_infer rcvc_adapt)
   rcvc_test(test_core_latest_worker test/core/test_latest_worker.cpp LIBS pthread)
   rcvc_test(test_core_ros_free test/core/test_ros_free.cpp)
+  rcvc_test(test_core_summarize_tests test/core/test_summarize_tests.cpp)
   rcvc_test(test_ros_synth_bag test/ros/test_synth_bag.cpp LIBS rcvc_depth_ros)
   rcvc_test(test_ros_bag_extract test/ros/test_bag_extract.cpp LIBS rcvc_depth_ros
     TOOLS rcvc_train rcvc_synth rcvc_bag_extract rcvc_info)
