@@ -21,6 +21,8 @@
 #include <tf2_ros/static_transform_broadcaster.h>
 #include <unistd.h>
 
+#include <set>
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -682,6 +684,68 @@ TEST_F(DepthNodeletTest, RelativeDepthNeverReachesTheMetricTopics) {
             std::string::npos)
       << rcvc_test::read_bytes(nodes[0].log);
   for (const auto& n : nodes) stop(n.pid);
+}
+
+// dynamic_reconfigure acts on the next frame: scale_factor 2 -> 3 makes the same image's
+// depth 1.5x; voxel_leaf 0 -> 1/16 m turns depth/points into one point per occupied cell
+// of the organized cloud the same frame gave just before (cells counted here).
+TEST_F(DepthNodeletTest, RuntimeReconfigureOfScaleFactorAndVoxelLeafActsOnTheNextFrame) {
+  tf2_ros::StaticTransformBroadcaster broadcaster;  // node b publishes its cloud in b_base
+  geometry_msgs::TransformStamped tf;
+  tf.header.frame_id = "b_base";
+  tf.child_frame_id = kFrame;
+  tf.transform.translation.z = 1.5;
+  tf.transform.rotation.w = 1.0;
+  broadcaster.sendTransform(tf);
+  Latest<sensor_msgs::Image> depth;
+  Latest<sensor_msgs::PointCloud2> points;
+  depth.listen(*nh_, "/b/depth/image");
+  points.listen(*nh_, "/b/depth/points");
+  auto frame = [&](ros::Time* t) {
+    for (int attempt = 0; attempt < 5; ++attempt) {  // the first may beat the tf
+      *t = next_stamp();
+      publish("b", make_image(*t), make_info(*t));
+      if (spin_until([&] { return depth.at(*t) && points.at(*t); }, 20.0)) return true;
+    }
+    return false;
+  };
+  auto floats = [](const sensor_msgs::Image& m) {
+    return torch::from_blob(const_cast<uint8_t*>(m.data.data()), {int64_t(m.height), int64_t(m.width)},
+                            torch::kFloat32)
+        .clone();
+  };
+  ros::Time t1, t2, t3;
+  ASSERT_TRUE(frame(&t1));
+  ASSERT_TRUE(reconfigure("b", {{"scale_factor", 3.0}}, {}));
+  ASSERT_TRUE(frame(&t2));
+  ASSERT_TRUE(reconfigure("b", {{"voxel_leaf", 0.0625}}, {}));  // 1/16: PCL's 1/leaf is exact
+  ASSERT_TRUE(frame(&t3));
+  ASSERT_TRUE(reconfigure("b", {{"scale_factor", 2.0}, {"voxel_leaf", 0.0}}, {}));  // as before
+
+  const torch::Tensor d1 = floats(*depth.at(t1)), d2 = floats(*depth.at(t2));
+  const double ratio = (d2 / d1).median().item<double>();
+  const double spread = ((d2 / d1) - 1.5).abs().max().item<double>();
+  pcl::PointCloud<pcl::PointXYZ> organized, voxels;
+  pcl::fromROSMsg(*points.at(t2), organized);
+  pcl::fromROSMsg(*points.at(t3), voxels);
+  std::set<std::array<int, 3>> cells;
+  for (const auto& p : organized) {
+    if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.z)) continue;
+    cells.insert({int(std::floor(p.x * 16.0f)), int(std::floor(p.y * 16.0f)), int(std::floor(p.z * 16.0f))});
+  }
+  std::set<std::array<int, 3>> voxel_cells;
+  for (const auto& p : voxels)
+    voxel_cells.insert({int(std::floor(p.x * 16.0f)), int(std::floor(p.y * 16.0f)), int(std::floor(p.z * 16.0f))});
+  std::printf("reconfigure: depth ratio %.6f (max |ratio - 1.5| %.1e); organized %ux%u -> %ux%u "
+              "voxel points, %zu occupied cells, %zu cells among the voxel points\n",
+              ratio, spread, points.at(t2)->width, points.at(t2)->height, points.at(t3)->width,
+              points.at(t3)->height, cells.size(), voxel_cells.size());
+  EXPECT_NEAR(ratio, 1.5, 1e-6);
+  EXPECT_LT(spread, 1e-5);
+  EXPECT_EQ(points.at(t2)->height, 160u);  // organized before
+  EXPECT_EQ(points.at(t3)->height, 1u);    // unorganized after
+  EXPECT_EQ(voxels.size(), cells.size());
+  EXPECT_EQ(voxel_cells, cells);  // one point in each occupied cell (its centroid)
 }
 
 TEST_F(DepthNodeletTest, MissingModelIsAFatalErrorNamingThePath) {
