@@ -159,16 +159,20 @@ GroundFit CameraHeightScale::update(const cv::Mat& depth, const PinholeIntrinsic
   }
   ++valid_fits_;
   last_raw_ = config_.camera_height / g.height;
-  window_.push_back(last_raw_);
+  window_.push_back(g.height);
   while (static_cast<int>(window_.size()) > std::max(1, config_.window)) window_.pop_front();
   return g;
 }
 
 double CameraHeightScale::scale() const {
   if (window_.empty()) return 1.0;
-  std::vector<double> w(window_.begin(), window_.end());
-  std::nth_element(w.begin(), w.begin() + w.size() / 2, w.end());
-  return w[w.size() / 2];
+  // camera_height over the window's median fitted height: a new camera_height applies to
+  // every fit in the window at once. (The lower median of the heights is the upper median
+  // of camera_height / height, the same number as when the window held those scales.)
+  std::vector<double> h(window_.begin(), window_.end());
+  const size_t k = (h.size() - 1) / 2;
+  std::nth_element(h.begin(), h.begin() + static_cast<std::ptrdiff_t>(k), h.end());
+  return config_.camera_height / h[k];
 }
 
 void CameraHeightScale::reset() {

@@ -283,4 +283,9 @@ TEST(CameraHeightScale, RejectsAFrameWithoutGroundAndKeepsTheSmoothedScale) {
   cv::Mat high = road * 2.0;
   est.update(high, k);
   EXPECT_NEAR(est.scale(), 2.0, 1e-3);
+  // A new camera height (dynamic_reconfigure) applies to the whole window at once.
+  est.set_camera_height(3.3);
+  EXPECT_NEAR(est.scale(), 4.0, 2e-3);
+  est.set_camera_height(1.65);
+  EXPECT_NEAR(est.scale(), 2.0, 1e-3);
 }

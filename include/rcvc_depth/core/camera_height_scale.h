@@ -62,7 +62,9 @@ class CameraHeightScale {
                    const cv::Mat& image = cv::Mat());
 
   bool has_scale() const { return !window_.empty(); }
-  double scale() const;  // median of the window; 1 before the first valid fit
+  // camera_height / the median fitted height of the window (so a changed camera_height
+  // applies at once); 1 before the first valid fit.
+  double scale() const;
   double last_raw_scale() const { return last_raw_; }
   long valid_fits() const { return valid_fits_; }
   long rejected_fits() const { return rejected_fits_; }
@@ -72,7 +74,7 @@ class CameraHeightScale {
 
  private:
   GroundPlaneConfig config_;
-  std::deque<double> window_;
+  std::deque<double> window_;  // fitted heights of the last `window` valid fits
   double last_raw_ = 1.0;
   long valid_fits_ = 0, rejected_fits_ = 0;
 };
