@@ -137,14 +137,18 @@ TEST(AdaptationNodelet, SyntheticBagThroughBothNodelets) {
   Listener L;
   ros::Publisher pub_image = L.nh.advertise<sensor_msgs::Image>("/camera/image_raw", 5);
   ros::Publisher pub_info = L.nh.advertise<sensor_msgs::CameraInfo>("/camera/camera_info", 5);
-  // Both nodelets live in the manager: one node, one connection per topic. The depth
-  // nodelet subscribes once depth/image has a subscriber (ours).
+  // Both nodelets live in the manager: one node, one connection per topic, so the image
+  // connection does not show whether the adaptation nodelet (which loads its model
+  // first, 4-12 s here) has subscribed yet. Its consistency publisher is advertised
+  // right before it subscribes: wait for that connection too (a fixed 1 s sleep lost the
+  // first frames under load). The depth nodelet subscribes once depth/image has a
+  // subscriber (ours).
   ASSERT_TRUE(L.wait(
       [&] {
         return pub_image.getNumSubscribers() >= 1 && pub_info.getNumSubscribers() >= 1 &&
-               L.s1.getNumPublishers() >= 1;
+               L.s1.getNumPublishers() >= 1 && L.s2.getNumPublishers() >= 1;
       },
-      60.0))
+      120.0))
       << "the nodelets never subscribed";
   ros::WallDuration(1.0).sleep();
   auto publish = [&](const sensor_msgs::ImageConstPtr& im,
@@ -241,7 +245,11 @@ TEST(AdaptationNodelet, KittiFramesWithTfPoses) {
   ros::Publisher pub_info = L.nh.advertise<sensor_msgs::CameraInfo>("/camera/camera_info", 5);
   tf2_ros::TransformBroadcaster tf;
   ASSERT_TRUE(L.wait(
-      [&] { return pub_image.getNumSubscribers() >= 1 && L.s1.getNumPublishers() >= 1; }, 60.0));
+      [&] {
+        return pub_image.getNumSubscribers() >= 1 && L.s1.getNumPublishers() >= 1 &&
+               L.s2.getNumPublishers() >= 1;  // the adaptation nodelet is up (see above)
+      },
+      120.0));
   ros::WallDuration(2.0).sleep();  // the depth nodelet subscribes after our depth/image
   const ros::Time start = ros::Time::now();
   std::vector<ros::Time> stamps;
