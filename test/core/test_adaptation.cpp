@@ -13,6 +13,8 @@
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgcodecs.hpp>
+#include <map>
+#include <set>
 #include <thread>
 
 #include "rcvc_depth/core/adaptation.h"
@@ -462,4 +464,74 @@ TEST(Adaptation, RealKittiVdaPrefersTruePoses) {
         a.pose_scale(), truth.vda.item<double>(), wrong.vda.item<double>(),
         truth.photometric.item<double>(), wrong.photometric.item<double>());
   }
+}
+
+// The real hand-off raced against inference: a reader thread runs inference on whatever
+// the registry holds, as the depth nodelet does, while the adapter fine-tunes and hands
+// off a snapshot after every accepted step on this thread. Every output the reader got
+// equals the output of the adapter's own network as it was when that version was handed
+// off (computed here right after each window, unfolded batch norm): no read saw a model
+// between two versions, or weights still being written.
+TEST(Adaptation, HandOffRacedAgainstInferenceServesWholeVersions) {
+  configure_threads(1);
+  OnlineAdapter a(fine_tune_config("test_handoff_race", 1e-5));
+  const auto frames = synthetic_frames(a, 9);
+  const torch::Tensor x = frames[4].image;
+  ModelRegistry& reg = ModelRegistry::instance();
+  std::map<uint64_t, double> expected;  // version -> the adapter network's disparity sum
+  auto adapter_output = [&] {
+    torch::NoGradGuard g;
+    a.trainer().depth().eval();
+    return a.trainer().depth().forward(x).disp[0].sum().item<double>();
+  };
+  std::atomic<bool> stop{false};
+  std::vector<std::pair<uint64_t, double>> seen;  // the reader's (version, output)
+  std::atomic<size_t> reads{0};                    // seen.size(), for this thread
+  std::thread reader([&] {
+    c10::InferenceMode guard;
+    while (!stop) {
+      const PublishedModel p = reg.get("test_handoff_race");
+      if (!p.model) {
+        std::this_thread::sleep_for(std::chrono::milliseconds(1));
+        continue;
+      }
+      seen.push_back({p.version, p.model->infer(x).disp.sum().item<double>()});
+      ++reads;
+    }
+  });
+  int handoffs = 0;
+  for (size_t i = 0; i + 2 < frames.size(); ++i) {
+    const WindowResult r = a.process(frames[i], frames[i + 1], frames[i + 2]);
+    if (!r.snapshot) continue;
+    ++handoffs;
+    expected[r.weights_version] = adapter_output();
+  }
+  // Let the reader see the last version too.
+  const size_t n_before = reads;
+  const auto t0 = std::chrono::steady_clock::now();
+  while (reads < n_before + 3 && std::chrono::steady_clock::now() - t0 < std::chrono::seconds(30))
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  stop = true;
+  reader.join();
+
+  std::set<uint64_t> versions;
+  int bad = 0;
+  double worst = 0;
+  for (const auto& [v, out] : seen) {
+    versions.insert(v);
+    ASSERT_TRUE(expected.count(v)) << "the reader saw version " << v << ", never handed off";
+    const double rel = std::abs(out - expected[v]) / std::abs(expected[v]);
+    worst = std::max(worst, rel);
+    bad += rel > 1e-4;
+  }
+  std::printf("hand-off race: %d hand-offs, %zu reads over %zu versions, worst relative "
+              "difference to the adapter's network %.2e\n",
+              handoffs, seen.size(), versions.size(), worst);
+  EXPECT_GE(handoffs, 2);
+  EXPECT_GE(versions.size(), 2u);  // the reads did span hand-offs
+  EXPECT_EQ(bad, 0);
+  // Versions differ by more than the bound: a read of the wrong version would show.
+  for (auto it = expected.begin(); std::next(it) != expected.end(); ++it)
+    EXPECT_GT(std::abs(std::next(it)->second - it->second) / std::abs(it->second), 1e-4)
+        << "versions " << it->first << " and " << std::next(it)->first << " give the same output";
 }
