@@ -89,4 +89,12 @@ if(CATKIN_ENABLE_TESTING)
   target_include_directories(test_adaptation_nodelet PRIVATE
     ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
   add_rostest(test/ros/adaptation_kitti.test DEPENDENCIES test_adaptation_nodelet)
+  # The adaptation nodelet's features by value (stride, busy windows, rate, guard, TF
+  # fallback, warn, error image, train_parts, shutdown save, resume), in-process nodelets.
+  rcvc_test(test_adaptation_features test/ros/test_adaptation_features.cpp
+    LIBS rcvc_depth_ros ${catkin_LIBRARIES} ROSTEST test/ros/adaptation_features.test)
+  add_dependencies(test_adaptation_features rcvc_depth_nodelet ${PROJECT_NAME}_generate_messages_cpp)
+  #catkin_lint: ignore_once external_directory
+  target_include_directories(test_adaptation_features PRIVATE
+    ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
 endif()
