@@ -149,10 +149,10 @@ class ToolOutputs : public ::testing::Test {
     card.metric = true;
     card.depth_scale = 50;
     card.trained_on = "test_tool_outputs";
+    torch::manual_seed(3);  // the same model on every run
     DepthModel m(card);
     {
       torch::NoGradGuard ng;
-      torch::manual_seed(3);
       for (auto& p : m.decoder()->parameters()) p.add_(0.05 * torch::randn_like(p));
     }
     model_ = root_ / "metric.rcvc";
@@ -524,4 +524,22 @@ TEST_F(ToolOutputs, TrainerWarmupSwitchAndLearningRateSchedule) {
                 epochs[k], lr, ph, re, df, vda, total);
   }
   EXPECT_EQ(trainer.global_step(), 5);
+
+  // The rate is the one the step applies: Adam's first step moves every weight whose
+  // gradient is well above eps by lr (m / sqrt(v) = g / |g|), so a fresh trainer's first
+  // step at epoch 2 moves them by 8e-6, not 8e-5.
+  torch::manual_seed(0);
+  Trainer fresh(t);
+  std::vector<torch::Tensor> before;
+  for (const auto& p : fresh.parameters()) before.push_back(p.detach().clone());
+  fresh.step(loader.get(0, 0), 2);
+  std::vector<torch::Tensor> moved;
+  const auto after = fresh.parameters();
+  for (size_t i = 0; i < after.size(); ++i) {
+    const torch::Tensor d = (after[i].detach() - before[i]).abs().flatten();
+    moved.push_back(d.masked_select(d > 0));
+  }
+  const double med = torch::cat(moved).median().item<double>();
+  EXPECT_NEAR(med, 8e-6, 0.02 * 8e-6) << "median |change| of the weights in the first step";
+  std::printf("first step at epoch 2: median |weight change| %.4g (lr 8e-6)\n", med);
 }
