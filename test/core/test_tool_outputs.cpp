@@ -543,3 +543,43 @@ TEST_F(ToolOutputs, TrainerWarmupSwitchAndLearningRateSchedule) {
   EXPECT_NEAR(med, 8e-6, 0.02 * 8e-6) << "median |change| of the weights in the first step";
   std::printf("first step at epoch 2: median |weight change| %.4g (lr 8e-6)\n", med);
 }
+
+// A stereo-trained Monodepth2 model (encoder.pth use_stereo = True, made by
+// test/python/monodepth2_reference.py --use-stereo) imports with a metric card and
+// Monodepth2's scale 5.4: DepthModel's depth is 5.4 x the reference's disp_to_depth depth
+// (within 1e-4 of its range). (Without the flag: relative, scale 1, Monodepth2Import.*.)
+TEST(Monodepth2StereoImport, IsMetricWithScale5Point4) {
+  configure_threads(0);
+  const fs::path dir = rcvc_test::fresh_dir("m2stereo");
+  const std::string py = RCVC_PYTHON, src = RCVC_SOURCE_DIR;
+  for (const bool stereo : {true}) {
+    const fs::path out = dir / (stereo ? "stereo" : "mono");
+    ASSERT_EQ(rcvc_test::run(py + " " + src + "/test/python/monodepth2_reference.py --out " +
+                                 q(out) + " --num-layers 18 --height 64 --width 96 --seed 1" +
+                                 (stereo ? " --use-stereo" : ""),
+                             out.string() + ".ref.log"),
+              0)
+        << rcvc_test::read_bytes(out.string() + ".ref.log");
+    const fs::path model_file = out / "model.rcvc";
+    ASSERT_EQ(rcvc_test::run(py + " " + src + "/scripts/import_monodepth2.py " + q(out / "model") +
+                                 " -o " + q(model_file) + " --trained-on 'random test'",
+                             out.string() + ".import.log"),
+              0)
+        << rcvc_test::read_bytes(out.string() + ".import.log");
+    DepthModel model = DepthModel::load(model_file.string());
+    EXPECT_EQ(model.card().metric, stereo);
+    EXPECT_EQ(model.card().depth_scale, stereo ? 5.4 : 1.0);
+    const Checkpoint ref = Checkpoint::load_tensors((out / "reference.rcvc").string());
+    torch::NoGradGuard ng;
+    const torch::Tensor input = *ref.find("input");
+    const torch::Tensor depth = model.infer(input).depth;
+    const torch::Tensor want = (stereo ? 5.4 : 1.0) * *ref.find("depth_0");
+    const double range = (want.max() - want.min()).item<double>();
+    const double diff = (depth - want).abs().max().item<double>() / range;
+    EXPECT_LE(diff, 1e-4);
+    std::printf("%s import: metric %d, depth_scale %g, depth vs %g x reference: %.2e of range\n",
+                stereo ? "stereo" : "mono", int(model.card().metric), model.card().depth_scale,
+                stereo ? 5.4 : 1.0, diff);
+  }
+  fs::remove_all(dir);
+}
