@@ -200,6 +200,13 @@ void ModelCard::validate(const std::string& file) const {
     throw CheckpointError(file + ": model card: input size " + std::to_string(width) + "x" +
                           std::to_string(height) + " must be positive multiples of 32");
   }
+  // The encoder's deepest map is 1/32 of the input; the decoder's reflection padding needs
+  // at least 2 pixels there (a 32-pixel side failed inside LibTorch on the first frame).
+  if (height < 64 || width < 64) {
+    throw CheckpointError(file + ": model card: input size " + std::to_string(width) + "x" +
+                          std::to_string(height) +
+                          " is too small: at least 64x64 (the decoder pads the 1/32 map)");
+  }
   if (!(min_depth > 0 && max_depth > min_depth)) {
     throw CheckpointError(file + ": model card: need 0 < min_depth < max_depth");
   }

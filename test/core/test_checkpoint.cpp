@@ -46,6 +46,31 @@ double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
 
 }  // namespace
 
+// The smallest card that runs is 64x64 (the decoder reflection-pads the 1/32 map); a
+// smaller one is a named error when the model is made, not a LibTorch crash on a frame.
+TEST(Checkpoint, ACardBelow64PixelsIsANamedErrorAnd64Runs) {
+  for (const auto& [w, h] : std::vector<std::pair<int, int>>{{64, 32}, {32, 64}, {320, 32}}) {
+    ModelCard card;
+    card.width = w;
+    card.height = h;
+    try {
+      DepthModel m(card);
+      ADD_FAILURE() << w << "x" << h << " was accepted";
+    } catch (const CheckpointError& e) {
+      EXPECT_NE(std::string(e.what()).find("too small: at least 64x64"), std::string::npos)
+          << e.what();
+    }
+  }
+  ModelCard card;
+  card.width = 64;
+  card.height = 64;
+  DepthModel m(card);
+  m.eval();
+  torch::NoGradGuard no_grad;
+  EXPECT_EQ(m.infer(torch::rand({1, 3, 64, 64})).depth.sizes(),
+            (std::vector<int64_t>{1, 1, 64, 64}));
+}
+
 TEST(Checkpoint, RoundTripKeepsWeightsAndCard) {
   const fs::path dir = fresh_dir("roundtrip");
   ModelCard card;

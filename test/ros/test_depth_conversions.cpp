@@ -105,7 +105,7 @@ TEST(ImageToMat, EveryEncodingGivesTheSameColoursAndNetworkInput) {
   };
   core::ModelCard card;
   card.width = 64;
-  card.height = 32;
+  card.height = 64;
   card.num_layers = 18;
   torch::manual_seed(0);
   const core::DepthModel model(card);
