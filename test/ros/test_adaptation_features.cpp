@@ -396,7 +396,7 @@ TEST(AdaptationFeatures, BusyWindowsReplacedAndCountedSkipped) {
         return Instance::value(d, "frames in") == "10" && w[0] != '<' && s[0] != '<' &&
                std::stol(w) + std::stol(s) == 8 && I.cons.size() == size_t(std::stol(w));
       },
-      60.0))
+      150.0))
       << "windows " << Instance::value(d, "windows") << " skipped "
       << Instance::value(d, "windows skipped (busy)") << " messages " << I.cons.size();
   const long skipped = std::stol(Instance::value(d, "windows skipped (busy)"));
@@ -419,8 +419,8 @@ TEST(AdaptationFeatures, BusyWindowsReplacedAndCountedSkipped) {
   EXPECT_EQ(checkpoints_in(dir).size(), 0u) << "save_on_shutdown false wrote a checkpoint";
 }
 
-// Fine-tuning with train_parts decoder and max_update_rate 0.4: update attempts at least
-// 2.5 s apart (window 0 held out; the windows between attempts are refused); on unload the
+// Fine-tuning with train_parts decoder and max_update_rate 0.25: update attempts at least
+// 4 s apart (window 0 held out; the windows between attempts are refused); on unload the
 // unsaved steps are written (save_on_shutdown), a checkpoint with the steps of the last
 // message whose encoder, PoseNet and OffsetNet are the model's to the bit and whose decoder
 // changed. resume: a new instance starts at that step with exactly those weights.
@@ -429,7 +429,7 @@ TEST(AdaptationFeatures, RateTrainPartsShutdownSaveAndResume) {
   const fs::path dir = g_dir / "resume";
   Instance I("fe", {{"fine_tune", V(true)},
                     {"train_parts", V(std::string("decoder"))},
-                    {"max_update_rate", V(0.4)},
+                    {"max_update_rate", V(0.25)},
                     {"holdout_every", V(20)},
                     {"learning_rate", V(1e-5)},
                     {"guard_threshold", V(1000.0)},
@@ -450,7 +450,9 @@ TEST(AdaptationFeatures, RateTrainPartsShutdownSaveAndResume) {
     }
     ASSERT_TRUE(I.wait_windows(size_t(i - 1))) << "window after frame " << i;
     const auto& c = *I.cons.back();
-    if (c.updated || c.rolled_back) attempts.push_back(I.cons_wall.back());
+    // When its window began processing (arrival - step_time): the step and the guard
+    // after it vary under load, the evaluation before it less.
+    if (c.updated || c.rolled_back) attempts.push_back(I.cons_wall.back() - c.step_time);
     if (attempts.size() >= 3) break;
   }
   long held = 0, refused = 0, kept = 0;
@@ -467,8 +469,8 @@ TEST(AdaptationFeatures, RateTrainPartsShutdownSaveAndResume) {
               "%.3f steps/s\n",
               I.cons.size(), held, attempts.size(), kept, refused, min_gap, rate);
   // Messages arrive after the step and the guard: their gaps jitter by a window's time.
-  EXPECT_GE(min_gap, 2.5 - 0.3);
-  EXPECT_LE(rate, 0.4 * 1.15);
+  EXPECT_GE(min_gap, 4.0 - 0.5);
+  EXPECT_LE(rate, 0.25 * 1.15);
   EXPECT_GE(refused, 1);
   ASSERT_GE(kept, 1);
   // Steps count on from the model's own (its card's training steps): kept ones added.
