@@ -165,6 +165,27 @@ class DepthNodeletTest : public ::testing::Test {
     pub_image_[ns].publish(image);
   }
 
+  // Node b publishes its cloud in b_base: the camera 1.5 m above it, not rotated.
+  static void broadcast_b_base(tf2_ros::StaticTransformBroadcaster& broadcaster) {
+    geometry_msgs::TransformStamped tf;
+    tf.header.frame_id = "b_base";
+    tf.child_frame_id = kFrame;
+    tf.transform.translation.z = 1.5;
+    tf.transform.rotation.w = 1.0;
+    broadcaster.sendTransform(tf);
+  }
+
+  // Sends a new frame to node b until `arrived(stamp)` (the first may beat the tf); the
+  // stamp that arrived in *t.
+  static bool frame_to_b(ros::Time* t, const std::function<bool(const ros::Time&)>& arrived) {
+    for (int attempt = 0; attempt < 5; ++attempt) {
+      *t = next_stamp();
+      publish("b", make_image(*t), make_info(*t));
+      if (spin_until([&] { return arrived(*t); }, 20.0)) return true;
+    }
+    return false;
+  }
+
   static bool reconfigure(const std::string& ns, const std::map<std::string, double>& doubles,
                           const std::map<std::string, int>& ints) {
     dynamic_reconfigure::Reconfigure srv;
@@ -358,27 +379,16 @@ TEST_F(DepthNodeletTest, DecimationAndMaxDepthActOnTheCloudAndNeverClamp) {
 
 TEST_F(DepthNodeletTest, CropInputSizeFixedScaleAndTargetFrame) {
   tf2_ros::StaticTransformBroadcaster broadcaster;
-  geometry_msgs::TransformStamped tf;
-  tf.header.frame_id = "b_base";
-  tf.child_frame_id = kFrame;
-  tf.transform.translation.z = 1.5;
-  tf.transform.rotation.w = 1.0;
-  broadcaster.sendTransform(tf);
+  broadcast_b_base(broadcaster);
   Latest<sensor_msgs::Image> depth;
   Latest<sensor_msgs::CameraInfo> info;
   Latest<sensor_msgs::PointCloud2> points;
   depth.listen(*nh_, "/b/depth/image");
   info.listen(*nh_, "/b/depth/camera_info");
   points.listen(*nh_, "/b/depth/points");
-  bool got = false;
   ros::Time t;
-  for (int attempt = 0; attempt < 5 && !got; ++attempt) {  // the first may beat the tf
-    t = next_stamp();
-    const auto in_info = make_info(t);
-    publish("b", make_image(t), in_info);
-    got = spin_until([&] { return depth.at(t) && info.at(t) && points.at(t); }, 20.0);
-  }
-  ASSERT_TRUE(got);
+  ASSERT_TRUE(frame_to_b(
+      &t, [&](const ros::Time& s) { return depth.at(s) && info.at(s) && points.at(s); }));
   const auto d = depth.at(t);
   EXPECT_EQ(d->width, 640u);  // the crop's size
   EXPECT_EQ(d->height, 160u);
@@ -690,24 +700,14 @@ TEST_F(DepthNodeletTest, RelativeDepthNeverReachesTheMetricTopics) {
 // depth 1.5x; voxel_leaf 0 -> 1/16 m turns depth/points into one point per occupied cell
 // of the organized cloud the same frame gave just before (cells counted here).
 TEST_F(DepthNodeletTest, RuntimeReconfigureOfScaleFactorAndVoxelLeafActsOnTheNextFrame) {
-  tf2_ros::StaticTransformBroadcaster broadcaster;  // node b publishes its cloud in b_base
-  geometry_msgs::TransformStamped tf;
-  tf.header.frame_id = "b_base";
-  tf.child_frame_id = kFrame;
-  tf.transform.translation.z = 1.5;
-  tf.transform.rotation.w = 1.0;
-  broadcaster.sendTransform(tf);
+  tf2_ros::StaticTransformBroadcaster broadcaster;
+  broadcast_b_base(broadcaster);
   Latest<sensor_msgs::Image> depth;
   Latest<sensor_msgs::PointCloud2> points;
   depth.listen(*nh_, "/b/depth/image");
   points.listen(*nh_, "/b/depth/points");
   auto frame = [&](ros::Time* t) {
-    for (int attempt = 0; attempt < 5; ++attempt) {  // the first may beat the tf
-      *t = next_stamp();
-      publish("b", make_image(*t), make_info(*t));
-      if (spin_until([&] { return depth.at(*t) && points.at(*t); }, 20.0)) return true;
-    }
-    return false;
+    return frame_to_b(t, [&](const ros::Time& s) { return depth.at(s) && points.at(s); });
   };
   auto floats = [](const sensor_msgs::Image& m) {
     return torch::from_blob(const_cast<uint8_t*>(m.data.data()), {int64_t(m.height), int64_t(m.width)},
