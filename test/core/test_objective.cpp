@@ -165,6 +165,35 @@ TEST_F(Objective, WarmUpTrainsOffsetNetOnReconstructionOnly) {
   EXPECT_GT(offset_grad, 0.0);
 }
 
+// README / docs/training.md: "the pose held fixed under VDA" (and L_pc): PoseNet learns
+// from L_ph only, so the two clouds cannot be made to agree by predicting no motion. With
+// PoseNet's own poses warping the sources, L_VDA's and L_pc's gradients into PoseNet are
+// zero while they reach DepthNet, and L_ph's reach PoseNet.
+TEST_F(Objective, PoseIsHeldFixedUnderVdaAndPointCloudLoss) {
+  torch::manual_seed(3);
+  DepthModel depth(small_card());
+  PoseNet pose(18);
+  auto grad_sum = [](const torch::Tensor& loss, const std::vector<torch::Tensor>& params) {
+    double s = 0;
+    for (const auto& g : torch::autograd::grad({loss}, params, {}, true, false, true)) {
+      if (g.defined()) s += g.abs().sum().item<double>();
+    }
+    return s;
+  };
+  for (const bool pc : {false, true}) {
+    ObjectiveConfig cfg;
+    cfg.use_dfa = false;
+    cfg.use_vda = !pc;
+    cfg.use_pc = pc;
+    const LossTerms L = compute_objective(depth, pose, nullptr, batch_, cfg);
+    const torch::Tensor term = pc ? L.pc : L.vda;
+    ASSERT_GT(term.item<double>(), 0.0) << (pc ? "L_pc" : "L_VDA");
+    EXPECT_EQ(grad_sum(term, pose->parameters()), 0.0) << (pc ? "L_pc" : "L_VDA");
+    EXPECT_GT(grad_sum(term, depth.decoder()->parameters()), 0.0) << (pc ? "L_pc" : "L_VDA");
+    EXPECT_GT(grad_sum(L.photometric, pose->parameters()), 0.0);
+  }
+}
+
 // The training step's speed-ups change no loss (docs/speed.md, "Training step"):
 // (1) the channels-last layouts of the training convolutions (core/nets/layout.h) give
 // the same terms and gradients as plain NCHW up to rounding; (2) the identity
