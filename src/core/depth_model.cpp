@@ -6,6 +6,7 @@
 
 #include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/pil_resize.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -22,7 +23,62 @@ torch::Tensor resize_bilinear(const torch::Tensor& x, int64_t h, int64_t w) {
                                .align_corners(false));
 }
 
+// torchvision's ToTensor of an 8-bit value v: float32(v) / 255 (the same torch division).
+const float* to_tensor_values() {
+  static const std::vector<float> lut = [] {
+    const torch::Tensor t = torch::arange(256, torch::kUInt8).to(torch::kFloat32).div(255);
+    return std::vector<float>(t.data_ptr<float>(), t.data_ptr<float>() + 256);
+  }();
+  return lut.data();
+}
+
+// Monodepth2's test_simple on an 8-bit image: RGB, Pillow's LANCZOS to width x height,
+// ToTensor. The resize runs per channel, so it runs before the reorder (and on grey before
+// the replication), which does not change a byte.
+torch::Tensor monodepth2_input(const cv::Mat& image, ColorOrder order, int64_t width,
+                               int64_t height) {
+  if (image.depth() != CV_8U) {
+    throw std::invalid_argument(
+        "DepthModel: Resize::kMonodepth2 (--preprocess monodepth2: Pillow's LANCZOS resize of "
+        "8-bit RGB, as Monodepth2's test_simple) needs an 8-bit image, got " +
+        cv::typeToString(image.type()) +
+        "; convert it to 8 bits or use Resize::kDefault (--preprocess default)");
+  }
+  const bool bgr = order == ColorOrder::kBGR;
+  cv::Mat src = image;
+  if (image.channels() == 4)
+    cv::cvtColor(image, src, bgr ? cv::COLOR_BGRA2BGR : cv::COLOR_RGBA2RGB);
+  const cv::Mat small = pil_resize_lanczos(src, cv::Size(int(width), int(height)));
+  torch::Tensor t = torch::empty({1, 3, height, width}, torch::kFloat32);
+  const float* lut = to_tensor_values();
+  float* r = t.data_ptr<float>();
+  float* g = r + height * width;
+  float* b = g + height * width;
+  const int c = small.channels();
+  const int ri = c == 1 ? 0 : (bgr ? 2 : 0), bi = c == 1 ? 0 : (bgr ? 0 : 2), gi = c == 1 ? 0 : 1;
+  for (int y = 0; y < small.rows; ++y) {
+    const uint8_t* p = small.ptr<uint8_t>(y);
+    const int64_t o = int64_t(y) * width;
+    for (int x = 0; x < small.cols; ++x, p += c) {
+      r[o + x] = lut[p[ri]];
+      g[o + x] = lut[p[gi]];
+      b[o + x] = lut[p[bi]];
+    }
+  }
+  return t;
+}
+
 }  // namespace
+
+Resize parse_resize(const std::string& name) {
+  if (name == "default") return Resize::kDefault;
+  if (name == "monodepth2") return Resize::kMonodepth2;
+  throw std::invalid_argument("'" + name + "' is not a preprocessing (default, monodepth2)");
+}
+
+const char* resize_name(Resize mode) {
+  return mode == Resize::kMonodepth2 ? "monodepth2" : "default";
+}
 
 torch::Device parse_device(const std::string& name, std::string* note) {
   torch::Device device(torch::kCPU);
@@ -111,6 +167,8 @@ torch::Tensor DepthModel::preprocess(const cv::Mat& image, ColorOrder order) con
     default:
       throw std::invalid_argument("DepthModel: unsupported pixel depth (need 8U, 16U or 32F)");
   }
+  if (resize_mode_ == Resize::kMonodepth2)
+    return monodepth2_input(image, order, card_.width, card_.height);
   const bool bgr = order == ColorOrder::kBGR;
   // The values of converting to RGB, then to float, then resizing, in an order that touches
   // each camera pixel once: the channel reorder (and grey's replication) commutes with the

@@ -168,6 +168,7 @@ int main(int argc, char** argv) {
   prepare_process(argv);
   std::string model_path, root, split = "splits/synthetic/test_files.txt", gt_kind = "png";
   std::string median = "auto", crop = "auto", protocol = "plain", json_path, save_dir;
+  std::string preprocess = "default";
   double scale = 1.0, camera_height = 0.0;
   int threads = 0;
   bool constant = false, per_frame = false, poses = false;
@@ -197,6 +198,10 @@ int main(int argc, char** argv) {
               "which pixels count, by Monodepth2's rules: eigen (gt in 1e-3..80 m, Garg crop on "
               "every frame), kitti-depth (its other splits: gt > 0, no crop), plain (gt in "
               "1e-3..80 m, --crop)")
+      .choice("preprocess", &preprocess, {"default", "monodepth2"},
+              "how images reach the model's size: default (to float, OpenCV area / linear resize: "
+              "faster) or monodepth2 (Monodepth2's test_simple for parity with it: 8-bit RGB, "
+              "Pillow's LANCZOS resize byte for byte, / 255)")
       .text("json", &json_path, "write the results as JSON", "FILE")
       .text("save-images", &save_dir, "write colour depth next to each input image", "DIR")
       .number("threads", &threads, "torch threads (0: all cores)")
@@ -211,6 +216,8 @@ int main(int argc, char** argv) {
     }
     if (poses && (constant || model_path.empty()))
       throw std::invalid_argument("--poses needs --model (a checkpoint with PoseNet)");
+    if (poses && preprocess != "default")
+      throw std::invalid_argument("--preprocess applies to the depth inference, not to --poses");
     if (protocol != "plain" && crop != "auto")
       throw std::invalid_argument("--crop is --protocol plain's; " + protocol + " sets its own");
   } catch (const std::exception& e) {
@@ -244,6 +251,7 @@ int main(int argc, char** argv) {
     opt.median_scaling = true;
     if (!constant) {
       model = std::make_unique<DepthModel>(DepthModel::load(model_path));
+      model->set_resize_mode(parse_resize(preprocess));
       if (median == "auto") opt.median_scaling = !model->card().metric;
     }
     if (median == "on") opt.median_scaling = true;
@@ -360,14 +368,19 @@ int main(int argc, char** argv) {
                                 ? "garg"
                                 : (any_garg ? "garg (KITTI-size frames)" : "none");
     const char* mask_note = protocol == "kitti-depth" ? "gt > 0" : "gt in (1e-3, 80) m";
-    std::printf("rcvc_eval: %s on %s (%zu frames), median scaling %s, protocol %s (%s, crop %s)\n\n",
-                what.c_str(), split_file.c_str(), entries.size(),
-                opt.median_scaling ? "on" : "off", protocol.c_str(), mask_note, crop_note);
+    // Monodepth2's preprocessing is named; the default's line is as it always was.
+    const std::string pre_note =
+        !constant && preprocess != "default" ? ", preprocess " + preprocess : "";
+    std::printf(
+        "rcvc_eval: %s on %s (%zu frames), median scaling %s, protocol %s (%s, crop %s)%s\n\n",
+        what.c_str(), split_file.c_str(), entries.size(), opt.median_scaling ? "on" : "off",
+        protocol.c_str(), mask_note, crop_note, pre_note.c_str());
     std::printf("| subset | frames | abs_rel | sq_rel | rmse | rmse_log | a1 | a2 | a3 |\n");
     std::printf("|---|---|---|---|---|---|---|---|---|\n");
     std::ostringstream json;
     json << "{\n  \"model\": \"" << what << "\",\n  \"split\": \"" << split_file << "\",\n"
          << "  \"protocol\": \"" << protocol << "\",\n"
+         << (pre_note.empty() ? "" : "  \"preprocess\": \"" + preprocess + "\",\n")
          << "  \"median_scaling\": " << (opt.median_scaling ? "true" : "false")
          << ",\n  \"subsets\": {";
     bool first = true;

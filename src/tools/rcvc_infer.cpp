@@ -64,7 +64,7 @@ void write_ply(const std::string& path, const cv::Mat& depth, const cv::Mat& bgr
 
 int main(int argc, char** argv) {
   prepare_process(argv);
-  std::string model_path, out_dir;
+  std::string model_path, out_dir, preprocess = "default";
   std::vector<std::string> inputs;
   bool npy = false, ply = false;
   double fx = 0, fy = 0, cx = -1, cy = -1, max_depth = 80;
@@ -81,6 +81,10 @@ int main(int argc, char** argv) {
       .number("cx", &cx, "(-1: the image centre)", "C")
       .number("cy", &cy, "(-1: the image centre)", "C")
       .number("max-depth", &max_depth, "PLY points beyond this many metres are left out", "D")
+      .choice("preprocess", &preprocess, {"default", "monodepth2"},
+              "how images reach the model's size: default (to float, OpenCV area / linear resize: "
+              "faster) or monodepth2 (Monodepth2's test_simple for parity with it: 8-bit RGB, "
+              "Pillow's LANCZOS resize byte for byte, / 255)")
       .number("threads", &threads, "torch threads (0: all cores)")
       .positional("IMAGE|FOLDER", &inputs)
       .epilog("Depth is the model's: relative for mono-trained models (model card 'metric: false').");
@@ -94,6 +98,7 @@ int main(int argc, char** argv) {
   try {
     configure_threads(threads);
     DepthModel model = DepthModel::load(model_path);
+    model.set_resize_mode(parse_resize(preprocess));
     std::vector<fs::path> files;
     for (const auto& in : inputs) {
       if (fs::is_directory(in)) {

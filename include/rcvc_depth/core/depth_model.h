@@ -16,6 +16,22 @@ namespace core {
 
 enum class ColorOrder { kRGB, kBGR };
 
+// How infer(const cv::Mat&, ...) and preprocess() bring an image to the model's size.
+enum class Resize {
+  // 8-bit, 16-bit or float: to float RGB in [0, 1], then OpenCV's INTER_AREA when
+  // shrinking (INTER_LINEAR when enlarging). The faster one.
+  kDefault,
+  // Monodepth2's test_simple, for parity with Python Monodepth2: 8-bit images only; to
+  // RGB (grey replicated, alpha dropped), Pillow's LANCZOS resize byte for byte
+  // (core/pil_resize.h), then / 255 as torchvision's ToTensor. Other pixel depths throw
+  // std::invalid_argument.
+  kMonodepth2,
+};
+
+// "default" / "monodepth2" (the tools' --preprocess); std::invalid_argument otherwise.
+Resize parse_resize(const std::string& name);
+const char* resize_name(Resize mode);
+
 // The torch device called `name` ("cpu", "cuda", "cuda:1"); std::invalid_argument naming
 // it when it is none. A CUDA device without CUDA gives the CPU, and `note` says so.
 torch::Device parse_device(const std::string& name, std::string* note = nullptr);
@@ -41,11 +57,19 @@ class DepthModel {
   // resize_to_input: outputs at H x W instead of the model size.
   DepthOutput infer(const torch::Tensor& images, bool resize_to_input = false);
 
-  // An 8-bit (1, 3 or 4 channel), 16-bit (scaled by 1/65535) or float ([0, 1]) image.
+  // An 8-bit (1, 3 or 4 channel), 16-bit (scaled by 1/65535) or float ([0, 1]) image,
+  // brought to the model's size as resize_mode() says (Resize::kMonodepth2: 8-bit only).
+  // resize_to_input: the disparity bilinearly (align_corners false) back to the image's
+  // size, then the depth of it (as Monodepth2's test_simple does with F.interpolate).
   DepthOutput infer(const cv::Mat& image, ColorOrder order, bool resize_to_input = false);
 
-  // Converts an image to the network's input: [1, 3, height, width] float RGB in [0, 1].
+  // Converts an image to the network's input: [1, 3, height, width] float RGB in [0, 1],
+  // resized as resize_mode() says.
   torch::Tensor preprocess(const cv::Mat& image, ColorOrder order) const;
+
+  // The preprocessing of images (cv::Mat) to the model's size; Resize::kDefault unless set.
+  void set_resize_mode(Resize mode) { resize_mode_ = mode; }
+  Resize resize_mode() const { return resize_mode_; }
 
   // Encoder + decoder forward at whatever size `images` has (a multiple of 32).
   // In eval mode with grad mode off (c10::InferenceMode or torch::NoGradGuard), folded
@@ -83,6 +107,7 @@ class DepthModel {
   DepthDecoder decoder_{nullptr};
   bool folded_ = false;
   bool fast_inference_ = true;
+  Resize resize_mode_ = Resize::kDefault;
 };
 
 }  // namespace core
