@@ -21,7 +21,7 @@
 #include <tf2_ros/static_transform_broadcaster.h>
 #include <unistd.h>
 
-#include <set>
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstring>
@@ -30,6 +30,7 @@
 #include <functional>
 #include <map>
 #include <opencv2/core.hpp>
+#include <set>
 #include <sstream>
 #include <vector>
 
@@ -187,8 +188,15 @@ class DepthNodeletTest : public ::testing::Test {
   }
 
   static bool reconfigure(const std::string& ns, const std::map<std::string, double>& doubles,
-                          const std::map<std::string, int>& ints) {
+                          const std::map<std::string, int>& ints,
+                          const std::map<std::string, bool>& bools = {}) {
     dynamic_reconfigure::Reconfigure srv;
+    for (const auto& [k, v] : bools) {
+      dynamic_reconfigure::BoolParameter p;
+      p.name = k;
+      p.value = v;
+      srv.request.config.bools.push_back(p);
+    }
     for (const auto& [k, v] : doubles) {
       dynamic_reconfigure::DoubleParameter p;
       p.name = k;
@@ -698,16 +706,22 @@ TEST_F(DepthNodeletTest, RelativeDepthNeverReachesTheMetricTopics) {
 
 // dynamic_reconfigure acts on the next frame: scale_factor 2 -> 3 makes the same image's
 // depth 1.5x; voxel_leaf 0 -> 1/16 m turns depth/points into one point per occupied cell
-// of the organized cloud the same frame gave just before (cells counted here).
-TEST_F(DepthNodeletTest, RuntimeReconfigureOfScaleFactorAndVoxelLeafActsOnTheNextFrame) {
+// of the organized cloud the same frame gave just before (cells counted here); the colour
+// range: color_auto off with a range nearer than every pixel paints every valid pixel the
+// warmest colour, one farther than every pixel the coolest, and the frame's own 2 % / 98 %
+// depth percentiles (computed here) give exactly the image color_auto gave that frame.
+TEST_F(DepthNodeletTest, RuntimeReconfigureOfScaleFactorVoxelLeafAndColourRange) {
   tf2_ros::StaticTransformBroadcaster broadcaster;
   broadcast_b_base(broadcaster);
-  Latest<sensor_msgs::Image> depth;
+  Latest<sensor_msgs::Image> depth, color;
   Latest<sensor_msgs::PointCloud2> points;
   depth.listen(*nh_, "/b/depth/image");
+  color.listen(*nh_, "/b/depth/image_color");
   points.listen(*nh_, "/b/depth/points");
   auto frame = [&](ros::Time* t) {
-    return frame_to_b(t, [&](const ros::Time& s) { return depth.at(s) && points.at(s); });
+    return frame_to_b(t, [&](const ros::Time& s) {
+      return depth.at(s) && points.at(s) && color.at(s);
+    });
   };
   auto floats = [](const sensor_msgs::Image& m) {
     return torch::from_blob(const_cast<uint8_t*>(m.data.data()), {int64_t(m.height), int64_t(m.width)},
@@ -721,6 +735,50 @@ TEST_F(DepthNodeletTest, RuntimeReconfigureOfScaleFactorAndVoxelLeafActsOnTheNex
   ASSERT_TRUE(reconfigure("b", {{"voxel_leaf", 0.0625}}, {}));  // 1/16: PCL's 1/leaf is exact
   ASSERT_TRUE(frame(&t3));
   ASSERT_TRUE(reconfigure("b", {{"scale_factor", 2.0}, {"voxel_leaf", 0.0}}, {}));  // as before
+
+  // The colour range. Percentiles as the README words them (2..98 %): the valid depths
+  // sorted, the elements at floor(p (n - 1)).
+  std::vector<float> valid;
+  {
+    const sensor_msgs::Image& m = *depth.at(t1);
+    const float* d = reinterpret_cast<const float*>(m.data.data());
+    for (size_t i = 0; i < size_t(m.width) * m.height; ++i)
+      if (std::isfinite(d[i]) && d[i] > 0) valid.push_back(d[i]);
+  }
+  ASSERT_FALSE(valid.empty());
+  std::sort(valid.begin(), valid.end());
+  const double p2 = valid[size_t(0.02 * (valid.size() - 1))];
+  const double p98 = valid[size_t(0.98 * (valid.size() - 1))];
+  ros::Time t4, t5, t6;
+  ASSERT_TRUE(reconfigure("b", {{"color_min_depth", 500.0}, {"color_max_depth", 1000.0}}, {},
+                          {{"color_auto", false}}));
+  ASSERT_TRUE(frame(&t4));
+  ASSERT_TRUE(reconfigure("b", {{"color_min_depth", 0.01}, {"color_max_depth", 0.02}}, {}));
+  ASSERT_TRUE(frame(&t5));
+  ASSERT_TRUE(reconfigure("b", {{"color_min_depth", p2}, {"color_max_depth", p98}}, {}));
+  ASSERT_TRUE(frame(&t6));
+  ASSERT_TRUE(reconfigure("b", {{"color_min_depth", 1.0}, {"color_max_depth", 50.0}}, {},
+                          {{"color_auto", true}}));  // as before
+  // Distinct colours among a colour image's pixels whose depth is valid (all are, here).
+  auto colours = [&](const ros::Time& t) {
+    const sensor_msgs::Image& m = *color.at(t);
+    std::set<std::array<uint8_t, 3>> c;
+    for (size_t i = 0; i < size_t(m.width) * m.height; ++i)
+      c.insert({m.data[3 * i], m.data[3 * i + 1], m.data[3 * i + 2]});
+    return c;
+  };
+  const auto near = colours(t4), far = colours(t5), auto_colours = colours(t1);
+  std::printf("reconfigure: colours with a range nearer than the scene %zu, farther %zu, auto "
+              "%zu; p2 %.4f p98 %.4f m\n",
+              near.size(), far.size(), auto_colours.size(), p2, p98);
+  EXPECT_EQ(valid.size(), size_t(depth.at(t1)->width) * depth.at(t1)->height);
+  EXPECT_EQ(color.at(t1)->encoding, "bgr8");
+  EXPECT_EQ(near.size(), 1u);
+  EXPECT_EQ(far.size(), 1u);
+  EXPECT_NE(near, far);
+  EXPECT_GT(auto_colours.size(), 50u);
+  EXPECT_EQ(depth.at(t6)->data, depth.at(t1)->data);  // the same frame's depth again
+  EXPECT_EQ(color.at(t6)->data, color.at(t1)->data);  // fixed range = the auto range
 
   const torch::Tensor d1 = floats(*depth.at(t1)), d2 = floats(*depth.at(t2));
   const double ratio = (d2 / d1).median().item<double>();
