@@ -72,6 +72,10 @@ if(CATKIN_ENABLE_TESTING)
   rcvc_test(test_install test/ros/test_install.cpp TOOLS rcvc_info
     DEFS RCVC_WS_PACKAGE="${CMAKE_CURRENT_SOURCE_DIR}" RCVC_DEVEL_DIR="${CATKIN_DEVEL_PREFIX}"
     RCVC_INSTALL_DIR="${CMAKE_INSTALL_PREFIX}")
+  # `make demo` (scripts/demo.sh): the files it writes read back against its summary and
+  # the rendered ground truth.
+  rcvc_test(test_demo test/ros/test_demo.cpp LIBS rcvc_depth_cloud
+    TOOLS rcvc_synth depth_node depth_recorder rcvc_depth_nodelet)
   # The nodelet through a real roscore.
   rcvc_test(test_depth_nodelet test/ros/test_depth_nodelet.cpp LIBS rcvc_depth_nodelet
     ROSTEST test/ros/depth_nodelet.test TOOLS depth_node
