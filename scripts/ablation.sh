@@ -1,48 +1,169 @@
 #!/usr/bin/env bash
-# The ablation of docs/training.md: baseline, +DFA, +VDA, +DFA+VDA and +PC (point-cloud
-# alignment in place of VDA), each trained 300 steps (320x96, batch 4, seed 0, the same
-# data order) from the same start: the step-600 warm-up checkpoint of
-# scripts/train_default.sh (photometric + smoothness for DepthNet/PoseNet, L_RE for
-# OffsetNet). The +DFA+VDA row is the default run's own step-900 checkpoint. Each is then
-# scored by rcvc_eval on the synthetic test split (all / motion / static), next to a
-# constant-depth predictor; the table goes to build/ablation/table.md.
-# Resumable: a finished variant is kept, an interrupted one resumes.
-# Threads per run: RCVC_TRAIN_THREADS (default 1: it runs beside train_default.sh).
+# The paper's ablation on the shipped metric recipe (docs/training.md "The ablation"):
+# arms baseline (L_ph + L_sm), + DFA, + VDA, + DFA + VDA and + PC (L_pc in place of VDA),
+# each with 3 seeds (weights, data order and augmentation: rcvc_train --seed), the same
+# budget for every arm.
+#
+# Per seed one warm-up run of config/train_metric.yaml to step 600 (L_ph + L_sm for
+# DepthNet and PoseNet, known poses; OffsetNet learns L_RE, which does not reach DepthNet):
+# the steps every arm of that seed shares, as the shipped recipe does. Each arm then goes on
+# from it with its own terms, at the recipe's weights (beta = 0.05 on L_RE, w_df 0.005 to
+# step 836 and beta from 837, gamma = w_pc = 0.005: the paper's gamma = 0.05 collapses the
+# depth within 15 steps, docs/training.md).
+#
+# The arms advance together, stage by stage (RCVC_ABLATION_STAGES): every arm and seed
+# reaches a stage before any goes on to the next, so whenever the script stops there is a
+# complete table at the last stage every run reached. After each stage every run is scored
+# by rcvc_eval on the synthetic test split (all / motion / static), on a town no run trains
+# on and on the validation town, in metres and median-scaled; the JSON files go to
+# <run>/eval/. scripts/ablation_table.py then writes build/ablation/table.md (mean +- std
+# over the seeds, the paired difference to the baseline and its standard error, the step
+# time of each arm).
+#
+# Resumable: rerun after an interruption; finished stages are kept and an interrupted run
+# resumes from its last checkpoint (every 50 steps). Runs in the background:
+#   nohup scripts/ablation.sh > build/ablation/ablation.out 2>&1 &
+#   tail build/ablation/progress.log
+# Threads: RCVC_TRAIN_THREADS (default: all cores). Seeds: RCVC_ABLATION_SEEDS (default
+# "0 1 2"). Folder: RCVC_ABLATION_DIR (default build/ablation). Binaries: a frozen copy in
+# <folder>/bin.
 set -euo pipefail
+{  # read whole before it runs: editing this file does not change a running ablation
 source "$(dirname "$0")/env.sh"
-bin="$RCVC_WS/devel/lib/rcvc_depth"
 cd "$RCVC_ROOT"
-threads="${RCVC_TRAIN_THREADS:-1}"
-data=build/data/synth
-abl=build/ablation
-wait_for() {  # a checkpoint folder of the previous recipe (PoseNet from scratch)
-  if [ ! -f "$1/checkpoint.rcvc" ]; then
-    echo "ablation: $1 is missing: it came from the previous relative recipe" \
-      "(config/train_default.yaml to steps 600 and 900, before scripts/train_default.sh" \
-      "trained the metric model); the ablation is to be redone on the new runs" >&2
-    exit 1
-  fi
-}
+threads="${RCVC_TRAIN_THREADS:-0}"
+seeds="${RCVC_ABLATION_SEEDS:-0 1 2}"
+stages="${RCVC_ABLATION_STAGES:-700 800 900 1000 1250 1500}"
+abl="${RCVC_ABLATION_DIR:-build/ablation}"
+arms="baseline dfa vda dfa_vda pc"
+# The recipe's cross-view warm-up and its last step with w_df = 0.005 (other values: for a
+# quick check of this script only).
+warmup="${RCVC_ABLATION_WARMUP:-600}"
+df_switch="${RCVC_ABLATION_DF_SWITCH:-836}"
 mkdir -p "$abl"
-wait_for build/train/warmup
-train() {  # name, flags...
-  local name="$1" dir="$abl/$1"
+
+frozen="$abl/bin"
+if [ ! -x "$frozen/rcvc_train" ]; then
+  rm -rf "$frozen.tmp" && mkdir -p "$frozen.tmp/lib"
+  cp "$RCVC_WS/devel/lib/rcvc_depth/"{rcvc_train,rcvc_eval,rcvc_synth,rcvc_info} "$frozen.tmp/"
+  cp "$RCVC_WS/devel/lib/"librcvc_depth_{core,cloud,ros}.so "$frozen.tmp/lib/"  # what they link
+  mv "$frozen.tmp" "$frozen"
+fi
+export LD_LIBRARY_PATH="$RCVC_ROOT/$frozen/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+
+synth() {  # out, flags... (the towns of scripts/train_default.sh)
+  local out="$1"
   shift
-  if [ ! -d "$dir" ]; then
-    rm -rf "$dir.tmp" && cp -r build/train/warmup "$dir.tmp" && mv "$dir.tmp" "$dir"
-  fi
-  "$bin/rcvc_train" --config config/train_default.yaml --out "$dir" --threads "$threads" \
-    --resume --max-steps 900 "$@"
+  [ -f "$out/splits/synthetic/test_files.txt" ] || "$frozen/rcvc_synth" --out "$out" "$@"
 }
-train baseline --no-dfa --no-vda
-train dfa --no-vda
-train vda --no-dfa
-train pc --no-dfa --no-vda --pc-loss
-wait_for build/train/dfa_vda_900
-rm -rf "$abl/dfa_vda" && cp -r build/train/dfa_vda_900 "$abl/dfa_vda"
-for v in baseline dfa vda dfa_vda pc; do
-  "$bin/rcvc_eval" --model "$abl/$v/checkpoint.rcvc" --data "$data" \
-    --threads "$threads" --json "$abl/$v.json"
+synth build/data/synth --drives 14 --test-drives 2 --frames 200 --seed 1
+synth build/data/val --drives 1 --test-drives 1 --frames 60 --seed 7
+synth build/data/unseen --drives 2 --test-drives 2 --frames 100 --seed 11
+
+progress() { echo "$(date -u +%FT%TZ) $*" | tee -a "$abl/progress.log"; }
+
+arm_flags() {  # the terms of an arm
+  case "$1" in
+    baseline) echo "--no-dfa --no-vda" ;;
+    dfa) echo "--no-vda" ;;
+    vda) echo "--no-dfa" ;;
+    dfa_vda) echo "" ;;
+    pc) echo "--no-dfa --no-vda --pc-loss" ;;
+  esac
+}
+
+step_of() {  # the step of a run's checkpoint, from its card (0: none)
+  local s=""
+  [ -f "$1/checkpoint.rcvc" ] &&
+    s=$(head -c 4096 "$1/checkpoint.rcvc" | tr -c '[:print:]\n' '\n' | sed -n 's/^step: \([0-9]*\)$/\1/p' | head -n 1)
+  echo "${s:-0}"
+}
+
+train() {  # run dir, seed, target step, flags...
+  local run="$1" seed="$2" target="$3"
+  shift 3
+  "$frozen/rcvc_train" --config config/train_metric.yaml --seed "$seed" --out "$run" \
+    --threads "$threads" --resume --max-steps "$target" --checkpoint-every 50 --keep-every 0 \
+    --cross-view-warmup "$warmup" "$@" >> "$run.out" 2>&1
+}
+
+evaluate() {  # run dir, stage: rcvc_eval JSON files in <run>/eval/<stage>_<data>_<scaling>.json
+  local run="$1" stage="$2" data name scaling
+  mkdir -p "$run/eval"
+  for data in synth unseen val; do
+    for scaling in off on; do
+      name="$run/eval/${stage}_${data}_$([ $scaling = on ] && echo median || echo metres).json"
+      [ -f "$name" ] && continue
+      "$frozen/rcvc_eval" --model "$run/checkpoint.rcvc" --data "build/data/$data" \
+        --threads "$threads" --median-scaling "$scaling" --json "$name" > /dev/null 2>> "$run.out"
+    done
+  done
+}
+
+# Warm-ups: the first 600 steps every arm of a seed shares.
+for seed in $seeds; do
+  w="$abl/s$seed/warmup"
+  mkdir -p "$abl/s$seed"
+  if [ "$(step_of "$w")" -lt "$warmup" ]; then
+    progress "warm-up seed $seed: from step $(step_of "$w") to $warmup"
+    mkdir -p "$w"
+    train "$w" "$seed" "$warmup"
+  fi
 done
-"$bin/rcvc_eval" --constant --data "$data" --json "$abl/constant.json"
-/usr/bin/python3 scripts/ablation_table.py "$abl" | tee "$abl/table.md"
+
+# Constant depth (median-scaled) beside the arms, once per town.
+mkdir -p "$abl/constant"
+for data in synth unseen val; do
+  [ -f "$abl/constant/${data}_median.json" ] ||
+    "$frozen/rcvc_eval" --constant --data "build/data/$data" --median-scaling on \
+      --json "$abl/constant/${data}_median.json" > /dev/null 2>> "$abl/ablation.err"
+done
+
+n_runs=$(( $(echo $seeds | wc -w) * $(echo $arms | wc -w) ))
+for stage in $stages; do
+  k=0
+  for arm in $arms; do
+    for seed in $seeds; do
+      k=$((k + 1))
+      run="$abl/s$seed/$arm"
+      if [ ! -d "$run" ]; then  # the arm starts as a copy of its seed's warm-up
+        rm -rf "$run.tmp" && cp -r "$abl/s$seed/warmup" "$run.tmp" && mv "$run.tmp" "$run"
+        cp "$abl/s$seed/warmup.out" "$run.out" 2> /dev/null || true
+      fi
+      if [ "$(step_of "$run")" -lt "$stage" ]; then
+        progress "stage $stage: $arm seed $seed ($k/$n_runs) from step $(step_of "$run")"
+        # shellcheck disable=SC2046
+        if [ "$stage" -le "$df_switch" ]; then
+          train "$run" "$seed" "$stage" $(arm_flags "$arm")
+        else
+          [ "$(step_of "$run")" -lt "$df_switch" ] &&
+            train "$run" "$seed" "$df_switch" $(arm_flags "$arm")
+          train "$run" "$seed" "$stage" $(arm_flags "$arm") --df-weight -1
+        fi
+      fi
+      # The scores belong to the checkpoint at this stage: a run already past it (a later
+      # stage started) keeps the scores it has.
+      [ "$(step_of "$run")" -eq "$stage" ] && evaluate "$run" "$stage"
+    done
+  done
+  progress "stage $stage: every run scored"
+  # Inference cost of each arm's network (the losses are training-only: the same DepthNet).
+  first=$(echo $seeds | cut -d' ' -f1)
+  {
+    echo "Inference, rcvc_info on each arm's seed-$first checkpoint at step $stage (a mid-grey" \
+      "image, 2 threads; the fastest of 3 calls of 5 runs each: the machine is shared):"
+    echo
+    echo "| arm | parameters | ms per frame |"
+    echo "|---|---|---|"
+    for arm in $arms; do
+      info=$(for i in 1 2 3; do
+        "$frozen/rcvc_info" --model "$abl/s$first/$arm/checkpoint.rcvc" --threads 2 2>&1; done)
+      echo "| $arm | $(echo "$info" | sed -n 's/.*parameters: //p' | head -n 1) |" \
+        "$(echo "$info" | sed -n 's/.*: \([0-9.]*\) ms per frame.*/\1/p' | sort -g | head -n 1) |"
+    done
+  } > "$abl/inference.txt.tmp" && mv "$abl/inference.txt.tmp" "$abl/inference.txt"
+  /usr/bin/python3 scripts/ablation_table.py "$abl" --warmup "$warmup" > "$abl/table.md.tmp" && mv "$abl/table.md.tmp" "$abl/table.md"
+done
+progress "done"
+exit 0
+}

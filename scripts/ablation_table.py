@@ -1,33 +1,221 @@
 #!/usr/bin/env python3
-"""Prints the ablation table (Markdown) from the rcvc_eval JSON files of scripts/ablation.sh."""
+"""The ablation's tables (Markdown) from the runs of scripts/ablation.sh.
+
+    scripts/ablation_table.py [ABLATION_DIR] [--stage N] [--warmup N]
+
+Reads <dir>/s<seed>/<arm>/eval/<stage>_<town>_<metres|median>.json (rcvc_eval) and each
+run's log.csv. The stage is the last one every run of every arm was scored at (or --stage).
+Prints, per arm, mean +- standard deviation over the seeds of every metric (synthetic test
+split all / motion / static, the unseen town, in metres and median-scaled), each arm's
+difference to the baseline paired by seed (a seed's arms share its warm-up) with its
+standard error and whether it exceeds two of them, the curve of abs_rel over the stages,
+the step time of each arm and the paper's table beside it.
+"""
+import glob
 import json
+import math
 import os
+import re
+import statistics
 import sys
 
-ROWS = [("baseline", "baseline (L_ph + L_sm)"), ("dfa", "+ DFA"), ("vda", "+ VDA"),
-        ("dfa_vda", "+ DFA + VDA"), ("pc", "+ PC (L_pc instead of VDA)"),
-        ("constant", "constant depth")]
+ARMS = [("baseline", "baseline (L_ph + L_sm)"), ("dfa", "+ DFA"), ("vda", "+ VDA"),
+        ("dfa_vda", "+ DFA + VDA"), ("pc", "+ PC (L_pc in place of VDA)")]
 METRICS = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
+# Student's t, two-sided 95 %, by degrees of freedom (with 3 seeds 2 SE is not a 95 % test).
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+# The paper's Table (ablation, KITTI Eigen split, ResNet-18 640x192, 20 epochs, median-scaled).
+PAPER = {"baseline": (0.124, 0.855), "dfa": (0.114, 0.877), "vda": (0.110, 0.885),
+         "dfa_vda": (0.106, 0.881)}
 
 
-def main(folder):
-    runs = {}
-    for key, _ in ROWS:
-        path = os.path.join(folder, key + ".json")
-        if os.path.exists(path):
-            with open(path) as f:
-                runs[key] = json.load(f)["subsets"]
-    print("| run | " + " | ".join(METRICS) + " | abs_rel motion | abs_rel static |")
-    print("|---" * (len(METRICS) + 3) + "|")
-    for key, label in ROWS:
-        if key not in runs:
-            continue
-        s = runs[key]
-        cells = ["%.4f" % s["all"][m] if m in ("abs_rel", "sq_rel", "rmse_log")
-                 else "%.3f" % s["all"][m] for m in METRICS]
-        sub = ["%.4f" % s[k]["abs_rel"] if k in s else "-" for k in ("motion", "static")]
-        print("| %s | %s | %s |" % (label, " | ".join(cells), " | ".join(sub)))
+def fmt(m, v):
+    return ("%.4f" if m in ("abs_rel", "sq_rel", "rmse_log") else "%.3f") % v
+
+
+def mean_std(values):
+    if not values:
+        return float("nan"), float("nan")
+    return statistics.mean(values), (statistics.stdev(values) if len(values) > 1 else 0.0)
+
+
+def cell(m, values):
+    mu, sd = mean_std(values)
+    return "%s ± %s" % (fmt(m, mu), fmt(m, sd)) if values else "-"
+
+
+def load(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+def step_seconds(log_csv, after):
+    """Median seconds per step of the rows past `after` (log.csv's clock restarts on resume)."""
+    rows = []
+    with open(log_csv) as f:
+        header = f.readline().strip().split(",")
+        i_step, i_sec = header.index("step"), header.index("seconds")
+        for line in f:
+            p = line.strip().split(",")
+            if len(p) > i_sec:
+                rows.append((int(p[i_step]), float(p[i_sec])))
+    d = [(t1 - t0) / (s1 - s0) for (s0, t0), (s1, t1) in zip(rows, rows[1:])
+         if s1 > s0 and t1 > t0 and s0 >= after]
+    return statistics.median(d) if d else float("nan")
+
+
+class Ablation:
+    def __init__(self, folder):
+        self.folder = folder
+        self.seeds = sorted(int(m.group(1)) for m in
+                            (re.match(r"s(\d+)$", os.path.basename(p))
+                             for p in glob.glob(os.path.join(folder, "s*"))) if m)
+
+    def run(self, seed, arm):
+        return os.path.join(self.folder, "s%d" % seed, arm)
+
+    def stages_of(self, seed, arm):
+        names = glob.glob(os.path.join(self.run(seed, arm), "eval", "*_unseen_metres.json"))
+        return {int(os.path.basename(n).split("_")[0]) for n in names}
+
+    def complete_stages(self):
+        """The stages at which every arm of every seed has its scores."""
+        sets = [self.stages_of(s, a) for s in self.seeds for a, _ in ARMS]
+        return sorted(set.intersection(*sets)) if sets and all(sets) else []
+
+    def scores(self, arm, stage, town, scaling):
+        """One rcvc_eval JSON per seed (seeds missing it are left out)."""
+        out = {}
+        for s in self.seeds:
+            p = os.path.join(self.run(s, arm), "eval", "%d_%s_%s.json" % (stage, town, scaling))
+            if os.path.exists(p):
+                out[s] = load(p)
+        return out
+
+
+def values(scores, subset, metric):
+    return [d["subsets"][subset][metric] for d in scores.values() if subset in d["subsets"]]
+
+
+def paired(ab, arm, stage, town, scaling, subset, metric):
+    """The arm minus the baseline, seed by seed: mean, standard error, n."""
+    a = ab.scores(arm, stage, town, scaling)
+    b = ab.scores("baseline", stage, town, scaling)
+    d = [a[s]["subsets"][subset][metric] - b[s]["subsets"][subset][metric]
+         for s in sorted(set(a) & set(b)) if subset in a[s]["subsets"]]
+    if len(d) < 2:
+        return float("nan"), float("nan"), len(d)
+    return statistics.mean(d), statistics.stdev(d) / math.sqrt(len(d)), len(d)
+
+
+def main(argv):
+    folder = "build/ablation"
+    stage = None
+    warmup = 600
+    args = list(argv)
+    while args:
+        a = args.pop(0)
+        if a == "--stage":
+            stage = int(args.pop(0))
+        elif a == "--warmup":
+            warmup = int(args.pop(0))
+        else:
+            folder = a
+    ab = Ablation(folder)
+    done = ab.complete_stages()
+    if not ab.seeds or not done:
+        print("ablation_table: no stage at which every arm of every seed (%s) is scored yet"
+              % (ab.seeds or "none"))
+        return 1
+    if stage is None:
+        stage = done[-1]
+    elif stage not in done:
+        print("ablation_table: stage %d is not complete (complete: %s)" % (stage, done))
+        return 2
+    n = len(ab.seeds)
+    print("## Ablation at step %d (%d cross-view steps after the %d-step warm-up), %d seeds (%s)\n"
+          % (stage, stage - warmup, warmup, n, ", ".join(map(str, ab.seeds))))
+    print("Mean ± standard deviation over the seeds. Synthetic test split (198 frames), "
+          "median-scaled as in the paper:\n")
+    print("| arm | " + " | ".join(METRICS) + " |")
+    print("|---" * (len(METRICS) + 1) + "|")
+    for arm, label in ARMS:
+        sc = ab.scores(arm, stage, "synth", "median")
+        print("| %s | %s |" % (label, " | ".join(cell(m, values(sc, "all", m)) for m in METRICS)))
+    const = os.path.join(folder, "constant", "synth_median.json")
+    if os.path.exists(const):
+        c = load(const)["subsets"]["all"]
+        print("| constant depth | %s |" % " | ".join(fmt(m, c[m]) for m in METRICS))
+
+    print("\nabs_rel by subset and town (mean ± std; metres: no scaling, the model is metric):\n")
+    cols = [("synth", "median", "motion", "test motion"), ("synth", "median", "static", "test static"),
+            ("unseen", "median", "all", "unseen town"), ("val", "median", "all", "validation town"),
+            ("synth", "metres", "all", "test, metres"), ("unseen", "metres", "all", "unseen, metres")]
+    print("| arm | " + " | ".join(c[3] for c in cols) + " | unseen a1 |")
+    print("|---" * (len(cols) + 2) + "|")
+    for arm, label in ARMS:
+        cells = [cell("abs_rel", values(ab.scores(arm, stage, t, s), sub, "abs_rel"))
+                 for t, s, sub, _ in cols]
+        cells.append(cell("a1", values(ab.scores(arm, stage, "unseen", "median"), "all", "a1")))
+        print("| %s | %s |" % (label, " | ".join(cells)))
+
+    print("\nEach arm minus the baseline, paired by seed: mean difference (standard error); "
+          "**bold** where |difference| > 2 standard errors, † where it also exceeds Student's "
+          "t (two-sided 95 %%, n - 1 = %d degrees of freedom: %.2f standard errors) (n = %d seeds):\n"
+          % (n - 1, T975.get(n - 1, 2.0), n))
+    diffs = cols[:0] + [("synth", "median", "all", "test abs_rel"),
+                        ("synth", "median", "motion", "motion"), ("synth", "median", "static", "static"),
+                        ("unseen", "median", "all", "unseen town"),
+                        ("synth", "metres", "all", "test, metres")]
+    print("| arm | " + " | ".join(c[3] for c in diffs) + " | test a1 |")
+    print("|---" * (len(diffs) + 2) + "|")
+    for arm, label in ARMS[1:]:
+        cells = []
+        for t, s, sub, _ in diffs + [("synth", "median", "all", "a1")]:
+            metric = "a1" if _ == "a1" else "abs_rel"
+            mu, se, k = paired(ab, arm, stage, t, s, sub, metric)
+            txt = "%+.4g (%.2g)" % (mu, se)
+            if k >= 2 and abs(mu) > T975.get(k - 1, 2.0) * se:
+                txt += " †"
+            cells.append("**%s**" % txt if k >= 2 and abs(mu) > 2 * se else txt)
+        print("| %s | %s |" % (label, " | ".join(cells)))
+
+    print("\nThe curve: test abs_rel (median-scaled), mean ± std over the seeds, at each stage:\n")
+    print("| arm | " + " | ".join("step %d" % s for s in done) + " |")
+    print("|---" * (len(done) + 1) + "|")
+    for arm, label in ARMS:
+        print("| %s | %s |" % (label, " | ".join(
+            cell("abs_rel", values(ab.scores(arm, s, "synth", "median"), "all", "abs_rel"))
+            for s in done)))
+
+    print("\nTraining step time (median seconds per step after the warm-up, batch 4, 320x96, "
+          "from log.csv; the machine was shared with other work) and inference:\n")
+    print("| arm | s / step (mean over seeds) | x baseline |")
+    print("|---|---|---|")
+    base = None
+    for arm, label in ARMS:
+        t = [step_seconds(os.path.join(ab.run(s, arm), "log.csv"), warmup) for s in ab.seeds]
+        t = [x for x in t if not math.isnan(x)]
+        mu = statistics.mean(t) if t else float("nan")
+        base = mu if arm == "baseline" else base
+        print("| %s | %.2f | %.2f |" % (label, mu, mu / base if base else float("nan")))
+    timing = os.path.join(folder, "inference.txt")
+    if os.path.exists(timing):
+        with open(timing) as f:
+            print("\n" + f.read().strip())
+
+    print("\nThe paper's ablation (KITTI Eigen split, ResNet-18 640x192, ImageNet-initialised, "
+          "20 epochs; median-scaled):\n")
+    print("| arm | paper abs_rel | paper a1 | here abs_rel (mean) | here a1 (mean) |")
+    print("|---|---|---|---|---|")
+    for arm, label in ARMS:
+        sc = ab.scores(arm, stage, "synth", "median")
+        p = PAPER.get(arm)
+        print("| %s | %s | %s | %.4f | %.3f |" % (
+            label, "%.3f" % p[0] if p else "-", "%.3f" % p[1] if p else "-",
+            mean_std(values(sc, "all", "abs_rel"))[0], mean_std(values(sc, "all", "a1"))[0]))
+    return 0
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "build/ablation")
+    sys.exit(main(sys.argv[1:]))

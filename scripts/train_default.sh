@@ -22,7 +22,7 @@ frozen=build/frozen
 if [ ! -x "$frozen/rcvc_train" ]; then
   mkdir -p "$frozen.tmp"
   cp "$RCVC_WS/devel/lib/rcvc_depth/"{rcvc_train,rcvc_eval,rcvc_synth} "$frozen.tmp/"
-  mkdir -p "$frozen.tmp/lib" && cp "$RCVC_WS/devel/lib/librcvc_depth_core.so" "$frozen.tmp/lib/"
+  mkdir -p "$frozen.tmp/lib" && cp "$RCVC_WS/devel/lib/"librcvc_depth_{core,cloud,ros}.so "$frozen.tmp/lib/"
   rm -rf "$frozen" && mv "$frozen.tmp" "$frozen"
 fi
 export RCVC_BIN="$RCVC_ROOT/$frozen"
