@@ -33,7 +33,7 @@ source "$(dirname "$0")/env.sh"
 cd "$RCVC_ROOT"
 threads="${RCVC_TRAIN_THREADS:-0}"
 seeds="${RCVC_ABLATION_SEEDS:-0 1 2}"
-stages="${RCVC_ABLATION_STAGES:-700 800 900 1000 1250 1500}"
+stages="${RCVC_ABLATION_STAGES:-650 700 800 900 1000 1250 1500}"
 abl="${RCVC_ABLATION_DIR:-build/ablation}"
 arms="baseline dfa vda dfa_vda pc"
 # The recipe's cross-view warm-up and its last step with w_df = 0.005 (other values: for a
