@@ -423,10 +423,9 @@ TEST(DeformConv, DfaSizedCallIsFastAndAllocatesFewHundredMegabytes) {
   // oneDNN's reorders the call peaked at 258 MiB on the 2-core development machine.
   EXPECT_GT(peak_mb, 68.0);
   EXPECT_LT(peak_mb, 350.0);
-  // Loose, as the machine is shared. There it took ~850 ms forward + backward, of which ~700
-  // are page faults on freshly mmapped buffers (150 ms when glibc keeps them, e.g. with
-  // GLIBC_TUNABLES=glibc.malloc.mmap_threshold=...:glibc.malloc.trim_threshold=...).
-  EXPECT_LT(best_ms, 3000.0);
+  // The time is printed, not asserted (speed is bench_train_step's, docs/speed.md): ~850 ms
+  // forward + backward on the 2-core development machine, ~700 of them page faults on freshly
+  // mmapped buffers (150 ms when glibc keeps them, GLIBC_TUNABLES=glibc.malloc.mmap_threshold).
   ASSERT_TRUE(x.grad().defined() && off.grad().defined());
   EXPECT_GT(off.grad().abs().sum().item<double>(), 0.0);
 }
