@@ -362,6 +362,111 @@ TEST(AdaptationFeatures, StrideMetresAndFramesWithoutTf) {
   I.unload();
 }
 
+// stride_metres without use_tf_poses: TF decides which frames are far enough apart, PoseNet
+// still warps the windows. TF z 0, 0.2, 0.6, 0.7, 1.2, 1.3, 1.8: frames 0, 2, 4, 6 accepted,
+// windows (0,2,4) and (2,4,6), both on PoseNet, and no fallback counted (none was asked).
+TEST(AdaptationFeatures, StrideMetresWithoutTfPoses) {
+  const Frames F(7);
+  Instance I("fm", {{"use_tf_poses", V(false)},
+                    {"stride_metres", V(0.5)},
+                    {"tf_timeout", V(0.3)},
+                    {"odom_frame", V(std::string("odom"))}});
+  ros::Publisher pub_tf = I.nh.advertise<tf2_msgs::TFMessage>("/tf", 100);
+  ASSERT_TRUE(I.load());
+  ASSERT_TRUE(rcvc_test::spin_until([&] { return pub_tf.getNumSubscribers() >= 1; }, 10.0));
+  ros::WallDuration(0.5).sleep();
+  const double z[7] = {0, 0.2, 0.6, 0.7, 1.2, 1.3, 1.8};
+  const int windows_after[7] = {0, 0, 0, 0, 1, 1, 2};
+  const ros::Time t0 = ros::Time::now();
+  std::vector<ros::Time> st;
+  for (int i = 0; i < 7; ++i) {
+    st.push_back(t0 + ros::Duration(0.1 * i));
+    geometry_msgs::TransformStamped T;
+    T.header.stamp = st.back();
+    T.header.frame_id = "odom";
+    T.child_frame_id = "cam";
+    T.transform.translation.z = z[i];
+    T.transform.rotation.w = 1.0;
+    tf2_msgs::TFMessage m;
+    m.transforms.push_back(T);
+    pub_tf.publish(m);
+    ros::WallDuration(0.05).sleep();  // TF before its image
+    I.publish(F.images[i], F.info, st.back());
+    const size_t w = windows_after[i];
+    if (w > 0 && windows_after[i - 1] != int(w)) {
+      ASSERT_TRUE(I.wait_windows(w)) << "window " << w << " after frame " << i;
+    } else {
+      rcvc_test::spin_until([] { return false; }, 0.4);
+    }
+  }
+  const auto d = I.wait_diag("frames in", "7");
+  ASSERT_FALSE(d.name.empty());
+  ASSERT_EQ(I.cons.size(), 2u);
+  const int idx[2][3] = {{0, 2, 4}, {2, 4, 6}};
+  for (int j = 0; j < 2; ++j) {
+    EXPECT_EQ(I.cons[j]->previous_stamp, st[idx[j][0]]) << j;
+    EXPECT_EQ(I.cons[j]->header.stamp, st[idx[j][1]]) << j;
+    EXPECT_EQ(I.cons[j]->next_stamp, st[idx[j][2]]) << j;
+    EXPECT_EQ(I.cons[j]->pose_source, "posenet") << j;
+  }
+  EXPECT_EQ(Instance::value(d, "frames accepted (stride)"), "4");
+  EXPECT_EQ(Instance::value(d, "windows"), "2");
+  std::printf("stride_metres without use_tf_poses: %zu windows, accepted %s, pose source %s\n",
+              I.cons.size(), Instance::value(d, "frames accepted (stride)").c_str(),
+              I.cons[0]->pose_source.c_str());
+  I.unload();
+}
+
+// steps_per_window and checkpoint_every by count: 3 Adam steps per kept window,
+// checkpoint_every 4 kept steps. Window 0 is held out (holdout_every 1000), windows 1-3 kept
+// (the guard cannot refuse at threshold 1000): steps base+3, +6, +9; since the last
+// checkpoint 3, then 6 >= 4 (a checkpoint at base+6, the count restarts), then 3: exactly
+// one checkpoint, named base+6.
+TEST(AdaptationFeatures, StepsPerWindowAndCheckpointEveryByCount) {
+  const Frames F(6);
+  const fs::path dir = g_dir / "count_ckpt";
+  fs::create_directories(dir);
+  Instance I("fk", {{"fine_tune", V(true)},
+                    {"steps_per_window", V(3)},
+                    {"checkpoint_every", V(4)},
+                    {"checkpoint_dir", V(dir.string())},
+                    {"holdout_every", V(1000)},
+                    {"guard_threshold", V(1000.0)},
+                    {"max_update_rate", V(0.0)},
+                    {"snapshot_every", V(0)},
+                    {"save_on_shutdown", V(false)},
+                    {"model_key", V(std::string("fk"))}});
+  ASSERT_TRUE(I.load());
+  ros::WallDuration(0.3).sleep();
+  const ros::Time t0 = ros::Time::now();
+  for (int i = 0; i < 6; ++i) {
+    I.publish(F.images[i], F.info, t0 + ros::Duration(0.1 * i));
+    if (i >= 2) {
+      ASSERT_TRUE(I.wait_windows(size_t(i - 1))) << "window after frame " << i;
+    } else {
+      ros::WallDuration(0.1).sleep();
+    }
+  }
+  ASSERT_EQ(I.cons.size(), 4u);
+  const uint64_t base = I.cons[0]->step;
+  EXPECT_TRUE(I.cons[0]->held_out);
+  for (size_t j = 1; j < 4; ++j) {
+    EXPECT_TRUE(I.cons[j]->updated) << j;
+    EXPECT_EQ(I.cons[j]->step, base + 3 * j) << j;
+  }
+  const auto files = checkpoints_in(dir);
+  ASSERT_EQ(files.size(), 1u);
+  char prefix[32];
+  std::snprintf(prefix, sizeof(prefix), "adapt_step%08llu_",
+                static_cast<unsigned long long>(base + 6));
+  EXPECT_EQ(files[0].filename().string().rfind(prefix, 0), 0u) << files[0];
+  std::printf("steps_per_window 3, checkpoint_every 4: steps %llu -> %llu, checkpoint %s\n",
+              static_cast<unsigned long long>(base),
+              static_cast<unsigned long long>(I.cons.back()->step),
+              files[0].filename().string().c_str());
+  I.unload();
+}
+
 // Frames 50 ms apart while each training window takes far longer: windows waiting in the
 // slot are replaced by newer ones. Every window formed is either published or counted
 // skipped, the newest one is processed, and save_on_shutdown false writes nothing.
