@@ -7,6 +7,7 @@
 // diagnostics' fit counts add up to the frames sent, and its frames-without-scale count
 // equals the frames that got no depth/image.
 #include <diagnostic_msgs/DiagnosticArray.h>
+#include <dynamic_reconfigure/Reconfigure.h>
 #include <gtest/gtest.h>
 #include <ros/ros.h>
 #include <sensor_msgs/CameraInfo.h>
@@ -203,6 +204,36 @@ TEST(CameraHeightNodelet, ShippedRelativeModelPublishesMetresOnAnUnseenTown) {
   EXPECT_LT(std::abs(median_ratio - 1.0), 0.10);  // metres within 10 %
   EXPECT_LT(abs_rel, 0.25);
   EXPECT_EQ(diag["scale mode"], "camera_height");
+
+  // camera_height at run time (dynamic_reconfigure): 1.65 -> 3.3 m doubles the metres of
+  // the next frame at once (the smoothing window keeps fitted heights, not scales): the last
+  // town frame sent again under a new stamp comes out 2x its first publication.
+  dynamic_reconfigure::Reconfigure srv;
+  dynamic_reconfigure::DoubleParameter p;
+  p.name = "camera_height";
+  p.value = 3.3;
+  srv.request.config.doubles.push_back(p);
+  ASSERT_TRUE(ros::service::call("/h/rcvc_depth/set_parameters", srv));
+  const ros::Time again(1700000000.0 + 0.1 * n);
+  info.publish(to_info(seq.camera(), again));
+  image.publish(to_image(frame.rgb, again));
+  ASSERT_TRUE(rcvc_test::spin_until([&] { return depth.at(again) != nullptr; }, 60.0))
+      << rcvc_test::read_bytes(log);
+  const auto before = depth.at(stamps.back()), after = depth.at(again);
+  ASSERT_NE(before, nullptr);
+  ASSERT_EQ(after->data.size(), before->data.size());
+  const float* a = reinterpret_cast<const float*>(after->data.data());
+  const float* b = reinterpret_cast<const float*>(before->data.data());
+  std::vector<double> r;
+  for (size_t k = 0; k < size_t(after->width) * after->height; ++k)
+    if (std::isfinite(a[k]) && std::isfinite(b[k]) && b[k] > 0) r.push_back(a[k] / b[k]);
+  ASSERT_FALSE(r.empty());
+  std::sort(r.begin(), r.end());
+  std::printf("camera_height 1.65 -> 3.3 m at run time: the same frame's depth x %.5f (pixels "
+              "%.5f..%.5f)\n", r[r.size() / 2], r.front(), r.back());
+  EXPECT_NEAR(r[r.size() / 2], 2.0, 2e-3);
+  EXPECT_NEAR(r.front(), 2.0, 1e-2);
+  EXPECT_NEAR(r.back(), 2.0, 1e-2);
   rcvc_test::stop_node(pid);
 }
 
