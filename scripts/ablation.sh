@@ -11,6 +11,12 @@
 # step 836 and beta from 837, gamma = w_pc = 0.005: the paper's gamma = 0.05 collapses the
 # depth within 15 steps, docs/training.md).
 #
+# Two pose sources (RCVC_ABLATION_POSES, default "dataset posenet"): the arms above with the
+# drives' known poses warping the sources (the metric recipe), and the same arms from the same
+# warm-ups with PoseNet's poses (the paper's setting; relative depth; Adam 2e-5 as the
+# shipped relative model, at which its fine-tune did not collapse: docs/training.md). Runs:
+# <folder>/s<seed>/<arm> and <folder>/s<seed>/posenet_<arm>.
+#
 # The arms advance together, stage by stage (RCVC_ABLATION_STAGES): every arm and seed
 # reaches a stage before any goes on to the next, so whenever the script stops there is a
 # complete table at the last stage every run reached. After each stage every run is scored
@@ -33,6 +39,7 @@ source "$(dirname "$0")/env.sh"
 cd "$RCVC_ROOT"
 threads="${RCVC_TRAIN_THREADS:-0}"
 seeds="${RCVC_ABLATION_SEEDS:-0 1 2}"
+poses="${RCVC_ABLATION_POSES:-dataset posenet}"
 stages="${RCVC_ABLATION_STAGES:-650 700 800 900 1000 1250 1500}"
 abl="${RCVC_ABLATION_DIR:-build/ablation}"
 arms="baseline dfa vda dfa_vda pc"
@@ -69,6 +76,13 @@ arm_flags() {  # the terms of an arm
     vda) echo "--no-dfa" ;;
     dfa_vda) echo "" ;;
     pc) echo "--no-dfa --no-vda --pc-loss" ;;
+  esac
+}
+
+pose_flags() {  # the pose source of a group of arms
+  case "$1" in
+    dataset) echo "" ;;
+    posenet) echo "--pose-source posenet --learning-rate 2e-5" ;;
   esac
 }
 
@@ -119,32 +133,43 @@ for data in synth unseen val; do
       --json "$abl/constant/${data}_median.json" > /dev/null 2>> "$abl/ablation.err"
 done
 
-n_runs=$(( $(echo $seeds | wc -w) * $(echo $arms | wc -w) ))
+n_runs=$(( $(echo $seeds | wc -w) * $(echo $arms | wc -w) * $(echo $poses | wc -w) ))
+table() {  # build/ablation/table.md from what is scored so far (never stops the runs)
+  /usr/bin/python3 scripts/ablation_table.py "$abl" --warmup "$warmup" > "$abl/table.md.tmp" &&
+    mv "$abl/table.md.tmp" "$abl/table.md" || true
+}
+advance() {  # run dir, seed, stage, pose source, arm: trains the run to the stage
+  local run="$1" seed="$2" stage="$3" pose="$4" arm="$5"
+  # shellcheck disable=SC2046
+  if [ "$stage" -le "$df_switch" ]; then
+    train "$run" "$seed" "$stage" $(arm_flags "$arm") $(pose_flags "$pose")
+  else
+    [ "$(step_of "$run")" -lt "$df_switch" ] &&
+      train "$run" "$seed" "$df_switch" $(arm_flags "$arm") $(pose_flags "$pose")
+    train "$run" "$seed" "$stage" $(arm_flags "$arm") $(pose_flags "$pose") --df-weight -1
+  fi
+}
 for stage in $stages; do
   k=0
-  for arm in $arms; do
-    for seed in $seeds; do
-      k=$((k + 1))
-      run="$abl/s$seed/$arm"
-      if [ ! -d "$run" ]; then  # the arm starts as a copy of its seed's warm-up
-        rm -rf "$run.tmp" && cp -r "$abl/s$seed/warmup" "$run.tmp" && mv "$run.tmp" "$run"
-        cp "$abl/s$seed/warmup.out" "$run.out" 2> /dev/null || true
-      fi
-      if [ "$(step_of "$run")" -lt "$stage" ]; then
-        progress "stage $stage: $arm seed $seed ($k/$n_runs) from step $(step_of "$run")"
-        # shellcheck disable=SC2046
-        if [ "$stage" -le "$df_switch" ]; then
-          train "$run" "$seed" "$stage" $(arm_flags "$arm")
-        else
-          [ "$(step_of "$run")" -lt "$df_switch" ] &&
-            train "$run" "$seed" "$df_switch" $(arm_flags "$arm")
-          train "$run" "$seed" "$stage" $(arm_flags "$arm") --df-weight -1
+  for pose in $poses; do
+    for arm in $arms; do
+      for seed in $seeds; do
+        k=$((k + 1))
+        run="$abl/s$seed/$([ "$pose" = dataset ] || echo "${pose}_")$arm"
+        if [ ! -d "$run" ]; then  # the arm starts as a copy of its seed's warm-up
+          rm -rf "$run.tmp" && cp -r "$abl/s$seed/warmup" "$run.tmp" && mv "$run.tmp" "$run"
+          cp "$abl/s$seed/warmup.out" "$run.out" 2> /dev/null || true
         fi
-      fi
-      # The scores belong to the checkpoint at this stage: a run already past it (a later
-      # stage started) keeps the scores it has.
-      [ "$(step_of "$run")" -eq "$stage" ] && evaluate "$run" "$stage"
+        if [ "$(step_of "$run")" -lt "$stage" ]; then
+          progress "stage $stage: $pose poses, $arm seed $seed ($k/$n_runs) from step $(step_of "$run")"
+          advance "$run" "$seed" "$stage" "$pose" "$arm"
+        fi
+        # The scores belong to the checkpoint at this stage: a run already past it (a later
+        # stage started) keeps the scores it has.
+        [ "$(step_of "$run")" -eq "$stage" ] && evaluate "$run" "$stage"
+      done
     done
+    table  # this pose source's arms are complete at this stage
   done
   progress "stage $stage: every run scored"
   # Inference cost of each arm's network (the losses are training-only: the same DepthNet).
@@ -162,7 +187,7 @@ for stage in $stages; do
         "$(echo "$info" | sed -n 's/.*: \([0-9.]*\) ms per frame.*/\1/p' | sort -g | head -n 1) |"
     done
   } > "$abl/inference.txt.tmp" && mv "$abl/inference.txt.tmp" "$abl/inference.txt"
-  /usr/bin/python3 scripts/ablation_table.py "$abl" --warmup "$warmup" > "$abl/table.md.tmp" && mv "$abl/table.md.tmp" "$abl/table.md"
+  table
 done
 progress "done"
 exit 0

@@ -65,14 +65,15 @@ def step_seconds(log_csv, after):
 
 
 class Ablation:
-    def __init__(self, folder):
+    def __init__(self, folder, prefix=""):
         self.folder = folder
+        self.prefix = prefix  # "" (known poses) or "posenet_"
         self.seeds = sorted(int(m.group(1)) for m in
                             (re.match(r"s(\d+)$", os.path.basename(p))
                              for p in glob.glob(os.path.join(folder, "s*"))) if m)
 
     def run(self, seed, arm):
-        return os.path.join(self.folder, "s%d" % seed, arm)
+        return os.path.join(self.folder, "s%d" % seed, self.prefix + arm)
 
     def stages_of(self, seed, arm):
         names = glob.glob(os.path.join(self.run(seed, arm), "eval", "*_unseen_metres.json"))
@@ -108,6 +109,10 @@ def paired(ab, arm, stage, town, scaling, subset, metric):
     return statistics.mean(d), statistics.stdev(d) / math.sqrt(len(d)), len(d)
 
 
+GROUPS = [("", "Known poses (the drives' poses.txt warp the sources: metric depth)", True),
+          ("posenet_", "PoseNet's poses (the paper's setting: relative depth, Adam 2e-5)", False)]
+
+
 def main(argv):
     folder = "build/ablation"
     stage = None
@@ -121,17 +126,28 @@ def main(argv):
             warmup = int(args.pop(0))
         else:
             folder = a
-    ab = Ablation(folder)
-    done = ab.complete_stages()
-    if not ab.seeds or not done:
-        print("ablation_table: no stage at which every arm of every seed (%s) is scored yet"
-              % (ab.seeds or "none"))
-        return 1
-    if stage is None:
-        stage = done[-1]
-    elif stage not in done:
-        print("ablation_table: stage %d is not complete (complete: %s)" % (stage, done))
-        return 2
+    printed = 0
+    for prefix, label, metric in GROUPS:
+        ab = Ablation(folder, prefix)
+        done = ab.complete_stages()
+        if not ab.seeds or not done:
+            print("# %s\n\nablation_table: no stage at which every arm of every seed (%s) is "
+                  "scored yet\n" % (label, ab.seeds or "none"))
+            continue
+        at = done[-1] if stage is None else stage
+        if at not in done:
+            print("# %s\n\nablation_table: stage %d is not complete (complete: %s)\n"
+                  % (label, at, done))
+            continue
+        print("# %s\n" % label)
+        report(ab, at, done, warmup, metric)
+        print()
+        printed += 1
+    return 0 if printed else 1
+
+
+def report(ab, stage, done, warmup, metric):
+    folder = ab.folder
     n = len(ab.seeds)
     print("## Ablation at step %d (%d cross-view steps after the %d-step warm-up), %d seeds (%s)\n"
           % (stage, stage - warmup, warmup, n, ", ".join(map(str, ab.seeds))))
@@ -147,10 +163,12 @@ def main(argv):
         c = load(const)["subsets"]["all"]
         print("| constant depth | %s |" % " | ".join(fmt(m, c[m]) for m in METRICS))
 
-    print("\nabs_rel by subset and town (mean ± std; metres: no scaling, the model is metric):\n")
+    print("\nabs_rel by subset and town (mean ± std%s):\n"
+          % ("; metres: no scaling, the model is metric" if metric else ", median-scaled"))
     cols = [("synth", "median", "motion", "test motion"), ("synth", "median", "static", "test static"),
-            ("unseen", "median", "all", "unseen town"), ("val", "median", "all", "validation town"),
-            ("synth", "metres", "all", "test, metres"), ("unseen", "metres", "all", "unseen, metres")]
+            ("unseen", "median", "all", "unseen town"), ("val", "median", "all", "validation town")]
+    if metric:
+        cols += [("synth", "metres", "all", "test, metres"), ("unseen", "metres", "all", "unseen, metres")]
     print("| arm | " + " | ".join(c[3] for c in cols) + " | unseen a1 |")
     print("|---" * (len(cols) + 2) + "|")
     for arm, label in ARMS:
@@ -163,10 +181,11 @@ def main(argv):
           "**bold** where |difference| > 2 standard errors, † where it also exceeds Student's "
           "t (two-sided 95 %%, n - 1 = %d degrees of freedom: %.2f standard errors) (n = %d seeds):\n"
           % (n - 1, T975.get(n - 1, 2.0), n))
-    diffs = cols[:0] + [("synth", "median", "all", "test abs_rel"),
-                        ("synth", "median", "motion", "motion"), ("synth", "median", "static", "static"),
-                        ("unseen", "median", "all", "unseen town"),
-                        ("synth", "metres", "all", "test, metres")]
+    diffs = [("synth", "median", "all", "test abs_rel"),
+             ("synth", "median", "motion", "motion"), ("synth", "median", "static", "static"),
+             ("unseen", "median", "all", "unseen town")]
+    if metric:
+        diffs.append(("synth", "metres", "all", "test, metres"))
     print("| arm | " + " | ".join(c[3] for c in diffs) + " | test a1 |")
     print("|---" * (len(diffs) + 2) + "|")
     for arm, label in ARMS[1:]:
@@ -200,7 +219,7 @@ def main(argv):
         base = mu if arm == "baseline" else base
         print("| %s | %.2f | %.2f |" % (label, mu, mu / base if base else float("nan")))
     timing = os.path.join(folder, "inference.txt")
-    if os.path.exists(timing):
+    if metric and os.path.exists(timing):
         with open(timing) as f:
             print("\n" + f.read().strip())
 
@@ -214,7 +233,6 @@ def main(argv):
         print("| %s | %s | %s | %.4f | %.3f |" % (
             label, "%.3f" % p[0] if p else "-", "%.3f" % p[1] if p else "-",
             mean_std(values(sc, "all", "abs_rel"))[0], mean_std(values(sc, "all", "a1"))[0]))
-    return 0
 
 
 if __name__ == "__main__":
