@@ -82,7 +82,8 @@ arm_flags() {  # the terms of an arm
 pose_flags() {  # the pose source of a group of arms
   case "$1" in
     dataset) echo "" ;;
-    posenet) echo "--pose-source posenet --learning-rate 2e-5" ;;
+    posenet) echo "--pose-source posenet --learning-rate 2e-5" \
+      "--trained-on rcvc_synth_seed_1,12_drives,320x96,PoseNet_poses(relative),ablation" ;;
   esac
 }
 

@@ -68,9 +68,11 @@ class Ablation:
     def __init__(self, folder, prefix=""):
         self.folder = folder
         self.prefix = prefix  # "" (known poses) or "posenet_"
-        self.seeds = sorted(int(m.group(1)) for m in
-                            (re.match(r"s(\d+)$", os.path.basename(p))
-                             for p in glob.glob(os.path.join(folder, "s*"))) if m)
+        seeds = sorted(int(m.group(1)) for m in
+                       (re.match(r"s(\d+)$", os.path.basename(p))
+                        for p in glob.glob(os.path.join(folder, "s*"))) if m)
+        # The seeds that have runs of this pose source.
+        self.seeds = [s for s in seeds if any(os.path.isdir(self.run(s, a)) for a, _ in ARMS)]
 
     def run(self, seed, arm):
         return os.path.join(self.folder, "s%d" % seed, self.prefix + arm)
