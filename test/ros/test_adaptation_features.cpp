@@ -192,6 +192,21 @@ double component_diff(const std::map<std::string, torch::Tensor>& a,
   return m;
 }
 
+// odom -> cam at `stamp`, `z` metres along the optical axis, then a pause so that the TF
+// arrives before the image of the same stamp.
+void publish_odom_z(ros::Publisher& pub, const ros::Time& stamp, double z) {
+  geometry_msgs::TransformStamped T;
+  T.header.stamp = stamp;
+  T.header.frame_id = "odom";
+  T.child_frame_id = "cam";
+  T.transform.translation.z = z;
+  T.transform.rotation.w = 1.0;
+  tf2_msgs::TFMessage m;
+  m.transforms.push_back(T);
+  pub.publish(m);
+  ros::WallDuration(0.05).sleep();
+}
+
 std::vector<fs::path> checkpoints_in(const fs::path& dir) {
   std::vector<fs::path> out;
   std::error_code ec;
@@ -316,16 +331,7 @@ TEST(AdaptationFeatures, StrideMetresAndFramesWithoutTf) {
   for (int i = 0; i < 12; ++i) {
     st.push_back(t0 + ros::Duration(0.1 * i));
     if (std::isfinite(z[i])) {
-      geometry_msgs::TransformStamped T;
-      T.header.stamp = st.back();
-      T.header.frame_id = "odom";
-      T.child_frame_id = "cam";
-      T.transform.translation.z = z[i];
-      T.transform.rotation.w = 1.0;
-      tf2_msgs::TFMessage m;
-      m.transforms.push_back(T);
-      pub_tf.publish(m);
-      ros::WallDuration(0.05).sleep();  // TF before its image
+      publish_odom_z(pub_tf, st.back(), z[i]);  // TF before its image
     }
     I.publish(F.images[i], F.info, st.back());
     const size_t w = windows_after[i];
@@ -381,16 +387,7 @@ TEST(AdaptationFeatures, StrideMetresWithoutTfPoses) {
   std::vector<ros::Time> st;
   for (int i = 0; i < 7; ++i) {
     st.push_back(t0 + ros::Duration(0.1 * i));
-    geometry_msgs::TransformStamped T;
-    T.header.stamp = st.back();
-    T.header.frame_id = "odom";
-    T.child_frame_id = "cam";
-    T.transform.translation.z = z[i];
-    T.transform.rotation.w = 1.0;
-    tf2_msgs::TFMessage m;
-    m.transforms.push_back(T);
-    pub_tf.publish(m);
-    ros::WallDuration(0.05).sleep();  // TF before its image
+    publish_odom_z(pub_tf, st.back(), z[i]);  // TF before its image
     I.publish(F.images[i], F.info, st.back());
     const size_t w = windows_after[i];
     if (w > 0 && windows_after[i - 1] != int(w)) {
