@@ -30,20 +30,22 @@ double now_ms() {
       .count();
 }
 
-// Medians of f() with the inference path off ("before") and on, alternating.
+// Medians of f() with a switch off ("before") and on, alternating; by default the
+// inference path's.
 struct Paired {
   double before, after;
 };
-Paired paired(int repeats, const std::function<void()>& f) {
+Paired paired(int repeats, const std::function<void()>& f,
+              std::atomic<bool>& on_switch = onednn_inference_enabled()) {
   std::vector<double> t[2];
   for (int i = 0; i < 2 * repeats; ++i) {
     const bool on = i % 2 == 1;
-    onednn_inference_enabled() = on;
+    on_switch = on;
     const double t0 = now_ms();
     f();
     t[on].push_back(now_ms() - t0);
   }
-  onednn_inference_enabled() = true;
+  on_switch = true;
   return {rcvc_bench::median(t[0]), rcvc_bench::median(t[1])};
 }
 
@@ -95,6 +97,10 @@ int main(int argc, char** argv) {
   }
   // The consistency alone (fine_tune off: the weights never change) and its parts.
   const Paired eval = paired(repeats, [&] { a.evaluate(frames[1], frames[2], frames[3]); });
+  // Both on the inference path: one forward per frame ("before") against the window's
+  // frames sharing each network's forward.
+  const Paired shared = paired(
+      repeats, [&] { a.evaluate(frames[1], frames[2], frames[3]); }, shared_forwards_enabled());
   Trainer& t = a.trainer();
   const torch::Tensor x0 = frames[1].image, x1 = frames[2].image;
   Paired depth, pose, dfa;
@@ -136,6 +142,7 @@ int main(int argc, char** argv) {
   std::printf("before (onednn_inference_enabled() off), alternating in this process, %d each:\n",
               repeats);
   print_paired("consistency (fine_tune off)", eval);
+  print_paired("  one forward per frame -> shared", shared);
   print_paired("  DepthNet forward (of 3)", depth);
   print_paired("  PoseNet pair (of 2)", pose);
   print_paired("  OffsetNet DFA term (of 2)", dfa);

@@ -4,6 +4,7 @@
 
 #include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/losses/photometric.h"
+#include "rcvc_depth/core/nets/layout.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -17,6 +18,39 @@ torch::Tensor resize(const torch::Tensor& x, int64_t h, int64_t w, bool area) {
   auto o = F::InterpolateFuncOptions().size(std::vector<int64_t>{h, w});
   if (area) return F::interpolate(x, o.mode(torch::kArea));
   return F::interpolate(x, o.mode(torch::kBilinear).align_corners(false));
+}
+
+// DepthNet on each frame (frame id -> input). When no batch norm follows its batch
+// (frames_independent: eval mode, or frozen) and the inputs share a size, all frames go
+// through one forward, which is the same per frame up to convolution rounding and, at
+// batch 1, fewer and fuller convolutions (issue 15: the adaptation window's consistency).
+std::map<int, DepthDecoderOutput> depth_forwards(DepthModel& depth,
+                                                 const std::map<int, torch::Tensor>& inputs) {
+  std::map<int, DepthDecoderOutput> out;
+  bool batch = inputs.size() > 1 && frames_independent(*depth.encoder()) &&
+               frames_independent(*depth.decoder());
+  std::vector<torch::Tensor> xs;
+  for (const auto& kv : inputs) {
+    batch = batch && kv.second.sizes() == inputs.begin()->second.sizes();
+    xs.push_back(kv.second);
+  }
+  if (!batch) {
+    for (const auto& [f, x] : inputs) out.emplace(f, depth.forward(x));
+    return out;
+  }
+  const DepthDecoderOutput all = depth.forward(torch::cat(xs, 0));
+  const int64_t b = xs[0].size(0);
+  auto slice = [b](const std::vector<torch::Tensor>& ts, int64_t k) {
+    std::vector<torch::Tensor> r;
+    for (const auto& t : ts) r.push_back(t.defined() ? t.narrow(0, k * b, b) : t);
+    return r;
+  };
+  int64_t k = 0;
+  for (const auto& kv : inputs) {
+    out.emplace(kv.first, DepthDecoderOutput{slice(all.disp, k), slice(all.features, k)});
+    ++k;
+  }
+  return out;
 }
 
 }  // namespace
@@ -48,28 +82,36 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
   DepthDecoderOutput out;
   {
     RECORD_USER_SCOPE("rcvc::depthnet");
-    out = depth.forward(input(0));
     const bool need_source_depth = (cfg.use_dfa && cfg.use_df) || cfg.use_vda || cfg.use_pc;
+    std::map<int, torch::Tensor> frames{{0, input(0)}};
     if (need_source_depth) {
-      for (int f : sources) src_out.emplace(f, depth.forward(input(f)));
+      for (int f : sources) frames.emplace(f, input(f));
     }
+    src_out = depth_forwards(depth, frames);
+    out = src_out.at(0);
+    src_out.erase(0);
   }
   torch::Tensor pose_sup = zero;
   {
     RECORD_USER_SCOPE("rcvc::posenet");
+    // PoseNet where no pose is given, or to supervise it by the given ones.
+    std::map<int, torch::Tensor> pairs;
+    for (int f : sources) {
+      if (!(poses && poses->count(f)) || cfg.pose_supervision > 0) pairs.emplace(f, input(f));
+    }
+    const std::map<int, torch::Tensor> T = pose->transforms(input(0), pairs);
     for (int f : sources) {
       if (poses && poses->count(f)) {
         L.poses[f] = poses->at(f);
         if (cfg.pose_supervision > 0) {
-          const torch::Tensor T = pose->transform(input(0), input(f), f);
-          const torch::Tensor d = (T.slice(1, 0, 3) - L.poses[f].slice(1, 0, 3)).abs();
+          const torch::Tensor d = (T.at(f).slice(1, 0, 3) - L.poses[f].slice(1, 0, 3)).abs();
           pose_sup = pose_sup +
                      (cfg.pose_rotation_weight * d.slice(2, 0, 3).sum() + d.slice(2, 3, 4).sum()) /
                          double(d.numel());
-          L.posenet_poses[f] = T.detach();
+          L.posenet_poses[f] = T.at(f).detach();
         }
       } else {
-        L.poses[f] = pose->transform(input(0), input(f), f);
+        L.poses[f] = T.at(f);
         L.posenet_poses[f] = L.poses[f].detach();
       }
     }
@@ -116,15 +158,19 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
     TORCH_CHECK(offset != nullptr, "compute_objective: DFA needs an OffsetNet");
     const int64_t level = (*offset)->options().depth_feature_level;
     torch::Tensor re = zero, df = zero;
+    std::vector<torch::Tensor> source_images, source_features;
     for (int f : sources) {
-      if (!cfg.use_df) {
-        re = re + (*offset)->reconstruction_loss(target, images.at(f));
-        continue;
+      source_images.push_back(images.at(f));
+      if (cfg.use_df) source_features.push_back(src_out.at(f).features.at(level));
+    }
+    if (!cfg.use_df) {
+      for (const auto& r : (*offset)->reconstruction_losses(target, source_images)) re = re + r;
+    } else {
+      for (const DfaTerms& t : (*offset)->dfa_losses(target, source_images, out.features.at(level),
+                                                     source_features, cfg.normalise_df)) {
+        re = re + t.re;
+        df = df + t.df;
       }
-      const DfaTerms t = (*offset)->dfa_loss(target, images.at(f), out.features.at(level),
-                                             src_out.at(f).features.at(level), cfg.normalise_df);
-      re = re + t.re;
-      df = df + t.df;
     }
     L.re = re / double(sources.size());
     L.df = df / double(sources.size());

@@ -49,6 +49,52 @@ TEST(Photometric, SsimOfAnImageWithItselfIsZero) {
   EXPECT_GT(ssim(x, torch::rand({2, 3, 24, 40})).mean().item<double>(), 0.2);
 }
 
+// ssim's 3x3 means are sums of shifted views (faster than LibTorch's avg_pool2d): its map
+// and both gradients equal those of the plain formula with avg_pool2d, written out here,
+// on images in [0, 1] and in channels-last layout (as the training path gives them).
+TEST(Photometric, SsimEqualsTheAvgPoolFormulaWithItsGradients) {
+  auto reference = [](const torch::Tensor& x, const torch::Tensor& y) {
+    namespace F = torch::nn::functional;
+    const auto pad = F::PadFuncOptions({1, 1, 1, 1}).mode(torch::kReflect);
+    const torch::Tensor xp = F::pad(x, pad), yp = F::pad(y, pad);
+    auto pool = [](const torch::Tensor& t) { return torch::avg_pool2d(t, 3, 1); };
+    const torch::Tensor mx = pool(xp), my = pool(yp);
+    const torch::Tensor sx = pool(xp * xp) - mx * mx, sy = pool(yp * yp) - my * my;
+    const torch::Tensor sxy = pool(xp * yp) - mx * my;
+    const torch::Tensor n = (2 * mx * my + 0.01 * 0.01) * (2 * sxy + 0.03 * 0.03);
+    const torch::Tensor d = (mx * mx + my * my + 0.01 * 0.01) * (sx + sy + 0.03 * 0.03);
+    return torch::clamp((1 - n / d) / 2, 0, 1);
+  };
+  torch::manual_seed(3);
+  for (bool channels_last : {false, true}) {
+    const auto layout =
+        channels_last ? torch::MemoryFormat::ChannelsLast : torch::MemoryFormat::Contiguous;
+    const torch::Tensor x0 = torch::rand({2, 3, 30, 52}).contiguous(layout);
+    const torch::Tensor y0 = (0.7 * x0 + 0.3 * torch::rand({2, 3, 30, 52})).contiguous(layout);
+    const torch::Tensor w = torch::rand({2, 3, 30, 52});  // weights of the pixels' errors
+    double worst_map = 0, worst_grad = 0;
+    std::vector<torch::Tensor> grads[2];
+    for (int r = 0; r < 2; ++r) {
+      torch::Tensor x = x0.clone().requires_grad_(), y = y0.clone().requires_grad_();
+      const torch::Tensor m = r == 0 ? ssim(x, y) : reference(x, y);
+      (m * w).sum().backward();
+      grads[r] = {m.detach(), x.grad(), y.grad()};
+    }
+    worst_map = (grads[0][0] - grads[1][0]).abs().max().item<double>();
+    for (int k : {1, 2}) {
+      worst_grad = std::max(
+          worst_grad,
+          ((grads[0][k] - grads[1][k]).abs().max() / grads[1][k].abs().max()).item<double>());
+    }
+    std::printf("channels-last %d: ssim map max |diff| %.3g, gradients max |diff| / max %.3g\n",
+                int(channels_last), worst_map, worst_grad);
+    // float32's E[x^2] - mu^2 in both (the reference test measures ~3e-6 of it).
+    EXPECT_LE(worst_map, 2e-5);
+    EXPECT_LE(worst_grad, 1e-4);
+    EXPECT_GT(grads[1][0].mean().item<double>(), 0.05);  // not a trivial pair
+  }
+}
+
 TEST(Photometric, SmoothnessOfConstantDisparityIsZero) {
   torch::Tensor img = torch::rand({2, 3, 24, 40});
   EXPECT_EQ(smoothness_loss(torch::full({2, 1, 24, 40}, 0.3), img).item<double>(), 0.0);

@@ -263,3 +263,99 @@ TEST_F(Objective, TrainingLayoutsAndTheSharedIdentityKeepTheLosses) {
               fast.photometric.item<double>(), ph);
   EXPECT_NEAR(fast.photometric.item<double>(), ph, 1e-6 * std::max(1.0, ph));
 }
+
+// The frames of a window share one forward of each network when no batch norm follows
+// its batch (core/nets/layout.h, frames_independent): eval mode, the adaptation window's
+// consistency, and frozen batch norm, its fine-tuning. The terms (and the gradients) are
+// those of one forward per frame, and a window at batch 1 takes one DepthNet and one
+// PoseNet forward instead of three and two. A network whose batch norm follows the batch
+// (training) keeps one forward per frame: its terms are exactly those of the reference.
+TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
+  torch::manual_seed(0);
+  DepthModel depth(small_card());
+  PoseNet pose(18);
+  OffsetNet offset;
+  const ObjectiveConfig cfg;
+  std::vector<torch::Tensor> params;
+  for (auto* m : std::vector<torch::nn::Module*>{depth.encoder().get(), depth.decoder().get(),
+                                                 pose.get(), offset.get()}) {
+    for (auto& p : m->parameters()) params.push_back(p);
+  }
+  auto worst_term = [](const LossTerms& a, const LossTerms& b) {
+    double worst = 0;
+    for (auto t : {&LossTerms::total, &LossTerms::photometric, &LossTerms::smoothness,
+                   &LossTerms::re, &LossTerms::df, &LossTerms::vda}) {
+      const double x = (a.*t).item<double>(), y = (b.*t).item<double>();
+      worst = std::max(worst, std::abs(x - y) / std::max(std::abs(y), 1e-12));
+    }
+    for (int f : {-1, 1})
+      worst = std::max(worst, (a.poses.at(f) - b.poses.at(f)).abs().max().item<double>());
+    return worst;
+  };
+
+  // The consistency: eval mode, no autograd (the inference path), convolutions counted.
+  depth.eval();
+  pose->eval();
+  offset->eval();
+  auto consistency = [&](bool shared) {
+    shared_forwards_enabled() = shared;
+    torch::NoGradGuard no_grad;
+    compute_objective(depth, pose, &offset, batch_, cfg);  // first sizes: packs, choices
+    const int64_t c0 = PackedConv::runs() + PackedConv::unpacked_runs();
+    LossTerms L = compute_objective(depth, pose, &offset, batch_, cfg);
+    const int64_t convs = PackedConv::runs() + PackedConv::unpacked_runs() - c0;
+    shared_forwards_enabled() = true;
+    return std::make_pair(L, convs);
+  };
+  const auto [shared, convs_shared] = consistency(true);
+  const auto [own, convs_own] = consistency(false);
+  const double eval_worst = worst_term(shared, own);
+  std::printf(
+      "eval: worst relative term difference %.3g; convolutions %ld "
+      "shared, %ld one forward per frame\n",
+      eval_worst, long(convs_shared), long(convs_own));
+  EXPECT_LT(eval_worst, 1e-5);
+  // DepthNet 34 convolutions a forward (test_nets), PoseNet's encoder 20 and decoder 4,
+  // OffsetNet's extraction 4 and alignment 6 (its 1x1 of f_dc uncounted). Shared: one
+  // forward of each, the reference's features extracted once. Own: three DepthNet
+  // forwards, two PoseNet pairs, and per source both extractions and an alignment.
+  EXPECT_EQ(convs_shared, 34 + 24 + (4 + 6));
+  EXPECT_EQ(convs_own, 3 * 34 + 2 * 24 + 2 * (4 + 4 + 6));
+
+  // Fine-tuning with frozen batch norm: the modules in eval mode, autograd on.
+  auto fine_tune = [&](bool shared) {
+    shared_forwards_enabled() = shared;
+    const LossTerms L = compute_objective(depth, pose, &offset, batch_, cfg);
+    const auto grads = torch::autograd::grad({L.total}, params, {}, false, false, true);
+    shared_forwards_enabled() = true;
+    return std::make_pair(L, grads);
+  };
+  const auto [ft_shared, g_shared] = fine_tune(true);
+  const auto [ft_own, g_own] = fine_tune(false);
+  double diff = 0, norm = 0;
+  for (size_t i = 0; i < params.size(); ++i) {
+    if (!g_own[i].defined()) continue;
+    ASSERT_TRUE(g_shared[i].defined()) << "parameter " << i;
+    diff += (g_shared[i] - g_own[i]).pow(2).sum().item<double>();
+    norm += g_own[i].pow(2).sum().item<double>();
+  }
+  const double ft_worst = worst_term(ft_shared, ft_own);
+  std::printf("frozen batch norm: worst relative term difference %.3g, gradient %.3g\n", ft_worst,
+              std::sqrt(diff / norm));
+  EXPECT_LT(ft_worst, 1e-5);
+  EXPECT_LT(std::sqrt(diff / norm), 1e-4);
+
+  // Batch norm in training mode: DepthNet and PoseNet keep their own forwards per frame
+  // (sharing would mix the frames' statistics), so the terms equal the reference's.
+  depth.train(true);
+  pose->train(true);
+  torch::manual_seed(1);
+  const LossTerms tr_shared = compute_objective(depth, pose, &offset, batch_, cfg);
+  shared_forwards_enabled() = false;
+  const LossTerms tr_own = compute_objective(depth, pose, &offset, batch_, cfg);
+  shared_forwards_enabled() = true;
+  const double tr_depth = (tr_shared.disp - tr_own.disp).abs().max().item<double>();
+  std::printf("batch norm training: disparity difference %.3g\n", tr_depth);
+  EXPECT_EQ(tr_depth, 0.0);
+  EXPECT_EQ((tr_shared.poses.at(1) - tr_own.poses.at(1)).abs().max().item<double>(), 0.0);
+}

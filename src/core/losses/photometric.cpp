@@ -7,10 +7,25 @@ namespace core {
 
 namespace F = torch::nn::functional;
 
+namespace {
+
+// avg_pool2d(t, 3, 1) as the sum of shifted views, rows then columns: LibTorch 1.13's
+// avg_pool2d runs a scalar loop per output on NCHW maps (2.0 ms on [1, 3, 98, 322] here,
+// against 0.5 ms for these five vectorised additions, Debian's PyTorch 1.13, 2 threads).
+// The same means up to rounding (the order of the nine additions; ~2e-7); autograd
+// through the views as through any slicing.
+torch::Tensor mean3x3(const torch::Tensor& t) {
+  const int64_t h = t.size(-2) - 2, w = t.size(-1) - 2;
+  const torch::Tensor rows = t.narrow(-1, 0, w) + t.narrow(-1, 1, w) + t.narrow(-1, 2, w);
+  return (rows.narrow(-2, 0, h) + rows.narrow(-2, 1, h) + rows.narrow(-2, 2, h)) * (1.0 / 9.0);
+}
+
+}  // namespace
+
 torch::Tensor ssim(const torch::Tensor& x, const torch::Tensor& y) {
   const auto pad = F::PadFuncOptions({1, 1, 1, 1}).mode(torch::kReflect);
   const torch::Tensor xp = F::pad(x, pad), yp = F::pad(y, pad);
-  auto pool = [](const torch::Tensor& t) { return torch::avg_pool2d(t, 3, 1); };
+  auto pool = [](const torch::Tensor& t) { return mean3x3(t); };
   const torch::Tensor mu_x = pool(xp), mu_y = pool(yp);
   const torch::Tensor sigma_x = pool(xp * xp) - mu_x * mu_x;
   const torch::Tensor sigma_y = pool(yp * yp) - mu_y * mu_y;

@@ -18,11 +18,16 @@ constexpr double kSlope = 0.1;  // every LeakyReLU's
 nn::LeakyReLU lrelu() { return nn::LeakyReLU(nn::LeakyReLUOptions().negative_slope(kSlope)); }
 
 // A Sequential of Conv2d, LeakyReLU and PixelShuffle on the inference path: each
-// convolution through inference_conv2d, the activations in place.
-torch::Tensor run_inference(const nn::Sequential& seq, torch::Tensor x) {
+// convolution through inference_conv2d with its own pack (packs[i] for the i-th), the
+// activations in place.
+template <size_t N>
+torch::Tensor run_inference(const nn::Sequential& seq, torch::Tensor x,
+                            std::array<PackedConv, N>& packs) {
+  size_t i = 0;
   for (const auto& m : seq->children()) {
     if (auto conv = std::dynamic_pointer_cast<nn::Conv2dImpl>(m)) {
-      x = inference_conv2d(x, nn::Conv2d(conv));
+      TORCH_CHECK(i < N, "OffsetNet: more convolutions than packs");
+      x = inference_conv2d(x, nn::Conv2d(conv), &packs[i++]);
     } else if (m->as<nn::LeakyReLU>()) {
       torch::leaky_relu_(x, kSlope);
     } else if (const auto* p = m->as<nn::PixelShuffle>()) {
@@ -61,7 +66,7 @@ bool OffsetNetImpl::takes_inference_path() const {
 
 torch::Tensor OffsetNetImpl::extract(const torch::Tensor& image) {
   const torch::Tensor x = training_layout((image - 0.45) / 0.225);
-  return takes_inference_path() ? run_inference(phi_, x) : phi_->forward(x);
+  return takes_inference_path() ? run_inference(phi_, x, phi_packs_) : phi_->forward(x);
 }
 
 AlignmentOutput OffsetNetImpl::align(const torch::Tensor& feature_src,
@@ -69,9 +74,11 @@ AlignmentOutput OffsetNetImpl::align(const torch::Tensor& feature_src,
   AlignmentOutput out;
   const torch::Tensor both = torch::cat({feature_src, feature_ref}, 1);
   if (takes_inference_path()) {
-    out.offset = inference_conv2d(run_inference(offset_head_, both), offset_out_);
+    out.offset =
+        inference_conv2d(run_inference(offset_head_, both, head_packs_), offset_out_, &out_pack_);
     out.aligned = dcn_(feature_src, out.offset);  // deform_conv2d: its 1x1 on oneDNN
-    out.reconstructed = run_inference(re_, torch::leaky_relu(out.aligned, kSlope)).sigmoid_();
+    out.reconstructed =
+        run_inference(re_, torch::leaky_relu(out.aligned, kSlope), re_packs_).sigmoid_();
     return out;
   }
   out.offset = offset_out_(offset_head_->forward(both));
@@ -84,6 +91,26 @@ torch::Tensor OffsetNetImpl::deform(const torch::Tensor& feature, const torch::T
   return dcn_(feature, offset);
 }
 
+namespace {
+
+// L_DFA's terms for one source from its reconstruction and its aligned depth feature.
+DfaTerms dfa_terms(const torch::Tensor& reconstructed, const torch::Tensor& image_ref,
+                   const torch::Tensor& depth_feature_ref, const torch::Tensor& aligned,
+                   bool normalise) {
+  DfaTerms t;
+  t.re = (reconstructed - image_ref).pow(2).mean();
+  t.df = (depth_feature_ref - aligned).pow(2).mean();
+  if (normalise) {
+    // Per-channel spatial variance of each side: what alignment has to explain.
+    auto spatial_var = [](const torch::Tensor& f) { return f.flatten(2).var(2, false).mean(); };
+    t.df = t.df / (0.5 * (spatial_var(depth_feature_ref) + spatial_var(aligned)) + 1e-4);
+  }
+  t.dfa = t.re + t.df;
+  return t;
+}
+
+}  // namespace
+
 torch::Tensor OffsetNetImpl::reconstruction_loss(const torch::Tensor& image_ref,
                                                  const torch::Tensor& image_src) {
   const AlignmentOutput a = align(extract(image_src), extract(image_ref));
@@ -94,17 +121,62 @@ DfaTerms OffsetNetImpl::dfa_loss(const torch::Tensor& image_ref, const torch::Te
                                  const torch::Tensor& depth_feature_ref,
                                  const torch::Tensor& depth_feature_src, bool normalise) {
   const AlignmentOutput a = align(extract(image_src), extract(image_ref));
-  DfaTerms t;
-  t.re = (a.reconstructed - image_ref).pow(2).mean();
-  const torch::Tensor aligned = deform(depth_feature_src, a.offset);
-  t.df = (depth_feature_ref - aligned).pow(2).mean();
-  if (normalise) {
-    // Per-channel spatial variance of each side: what alignment has to explain.
-    auto spatial_var = [](const torch::Tensor& f) { return f.flatten(2).var(2, false).mean(); };
-    t.df = t.df / (0.5 * (spatial_var(depth_feature_ref) + spatial_var(aligned)) + 1e-4);
+  return dfa_terms(a.reconstructed, image_ref, depth_feature_ref,
+                   deform(depth_feature_src, a.offset), normalise);
+}
+
+AlignmentOutput OffsetNetImpl::align_sources(const torch::Tensor& image_ref,
+                                             const std::vector<torch::Tensor>& image_src) {
+  TORCH_CHECK(!image_src.empty(), "OffsetNet: no source frames");
+  const int64_t b = image_ref.size(0), n = int64_t(image_src.size());
+  std::vector<torch::Tensor> images{image_ref};
+  images.insert(images.end(), image_src.begin(), image_src.end());
+  const torch::Tensor features = extract(torch::cat(images, 0));
+  const torch::Tensor ref = features.narrow(0, 0, b);
+  return align(features.narrow(0, b, n * b), n == 1 ? ref : ref.repeat({n, 1, 1, 1}));
+}
+
+std::vector<torch::Tensor> OffsetNetImpl::reconstruction_losses(
+    const torch::Tensor& image_ref, const std::vector<torch::Tensor>& image_src) {
+  std::vector<torch::Tensor> re;
+  if (!shared_forwards_enabled()) {
+    for (const auto& src : image_src) re.push_back(reconstruction_loss(image_ref, src));
+    return re;
   }
-  t.dfa = t.re + t.df;
-  return t;
+  const AlignmentOutput a = align_sources(image_ref, image_src);
+  const int64_t b = image_ref.size(0);
+  for (size_t k = 0; k < image_src.size(); ++k) {
+    re.push_back((a.reconstructed.narrow(0, int64_t(k) * b, b) - image_ref).pow(2).mean());
+  }
+  return re;
+}
+
+std::vector<DfaTerms> OffsetNetImpl::dfa_losses(const torch::Tensor& image_ref,
+                                                const std::vector<torch::Tensor>& image_src,
+                                                const torch::Tensor& depth_feature_ref,
+                                                const std::vector<torch::Tensor>& depth_feature_src,
+                                                bool normalise) {
+  TORCH_CHECK(image_src.size() == depth_feature_src.size(),
+              "OffsetNet: one depth feature per source frame");
+  std::vector<DfaTerms> terms;
+  if (!shared_forwards_enabled()) {
+    for (size_t k = 0; k < image_src.size(); ++k) {
+      terms.push_back(
+          dfa_loss(image_ref, image_src[k], depth_feature_ref, depth_feature_src[k], normalise));
+    }
+    return terms;
+  }
+  const AlignmentOutput a = align_sources(image_ref, image_src);
+  const torch::Tensor aligned = deform(
+      depth_feature_src.size() == 1 ? depth_feature_src[0] : torch::cat(depth_feature_src, 0),
+      a.offset);
+  const int64_t b = image_ref.size(0);
+  for (size_t k = 0; k < image_src.size(); ++k) {
+    const int64_t at = int64_t(k) * b;
+    terms.push_back(dfa_terms(a.reconstructed.narrow(0, at, b), image_ref, depth_feature_ref,
+                              aligned.narrow(0, at, b), normalise));
+  }
+  return terms;
 }
 
 }  // namespace core

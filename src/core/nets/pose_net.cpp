@@ -12,13 +12,41 @@ PoseNetImpl::PoseNetImpl(int num_layers) {
   decoder = register_module("pose", PoseDecoder(encoder->num_ch_enc(), 1, 2));
 }
 
+namespace {
+
+// Monodepth2's order: the pair in temporal order (source first for earlier frames).
+torch::Tensor ordered_pair(const torch::Tensor& target, const torch::Tensor& source, int frame_id) {
+  return frame_id < 0 ? torch::cat({source, target}, 1) : torch::cat({target, source}, 1);
+}
+
+}  // namespace
+
 torch::Tensor PoseNetImpl::transform(const torch::Tensor& target, const torch::Tensor& source,
                                      int frame_id) {
-  const torch::Tensor pair =
-      frame_id < 0 ? torch::cat({source, target}, 1) : torch::cat({target, source}, 1);
-  auto [axisangle, translation] = predict(pair);
+  auto [axisangle, translation] = predict(ordered_pair(target, source, frame_id));
   return transformation_from_parameters(axisangle.select(1, 0), translation.select(1, 0),
                                         frame_id < 0);
+}
+
+std::map<int, torch::Tensor> PoseNetImpl::transforms(const torch::Tensor& target,
+                                                     const std::map<int, torch::Tensor>& sources) {
+  std::map<int, torch::Tensor> T;
+  if (sources.size() < 2 || !frames_independent(*this)) {
+    for (const auto& [f, source] : sources) T[f] = transform(target, source, f);
+    return T;
+  }
+  std::vector<torch::Tensor> pairs;
+  for (const auto& [f, source] : sources) pairs.push_back(ordered_pair(target, source, f));
+  auto [axisangle, translation] = predict(torch::cat(pairs, 0));
+  const int64_t b = target.size(0);
+  int64_t k = 0;
+  for (const auto& kv : sources) {
+    const int f = kv.first;
+    T[f] = transformation_from_parameters(axisangle.narrow(0, k * b, b).select(1, 0),
+                                          translation.narrow(0, k * b, b).select(1, 0), f < 0);
+    ++k;
+  }
+  return T;
 }
 
 bool PoseNetImpl::takes_inference_path() const {

@@ -144,6 +144,30 @@ inline WeightsStamp weights_stamp(const torch::nn::Module& m) {
   return s;
 }
 
+// The frames of an adaptation window or a training snippet may share one forward of each
+// network (compute_objective, PoseNet::transforms, OffsetNet::dfa_losses). Off: every
+// frame through its own forward, as before (the parity test's and bench_adaptation's
+// reference).
+inline std::atomic<bool>& shared_forwards_enabled() {
+  static std::atomic<bool> on{true};
+  return on;
+}
+
+// True when shared forwards are on and no batch norm in m normalises by its batch's
+// statistics (eval mode, or frozen in training: Trainer's freeze_batch_norm). Each
+// frame's output is then the same alone or beside other frames in one batch.
+inline bool frames_independent(const torch::nn::Module& m) {
+  if (!shared_forwards_enabled()) return false;
+  auto follows_batch = [](const torch::nn::Module& x) {
+    return x.is_training() && x.as<torch::nn::BatchNorm2d>() != nullptr;
+  };
+  if (follows_batch(m)) return false;
+  for (const auto& sub : m.modules(/*include_self=*/false)) {
+    if (follows_batch(*sub)) return false;
+  }
+  return true;
+}
+
 // A convolution module's own weight and bias through inference_conv2d (square kernel,
 // stride and padding, no dilation or groups: every convolution of these networks).
 inline torch::Tensor inference_conv2d(const torch::Tensor& x, const torch::nn::Conv2d& conv,

@@ -14,7 +14,11 @@
 
 #include <torch/torch.h>
 
+#include <array>
+#include <vector>
+
 #include "rcvc_depth/core/nets/deform_conv.h"
+#include "rcvc_depth/core/nets/layout.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -32,7 +36,7 @@ struct AlignmentOutput {
 };
 
 struct DfaTerms {
-  torch::Tensor re;   // L_RE = mean ||I_t - Re(F^)||^2
+  torch::Tensor re;  // L_RE = mean ||I_t - Re(F^)||^2
   // L_DF = mean ||F^D_t - f_dc(F^D_{t+m}, Theta)||^2, divided (when normalised) by the
   // features' spatial variance, (var F^D_t + var f_dc(.)) / 2 (per channel over the image,
   // averaged; + 1e-4). Unnormalised, its cheapest way down is features without spatial
@@ -61,6 +65,16 @@ class OffsetNetImpl : public torch::nn::Module {
   DfaTerms dfa_loss(const torch::Tensor& image_ref, const torch::Tensor& image_src,
                     const torch::Tensor& depth_feature_ref, const torch::Tensor& depth_feature_src,
                     bool normalise = true);
+  // reconstruction_loss / dfa_loss for several source frames against one reference, in
+  // one batch: the reference's features are extracted once (not once per source) and
+  // all sources are aligned in one forward. The same terms up to convolution rounding.
+  std::vector<torch::Tensor> reconstruction_losses(const torch::Tensor& image_ref,
+                                                   const std::vector<torch::Tensor>& image_src);
+  std::vector<DfaTerms> dfa_losses(const torch::Tensor& image_ref,
+                                   const std::vector<torch::Tensor>& image_src,
+                                   const torch::Tensor& depth_feature_ref,
+                                   const std::vector<torch::Tensor>& depth_feature_src,
+                                   bool normalise = true);
 
   const OffsetNetOptions& options() const { return options_; }
   // Eval mode, grad mode off and onednn_inference_enabled(): extract and align run their
@@ -69,10 +83,21 @@ class OffsetNetImpl : public torch::nn::Module {
   bool takes_inference_path() const;
 
  private:
+  // align() of every source against the reference, batched: sources stacked along the
+  // batch dimension in order.
+  AlignmentOutput align_sources(const torch::Tensor& image_ref,
+                                const std::vector<torch::Tensor>& image_src);
+
   OffsetNetOptions options_;
   torch::nn::Sequential phi_{nullptr}, offset_head_{nullptr}, re_{nullptr};
   torch::nn::Conv2d offset_out_{nullptr};
   DeformConv2d dcn_{nullptr};
+  // The inference path's kernels of phi_, offset_head_, re_ (a pack per convolution, in
+  // order) and offset_out_ (PackedConv: each weight reordered once per input size).
+  std::array<PackedConv, 4> phi_packs_;
+  std::array<PackedConv, 2> head_packs_;
+  std::array<PackedConv, 3> re_packs_;
+  PackedConv out_pack_;
 };
 TORCH_MODULE(OffsetNet);
 

@@ -4,6 +4,7 @@
 
 #include <torch/torch.h>
 
+#include <map>
 #include <vector>
 
 #include "rcvc_depth/core/nets/pose_decoder.h"
@@ -20,6 +21,11 @@ class PoseNetImpl : public torch::nn::Module {
   // pair is fed in temporal order (source first when frame_id < 0) and the transform is
   // inverted for earlier frames.
   torch::Tensor transform(const torch::Tensor& target, const torch::Tensor& source, int frame_id);
+  // transform(target, source, id) for each (id, source): the pairs in one batch when
+  // frames_independent(*this) (eval mode or frozen batch norm; the same values up to
+  // convolution rounding), one forward each otherwise.
+  std::map<int, torch::Tensor> transforms(const torch::Tensor& target,
+                                          const std::map<int, torch::Tensor>& sources);
 
   // (axisangle, translation) [B, 2, 1, 3] of an image pair [B, 6, H, W] (transform's
   // input). In eval mode with grad mode off, while onednn_inference_enabled(), the
