@@ -119,7 +119,7 @@ int main(int argc, char** argv) {
 
   // Fine-tuning windows, alternating too: each window's consistency follows the previous
   // window's optimiser step, so the inference path refolds its weights in it.
-  std::vector<double> consistency[2], update[2];
+  std::vector<double> consistency[2], update[2], step_ms[2];
   a.process(frames[0], frames[1], frames[2]);  // held out (and warm-up)
   a.process(frames[1], frames[2], frames[3]);  // warm-up step
   for (int i = 2; i + 2 < int(frames.size()); ++i) {
@@ -128,6 +128,7 @@ int main(int argc, char** argv) {
       const WindowResult w = a.process(frames[i], frames[i + 1], frames[i + 2]);
       consistency[on].push_back(w.eval_ms);
       update[on].push_back(w.update_ms);
+      step_ms[on].push_back(w.step_ms);
     }
   }
   onednn_inference_enabled() = true;
@@ -136,9 +137,10 @@ int main(int argc, char** argv) {
       "bench_adaptation: %s at %dx%d, %d threads, %zu windows (PoseNet, DFA + VDA)\n"
       "  consistency (objective, no grad):          median %.0f ms\n"
       "  fine-tuning (1 step + guard evaluation):   median %.0f ms\n"
+      "    of which the optimiser step:             median %.0f ms\n"
       "  one adaptation window (sum):               median %.0f ms\n",
       model.c_str(), a.card().width, a.card().height, threads, consistency[1].size(), eval.after,
-      median(update[1]), median(consistency[1]) + median(update[1]));
+      median(update[1]), median(step_ms[1]), median(consistency[1]) + median(update[1]));
   std::printf("before (onednn_inference_enabled() off), alternating in this process, %d each:\n",
               repeats);
   print_paired("consistency (fine_tune off)", eval);

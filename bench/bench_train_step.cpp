@@ -7,14 +7,18 @@
 // folder and the loader's time per batch is measured too.
 //   bench_train_step [--data ROOT] [--width 320 --height 96 --batch 4] [--reps 5]
 //                    [--threads 2] [--profile-steps 3] [--known-poses] [--nchw]
+//                    [--freeze-bn [--own-forwards]]
 // --nchw: every training convolution input NCHW (core/nets/layout.h off), for before/after.
+// --freeze-bn: batch norm on its running statistics (the online fine-tuning's step: compare
+// bench_adaptation's optimiser step with --batch 1); the frames then share each network's
+// forward, which --own-forwards turns off (before/after).
 #include <ATen/record_function.h>
 #include <torch/csrc/autograd/profiler_legacy.h>
 
 #include <algorithm>
 #include <chrono>
-#include <ctime>
 #include <cstdio>
+#include <ctime>
 #include <map>
 #include <string>
 #include <vector>
@@ -50,7 +54,7 @@ int main(int argc, char** argv) {
   prepare_process(argv);
   std::string data;
   int width = 320, height = 96, batch_size = 4, reps = 5, threads = 2, profile_steps = 3;
-  bool known_poses = false;
+  bool known_poses = false, freeze_bn = false;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -76,6 +80,10 @@ int main(int argc, char** argv) {
       profile_steps = std::stoi(next());
     else if (a == "--known-poses")
       known_poses = true;
+    else if (a == "--freeze-bn")
+      freeze_bn = true;  // batch norm on its running statistics, as online fine-tuning
+    else if (a == "--own-forwards")
+      shared_forwards_enabled() = false;  // one forward per frame even with frozen batch norm
     else if (a == "--nchw")
       training_layouts_enabled() = false;  // before/after of the layouts
     else {
@@ -88,6 +96,7 @@ int main(int argc, char** argv) {
   cfg.card.width = width;
   cfg.card.height = height;
   cfg.cross_view_warmup = 0;
+  cfg.freeze_batch_norm = freeze_bn;
   if (known_poses) cfg.objective.pose_supervision = 1;
   torch::manual_seed(0);
   Trainer trainer(cfg);
@@ -126,10 +135,14 @@ int main(int argc, char** argv) {
     cpu.push_back(cpu_ms() - c0);
   }
   std::printf(
-      "bench_train_step: Trainer::step, DFA + VDA, %s poses, batch %d at %dx%d, %d threads: "
+      "bench_train_step: Trainer::step, DFA + VDA, %s poses%s, batch %d at %dx%d, %d threads: "
       "median %.1f ms (%d steps; min %.1f, max %.1f); CPU time %.1f ms per step\n",
-      known_poses ? "known" : "PoseNet", batch_size, width, height, threads, rcvc_bench::median(ms),
-      reps, *std::min_element(ms.begin(), ms.end()), *std::max_element(ms.begin(), ms.end()),
+      known_poses ? "known" : "PoseNet",
+      !freeze_bn                  ? ""
+      : shared_forwards_enabled() ? ", frozen batch norm"
+                                  : ", frozen batch norm, own forwards",
+      batch_size, width, height, threads, rcvc_bench::median(ms), reps,
+      *std::min_element(ms.begin(), ms.end()), *std::max_element(ms.begin(), ms.end()),
       rcvc_bench::median(cpu));
   if (load_ms >= 0)
     std::printf("data loading (one loader thread, %s): %.1f ms per batch\n", data.c_str(), load_ms);
@@ -229,8 +242,9 @@ int main(int argc, char** argv) {
       t.push_back(now_ms() - t0);
     }
     const double rate = 3 * 2.0 * 4 * 64 * 24 * 80 * 64 * 9 / 1e9 / (rcvc_bench::median(t) / 1e3);
-    const double conv_self = (self["aten::convolution_backward"] + self["aten::mkldnn_convolution"]) /
-                             1000.0 / profile_steps;
+    const double conv_self =
+        (self["aten::convolution_backward"] + self["aten::mkldnn_convolution"]) / 1000.0 /
+        profile_steps;
     std::printf(
         "\nconvolution work per step: %.1f GFLOP forward + ~%.1f backward = %.1f GFLOP; "
         "one 64 -> 64 3x3 convolution alone runs at %.0f GFLOP/s (forward + backward), so the "

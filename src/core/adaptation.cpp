@@ -193,6 +193,7 @@ WindowResult OnlineAdapter::process(const AdaptFrame& prev, const AdaptFrame& re
     const LossTerms L = trainer_->step(w.batch, 0, {}, poses);
     ok = finite(L.total);
   }
+  r.step_ms = ms_since(t0);
   const auto* hposes = holdout_->poses.empty() ? nullptr : &holdout_->poses;
   r.guard_before = holdout_value_;
   if (ok) r.guard_after = trainer_->evaluate(holdout_->batch, hposes).total.item<double>();

@@ -69,7 +69,9 @@ struct WindowResult {
   double guard_before = std::nan(""), guard_after = std::nan("");  // held-out objective
   int64_t step = 0;              // accepted optimiser steps so far (with any resumed ones)
   uint64_t weights_version = 0;  // registry version of the last hand-off (0: none yet)
-  double eval_ms = 0.0, update_ms = 0.0;
+  // eval_ms: the consistency; update_ms: the update (steps, guard, accept or roll back),
+  // of which step_ms the optimiser steps.
+  double eval_ms = 0.0, update_ms = 0.0, step_ms = 0.0;
   std::string checkpoint;  // written after this window
   std::string note;        // why no update, why a rollback
 };
