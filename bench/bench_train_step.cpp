@@ -83,7 +83,7 @@ int main(int argc, char** argv) {
     else if (a == "--freeze-bn")
       freeze_bn = true;  // batch norm on its running statistics, as online fine-tuning
     else if (a == "--own-forwards")
-      shared_forwards_enabled() = false;  // one forward per frame even with frozen batch norm
+      shared_forwards_enabled() = false;  // one forward per frame (OffsetNet's too)
     else if (a == "--nchw")
       training_layouts_enabled() = false;  // before/after of the layouts
     else {
@@ -135,15 +135,12 @@ int main(int argc, char** argv) {
     cpu.push_back(cpu_ms() - c0);
   }
   std::printf(
-      "bench_train_step: Trainer::step, DFA + VDA, %s poses%s, batch %d at %dx%d, %d threads: "
+      "bench_train_step: Trainer::step, DFA + VDA, %s poses%s%s, batch %d at %dx%d, %d threads: "
       "median %.1f ms (%d steps; min %.1f, max %.1f); CPU time %.1f ms per step\n",
-      known_poses ? "known" : "PoseNet",
-      !freeze_bn                  ? ""
-      : shared_forwards_enabled() ? ", frozen batch norm"
-                                  : ", frozen batch norm, own forwards",
-      batch_size, width, height, threads, rcvc_bench::median(ms), reps,
-      *std::min_element(ms.begin(), ms.end()), *std::max_element(ms.begin(), ms.end()),
-      rcvc_bench::median(cpu));
+      known_poses ? "known" : "PoseNet", freeze_bn ? ", frozen batch norm" : "",
+      shared_forwards_enabled() ? "" : ", own forwards", batch_size, width, height, threads,
+      rcvc_bench::median(ms), reps, *std::min_element(ms.begin(), ms.end()),
+      *std::max_element(ms.begin(), ms.end()), rcvc_bench::median(cpu));
   if (load_ms >= 0)
     std::printf("data loading (one loader thread, %s): %.1f ms per batch\n", data.c_str(), load_ms);
   if (profile_steps <= 0) return 0;
