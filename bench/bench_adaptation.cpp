@@ -7,7 +7,10 @@
 // (onednn_inference_enabled() off: LibTorch's own convolution choice, module forwards),
 // and so do the parts of the consistency (one DepthNet forward, one PoseNet pair, one
 // OffsetNet DFA term); ratios are of medians from the same run.
-//   bench_adaptation [--model FILE] [--threads N] [--repeats R]
+// The frames of a window share each network's forward (compute_objective); the line
+// "one forward per frame -> shared" compares the two, and --own-forwards 1 runs the parts
+// and the fine-tuning windows with one forward per frame (before/after in two runs).
+//   bench_adaptation [--model FILE] [--threads N] [--repeats R] [--own-forwards 0|1]
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -60,6 +63,7 @@ int main(int argc, char** argv) {
   prepare_process(argv);
   std::string model = std::string(RCVC_SOURCE_DIR) + "/models/default.rcvc";
   int threads = 0, repeats = 7;
+  bool own_forwards = false;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string a = argv[i];
     if (a == "--model")
@@ -68,6 +72,8 @@ int main(int argc, char** argv) {
       threads = std::stoi(argv[i + 1]);
     else if (a == "--repeats")
       repeats = std::stoi(argv[i + 1]);
+    else if (a == "--own-forwards")
+      own_forwards = std::string(argv[i + 1]) == "1";
   }
   threads = configure_threads(threads);
   AdaptationConfig cfg;
@@ -96,11 +102,15 @@ int main(int argc, char** argv) {
     a.evaluate(frames[0], frames[1], frames[2]);
   }
   // The consistency alone (fine_tune off: the weights never change) and its parts.
+  // --own-forwards 1: everything but the line comparing the two (the consistency, the
+  // parts, the fine-tuning windows) one forward per frame, as before they were shared.
+  shared_forwards_enabled() = !own_forwards;
   const Paired eval = paired(repeats, [&] { a.evaluate(frames[1], frames[2], frames[3]); });
   // Both on the inference path: one forward per frame ("before") against the window's
   // frames sharing each network's forward.
   const Paired shared = paired(
       repeats, [&] { a.evaluate(frames[1], frames[2], frames[3]); }, shared_forwards_enabled());
+  shared_forwards_enabled() = !own_forwards;  // (paired() left it on)
   Trainer& t = a.trainer();
   const torch::Tensor x0 = frames[1].image, x1 = frames[2].image;
   Paired depth, pose, dfa;
@@ -134,13 +144,14 @@ int main(int argc, char** argv) {
   onednn_inference_enabled() = true;
   using rcvc_bench::median;
   std::printf(
-      "bench_adaptation: %s at %dx%d, %d threads, %zu windows (PoseNet, DFA + VDA)\n"
+      "bench_adaptation: %s at %dx%d, %d threads, %zu windows (PoseNet, DFA + VDA)%s\n"
       "  consistency (objective, no grad):          median %.0f ms\n"
       "  fine-tuning (1 step + guard evaluation):   median %.0f ms\n"
       "    of which the optimiser step:             median %.0f ms\n"
       "  one adaptation window (sum):               median %.0f ms\n",
-      model.c_str(), a.card().width, a.card().height, threads, consistency[1].size(), eval.after,
-      median(update[1]), median(step_ms[1]), median(consistency[1]) + median(update[1]));
+      model.c_str(), a.card().width, a.card().height, threads, consistency[1].size(),
+      own_forwards ? ", one forward per frame" : "", eval.after, median(update[1]),
+      median(step_ms[1]), median(consistency[1]) + median(update[1]));
   std::printf("before (onednn_inference_enabled() off), alternating in this process, %d each:\n",
               repeats);
   print_paired("consistency (fine_tune off)", eval);
