@@ -3,6 +3,9 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <atomic>
+#include <cmath>
+
 #include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/losses/photometric.h"
 #include "rcvc_depth/core/nets/layout.h"
@@ -52,6 +55,43 @@ ModelCard small_card() {
   c.width = 128;
   c.height = 64;
   return c;
+}
+
+// Every parameter of the three networks, in one order.
+std::vector<torch::Tensor> parameters_of(DepthModel& depth, PoseNet& pose, OffsetNet& offset) {
+  std::vector<torch::Tensor> params;
+  for (auto* m : std::vector<torch::nn::Module*>{depth.encoder().get(), depth.decoder().get(),
+                                                 pose.get(), offset.get()}) {
+    for (auto& p : m->parameters()) params.push_back(p);
+  }
+  return params;
+}
+
+// The objective and its gradients with a switch (core/nets/layout.h) set to `on` for the
+// call, then back on.
+std::pair<LossTerms, std::vector<torch::Tensor>> objective_with_gradients(
+    DepthModel& depth, PoseNet& pose, OffsetNet& offset, const Batch& batch,
+    const ObjectiveConfig& cfg, const std::vector<torch::Tensor>& params,
+    std::atomic<bool>& on_switch, bool on) {
+  on_switch = on;
+  const LossTerms L = compute_objective(depth, pose, &offset, batch, cfg);
+  const auto grads = torch::autograd::grad({L.total}, params, {}, false, false, true);
+  on_switch = true;
+  return {L, grads};
+}
+
+// |a - b| / |b| over all gradients that b has (a must have them too).
+double relative_gradient_difference(const std::vector<torch::Tensor>& a,
+                                    const std::vector<torch::Tensor>& b) {
+  double diff = 0, norm = 0;
+  for (size_t i = 0; i < b.size(); ++i) {
+    if (!b[i].defined()) continue;
+    EXPECT_TRUE(a[i].defined()) << "parameter " << i;
+    if (!a[i].defined()) return INFINITY;
+    diff += (a[i] - b[i]).pow(2).sum().item<double>();
+    norm += b[i].pow(2).sum().item<double>();
+  }
+  return std::sqrt(diff / norm);
 }
 
 }  // namespace
@@ -209,17 +249,10 @@ TEST_F(Objective, TrainingLayoutsAndTheSharedIdentityKeepTheLosses) {
   pose->train(false);  // batch of one: batch-norm statistics of one sample in both runs
   offset->train(true);
   const ObjectiveConfig cfg;
-  std::vector<torch::Tensor> params;
-  for (auto* m : std::vector<torch::nn::Module*>{depth.encoder().get(), depth.decoder().get(),
-                                                 pose.get(), offset.get()}) {
-    for (auto& p : m->parameters()) params.push_back(p);
-  }
+  const std::vector<torch::Tensor> params = parameters_of(depth, pose, offset);
   auto run = [&](bool layouts) {
-    training_layouts_enabled() = layouts;
-    const LossTerms L = compute_objective(depth, pose, &offset, batch_, cfg);
-    const auto grads = torch::autograd::grad({L.total}, params, {}, false, false, true);
-    training_layouts_enabled() = true;
-    return std::make_pair(L, grads);
+    return objective_with_gradients(depth, pose, offset, batch_, cfg, params,
+                                    training_layouts_enabled(), layouts);
   };
   const auto [fast, g_fast] = run(true);
   const auto [plain, g_plain] = run(false);
@@ -229,16 +262,11 @@ TEST_F(Objective, TrainingLayoutsAndTheSharedIdentityKeepTheLosses) {
     const double a = (fast.*t).item<double>(), b = (plain.*t).item<double>();
     worst_term = std::max(worst_term, std::abs(a - b) / std::max(std::abs(b), 1e-12));
   }
-  double diff = 0, norm = 0;
-  for (size_t i = 0; i < params.size(); ++i) {
-    if (!g_plain[i].defined()) continue;
-    diff += (g_fast[i] - g_plain[i]).pow(2).sum().item<double>();
-    norm += g_plain[i].pow(2).sum().item<double>();
-  }
+  const double grad_diff = relative_gradient_difference(g_fast, g_plain);
   std::printf("layouts vs NCHW: worst relative term difference %.3g, gradient %.3g\n", worst_term,
-              std::sqrt(diff / norm));
+              grad_diff);
   EXPECT_LT(worst_term, 1e-4);
-  EXPECT_LT(std::sqrt(diff / norm), 1e-3);
+  EXPECT_LT(grad_diff, 1e-3);
 
   // The photometric term from scratch, scale by scale, with the poses the objective used.
   torch::NoGradGuard no_grad;
@@ -276,11 +304,7 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
   PoseNet pose(18);
   OffsetNet offset;
   const ObjectiveConfig cfg;
-  std::vector<torch::Tensor> params;
-  for (auto* m : std::vector<torch::nn::Module*>{depth.encoder().get(), depth.decoder().get(),
-                                                 pose.get(), offset.get()}) {
-    for (auto& p : m->parameters()) params.push_back(p);
-  }
+  const std::vector<torch::Tensor> params = parameters_of(depth, pose, offset);
   auto worst_term = [](const LossTerms& a, const LossTerms& b) {
     double worst = 0;
     for (auto t : {&LossTerms::total, &LossTerms::photometric, &LossTerms::smoothness,
@@ -324,26 +348,17 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
 
   // Fine-tuning with frozen batch norm: the modules in eval mode, autograd on.
   auto fine_tune = [&](bool shared) {
-    shared_forwards_enabled() = shared;
-    const LossTerms L = compute_objective(depth, pose, &offset, batch_, cfg);
-    const auto grads = torch::autograd::grad({L.total}, params, {}, false, false, true);
-    shared_forwards_enabled() = true;
-    return std::make_pair(L, grads);
+    return objective_with_gradients(depth, pose, offset, batch_, cfg, params,
+                                    shared_forwards_enabled(), shared);
   };
   const auto [ft_shared, g_shared] = fine_tune(true);
   const auto [ft_own, g_own] = fine_tune(false);
-  double diff = 0, norm = 0;
-  for (size_t i = 0; i < params.size(); ++i) {
-    if (!g_own[i].defined()) continue;
-    ASSERT_TRUE(g_shared[i].defined()) << "parameter " << i;
-    diff += (g_shared[i] - g_own[i]).pow(2).sum().item<double>();
-    norm += g_own[i].pow(2).sum().item<double>();
-  }
   const double ft_worst = worst_term(ft_shared, ft_own);
+  const double ft_grad = relative_gradient_difference(g_shared, g_own);
   std::printf("frozen batch norm: worst relative term difference %.3g, gradient %.3g\n", ft_worst,
-              std::sqrt(diff / norm));
+              ft_grad);
   EXPECT_LT(ft_worst, 1e-5);
-  EXPECT_LT(std::sqrt(diff / norm), 1e-4);
+  EXPECT_LT(ft_grad, 1e-4);
 
   // Batch norm in training mode: DepthNet and PoseNet keep their own forwards per frame
   // (sharing would mix the frames' statistics), so the terms equal the reference's.
