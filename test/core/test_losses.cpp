@@ -95,6 +95,47 @@ TEST(Photometric, SsimEqualsTheAvgPoolFormulaWithItsGradients) {
   }
 }
 
+// reprojection_loss where no gradient is needed runs in one pass over the pixels; it equals
+// the composite (ssim and the channel means, one_pass_reprojection_enabled() off) at odd
+// sizes, the smallest one reflection allows, one and three channels, batch 2 and a
+// channels-last input; with a gradient wanted the composite runs (and gives one).
+TEST(Photometric, OnePassReprojectionEqualsTheComposite) {
+  torch::manual_seed(5);
+  struct Case {
+    int64_t b, c, h, w;
+    bool channels_last;
+  };
+  double worst = 0;
+  for (const Case& k :
+       {Case{1, 3, 96, 320, false}, Case{2, 3, 13, 17, false}, Case{1, 1, 31, 45, false},
+        Case{1, 3, 2, 2, false}, Case{2, 3, 24, 80, true}}) {
+    torch::Tensor pred = torch::rand({k.b, k.c, k.h, k.w});
+    torch::Tensor target = (0.6 * pred + 0.4 * torch::rand({k.b, k.c, k.h, k.w}));
+    if (k.channels_last) {
+      pred = pred.contiguous(torch::MemoryFormat::ChannelsLast);
+      target = target.contiguous(torch::MemoryFormat::ChannelsLast);
+    }
+    const torch::Tensor fast = reprojection_loss(pred, target);
+    one_pass_reprojection_enabled() = false;
+    const torch::Tensor composite = reprojection_loss(pred, target);
+    one_pass_reprojection_enabled() = true;
+    ASSERT_EQ(fast.sizes(), composite.sizes());
+    const double d = max_abs(fast, composite);
+    std::printf("%ldx%ldx%ldx%ld%s: one pass vs composite max |diff| %.3g (mean %.3f)\n", long(k.b),
+                long(k.c), long(k.h), long(k.w), k.channels_last ? " cl" : "", d,
+                composite.mean().item<double>());
+    EXPECT_LE(d, 1e-5);
+    worst = std::max(worst, d);
+  }
+  EXPECT_GT(worst, 0.0);  // the two are different code
+
+  torch::Tensor pred = torch::rand({1, 3, 8, 10}).requires_grad_();
+  const torch::Tensor target = torch::rand({1, 3, 8, 10});
+  reprojection_loss(pred, target).sum().backward();
+  ASSERT_TRUE(pred.grad().defined());
+  EXPECT_GT(pred.grad().abs().sum().item<double>(), 0.0);
+}
+
 TEST(Photometric, SmoothnessOfConstantDisparityIsZero) {
   torch::Tensor img = torch::rand({2, 3, 24, 40});
   EXPECT_EQ(smoothness_loss(torch::full({2, 1, 24, 40}, 0.3), img).item<double>(), 0.0);
