@@ -28,6 +28,7 @@
 #include <sstream>
 #include <string>
 #include <vector>
+
 #include "support/test_support.h"
 
 namespace fs = std::filesystem;
@@ -88,7 +89,8 @@ class Install : public ::testing::Test {
     tmp_ = fs::temp_directory_path() / ("rcvc_install_" + std::to_string(getpid()));
     fs::create_directories(tmp_);
     ASSERT_TRUE(fs::exists(std::string(RCVC_INSTALL_DIR) + "/setup.bash"))
-        << "no install space at " << RCVC_INSTALL_DIR << " (scripts/run_tests.sh runs catkin_make install)";
+        << "no install space at " << RCVC_INSTALL_DIR
+        << " (scripts/run_tests.sh runs catkin_make install)";
   }
   void TearDown() override { fs::remove_all(tmp_); }
 
@@ -98,16 +100,17 @@ class Install : public ::testing::Test {
     const Result b = run(clean_env(setup, "cmake -S '" + std::string(RCVC_SOURCE_DIR) +
                                               "/test/downstream' -B '" + build +
                                               "' -DCMAKE_BUILD_TYPE=Release > /dev/null && "
-                                              "make -C '" + build + "' 2>&1 | tail -20"));
+                                              "make -C '" +
+                                              build + "' 2>&1 | tail -20"));
     ASSERT_EQ(b.rc, 0) << b.out;
     // The build used the space it was given, not the other one.
     const std::string cache = rcvc_test::read_bytes(build + "/CMakeCache.txt");
     const std::string other = space == "install" ? RCVC_DEVEL_DIR : RCVC_INSTALL_DIR;
     EXPECT_EQ(cache.find(other + "/"), std::string::npos)
         << "the " << space << " build saw " << other;
-    const Result r = run(clean_env(setup, "'" + build + "/downstream' '" +
-                                              std::string(RCVC_SOURCE_DIR) +
-                                              "/models/default_metric.rcvc'"));
+    const Result r =
+        run(clean_env(setup, "'" + build + "/downstream' '" + std::string(RCVC_SOURCE_DIR) +
+                                 "/models/default_metric.rcvc'"));
     ASSERT_EQ(r.rc, 0) << r.out;
     EXPECT_NE(r.out.find("downstream: model 320x96 metric, depth 96 x 320, ground fit valid "
                          "height 1.5000"),
@@ -131,21 +134,26 @@ TEST_F(Install, DownstreamPackageBuildsAgainstTheInstallSpace) {
 TEST_F(Install, InstallSpaceLaunchesByPackageNameAndPublishesMetricDepth) {
   const std::string setup = std::string(RCVC_INSTALL_DIR) + "/setup.bash";
   const std::string data = (tmp_ / "synth").string(), out = (tmp_ / "out").string();
-  const Result s = run(clean_env(setup, "rosrun rcvc_depth rcvc_synth --out '" + data +
-                                            "' --drives 1 --test-drives 1 --frames 12 --seed 5 --bag"));
+  const Result s =
+      run(clean_env(setup, "rosrun rcvc_depth rcvc_synth --out '" + data +
+                               "' --drives 1 --test-drives 1 --frames 12 --seed 5 --bag"));
   ASSERT_EQ(s.rc, 0) << s.out;
   const std::string drive = "2026_01_01_drive_0001_sync";
   const std::string bag = data + "/bags/" + drive + ".bag";
   ASSERT_TRUE(fs::exists(bag)) << s.out;
   const int port = free_port();
   // The launch file's default model (models/default_metric.rcvc in the install space),
-  // scale_mode none; the launch ends once depth_recorder has written its summary.
-  const Result l = run(clean_env(
-      setup, "timeout 240 roslaunch -p " + std::to_string(port) +
-                 " rcvc_depth play_bag.launch bag:='" + bag + "' rate:=1 delay:=4 "
-                 "standalone:=true num_threads:=2 record_dir:='" + out + "' groundtruth_dir:='" +
-                 data + "/2026_01_01/" + drive + "/proj_depth/groundtruth/image_02' > '" + out +
-                 ".log' 2>&1; echo launch exit $?"));
+  // scale_mode none; the launch ends once depth_recorder has written its summary. Played at
+  // a quarter of its 10 Hz: a frame every 400 ms, so that a slow machine's first frames
+  // (whose convolutions choose and pack their kernels: about six forwards) are not
+  // dropped; at rate 1 a CI run whose inference averaged 204 ms dropped 4 of 12.
+  const Result l = run(clean_env(setup, "timeout 240 roslaunch -p " + std::to_string(port) +
+                                            " rcvc_depth play_bag.launch bag:='" + bag +
+                                            "' rate:=0.25 delay:=4 "
+                                            "standalone:=true num_threads:=2 record_dir:='" +
+                                            out + "' groundtruth_dir:='" + data + "/2026_01_01/" +
+                                            drive + "/proj_depth/groundtruth/image_02' > '" + out +
+                                            ".log' 2>&1; echo launch exit $?"));
   const std::string summary = rcvc_test::read_bytes(out + "/summary.txt");
   ASSERT_FALSE(summary.empty()) << l.out << rcvc_test::read_bytes(out + ".log");
   std::printf("%s", summary.c_str());
@@ -159,7 +167,8 @@ TEST_F(Install, InstallSpaceLaunchesByPackageNameAndPublishesMetricDepth) {
       << summary;
   EXPECT_GE(std::stoi(m[1]), 10) << summary;  // of 12 played
   ASSERT_TRUE(std::regex_search(
-      summary, m, std::regex(R"(depth vs ground truth \(\d+ frames, \d+ pixels\): abs_rel ([0-9.]+))")))
+      summary, m,
+      std::regex(R"(depth vs ground truth \(\d+ frames, \d+ pixels\): abs_rel ([0-9.]+))")))
       << summary;
   // Metres without any scaling: the metric model's abs_rel on an unseen town is ~0.13.
   EXPECT_LT(std::stod(m[1]), 0.25) << summary;
@@ -197,9 +206,9 @@ TEST(Workspace, CatkinLintFindsNoProblems) {
 // .../save_checkpoint` needs std_srvs' Python module, `rostopic echo /diagnostics`
 // diagnostic_msgs', rosrun rosbash (above), dynparam the dynamic_reconfigure client.
 TEST(Workspace, TheToolsPythonModulesAreInstalled) {
-  const Result r = run(
-      "/usr/bin/python3 -c 'import std_srvs.srv, diagnostic_msgs.msg, rosservice, "
-      "dynamic_reconfigure.client; print(\"modules ok\")'");
+  const Result r =
+      run("/usr/bin/python3 -c 'import std_srvs.srv, diagnostic_msgs.msg, rosservice, "
+          "dynamic_reconfigure.client; print(\"modules ok\")'");
   EXPECT_EQ(r.rc, 0) << r.out;
   EXPECT_NE(r.out.find("modules ok"), std::string::npos) << r.out;
 }
