@@ -10,6 +10,8 @@
 // The frames of a window share each network's forward (compute_objective); the line
 // "one forward per frame -> shared" compares the two, and --own-forwards 1 runs the parts
 // and the fine-tuning windows with one forward per frame (before/after in two runs).
+// The lines "f_dc: grid_sample -> one-pass columns" compare deform_conv2d's two column
+// builders without autograd (direct_deform_enabled()).
 //   bench_adaptation [--model FILE] [--threads N] [--repeats R] [--own-forwards 0|1]
 #include <algorithm>
 #include <chrono>
@@ -19,6 +21,7 @@
 
 #include "bench_util.h"
 #include "rcvc_depth/core/adaptation.h"
+#include "rcvc_depth/core/nets/deform_conv.h"
 #include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
@@ -113,7 +116,10 @@ int main(int argc, char** argv) {
   shared_forwards_enabled() = !own_forwards;  // (paired() left it on)
   Trainer& t = a.trainer();
   const torch::Tensor x0 = frames[1].image, x1 = frames[2].image;
-  Paired depth, pose, dfa;
+  // f_dc without autograd: grid_sample's columns ("before") against the one-pass columns.
+  const Paired direct = paired(
+      repeats, [&] { a.evaluate(frames[1], frames[2], frames[3]); }, direct_deform_enabled());
+  Paired depth, pose, dfa, dfa_direct;
   {
     torch::NoGradGuard no_grad;  // as Trainer::evaluate
     t.depth().eval();
@@ -125,6 +131,8 @@ int main(int argc, char** argv) {
     const torch::Tensor f0 = t.depth().forward(x0).features.at(level);
     const torch::Tensor f1 = t.depth().forward(x1).features.at(level);
     dfa = paired(repeats, [&] { t.offset()->dfa_loss(x0, x1, f0, f1); });
+    dfa_direct = paired(
+        repeats, [&] { t.offset()->dfa_loss(x0, x1, f0, f1); }, direct_deform_enabled());
   }
 
   // Fine-tuning windows, alternating too: each window's consistency follows the previous
@@ -156,9 +164,11 @@ int main(int argc, char** argv) {
               repeats);
   print_paired("consistency (fine_tune off)", eval);
   print_paired("  one forward per frame -> shared", shared);
+  print_paired("  f_dc: grid_sample -> one-pass columns", direct);
   print_paired("  DepthNet forward (of 3)", depth);
   print_paired("  PoseNet pair (of 2)", pose);
   print_paired("  OffsetNet DFA term (of 2)", dfa);
+  print_paired("    f_dc: grid_sample -> one-pass columns", dfa_direct);
   print_paired("fine-tuning window: consistency (refolds)",
                {median(consistency[0]), median(consistency[1])});
   print_paired("fine-tuning window: step + guard", {median(update[0]), median(update[1])});

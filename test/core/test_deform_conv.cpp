@@ -205,6 +205,53 @@ TEST_F(DeformConvReference, MatchesTorchvisionForwardAndGradients) {
   EXPECT_GT(ref.find("case1.outside_fraction")->item<double>(), 0.2);
 }
 
+// Without autograd the columns are sampled in one pass (deform_conv2d_direct): the same
+// torchvision forward, in float and double, from NCHW and from channels-last inputs.
+TEST_F(DeformConvReference, WithoutGradientTheOnePassColumnsMatchTorchvision) {
+  const Checkpoint ref = Checkpoint::load_tensors((dir_ / "cases.rcvc").string());
+  torch::NoGradGuard no_grad;
+  ASSERT_TRUE(direct_deform_enabled().load());
+  int cases = 0;
+  double worst = 0;
+  for (;; ++cases) {
+    const std::string p = "case" + std::to_string(cases) + ".";
+    if (!ref.find(p + "input")) break;
+    auto get = [&](const std::string& name) { return *ref.find(p + name); };
+    const int64_t stride = get("stride").item<int64_t>(), padding = get("padding").item<int64_t>(),
+                  dilation = get("dilation").item<int64_t>();
+    const torch::Tensor bias = get("has_bias").item<int64_t>() ? get("bias") : torch::Tensor();
+    const torch::Tensor theirs = get("output");
+    const double scale = theirs.abs().max().item<double>();
+    for (auto dtype : {torch::kFloat, torch::kDouble}) {
+      for (bool channels_last : {false, true}) {
+        torch::Tensor input = get("input").to(dtype), offset = get("offset").to(dtype);
+        if (channels_last) {
+          input = input.contiguous(torch::MemoryFormat::ChannelsLast);
+          offset = offset.contiguous(torch::MemoryFormat::ChannelsLast);
+        }
+        const torch::Tensor out =
+            deform_conv2d(input, offset, get("weight").to(dtype),
+                          bias.defined() ? bias.to(dtype) : bias, stride, padding, dilation);
+        ASSERT_EQ(out.sizes(), theirs.sizes()) << p;
+        ASSERT_EQ(out.scalar_type(), dtype);
+        // The one pass ran: its product leaves channels-last memory (the grid_sample
+        // path's 1x1 convolution of NCHW columns does not).
+        EXPECT_TRUE(out.is_contiguous(torch::MemoryFormat::ChannelsLast)) << p;
+        const double rel = max_abs(out.to(torch::kFloat), theirs) / scale;
+        worst = std::max(worst, rel);
+        // float32 as the autograd path (<= 1e-5 of the largest value); float64 to the
+        // reference's own float32 rounding.
+        EXPECT_LE(rel, dtype == torch::kFloat ? 1e-5 : 1e-6)
+            << p << (dtype == torch::kFloat ? " float" : " double")
+            << (channels_last ? " channels-last" : "");
+      }
+    }
+  }
+  std::cout << "one-pass columns over " << cases << " cases, float and double: max |diff| / max "
+            << worst << std::endl;
+  EXPECT_GE(cases, 7);
+}
+
 // --------------------------------------------------------------------------
 // Reductions to conv2d
 

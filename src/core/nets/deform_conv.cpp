@@ -1,5 +1,8 @@
 #include "rcvc_depth/core/nets/deform_conv.h"
 
+#include <ATen/Parallel.h>
+
+#include <algorithm>
 #include <cmath>
 
 #include "rcvc_depth/core/nets/layout.h"
@@ -18,6 +21,97 @@ int64_t exact_grid_size(int64_t n) {
   int64_t p = 1;
   while (p + 1 < n) p *= 2;
   return p + 1;
+}
+
+// dst[c] = w00 p00[c] + w01 p01[c] + w10 p10[c] + w11 p11[c] for c < n; CG > 0: n == CG
+// known when compiled (the loop vectorised without a remainder).
+template <typename scalar_t, int CG>
+inline void blend(scalar_t* __restrict dst, int64_t n, scalar_t w00, const scalar_t* __restrict p00,
+                  scalar_t w01, const scalar_t* __restrict p01, scalar_t w10,
+                  const scalar_t* __restrict p10, scalar_t w11, const scalar_t* __restrict p11) {
+  const int64_t m = CG > 0 ? CG : n;
+  for (int64_t c = 0; c < m; ++c)
+    dst[c] = w00 * p00[c] + w01 * p01[c] + w10 * p10[c] + w11 * p11[c];
+}
+
+// The sampled columns without autograd, in one pass (CPU): for output pixel (y, x), tap
+// k = i*kw + j and channel c, the input read bilinearly at the tap moved by its offset
+// (zero outside, as the header says), written to cols[b, y, x, k, c]. In this layout the
+// C/G channels of a group are contiguous in the channels-last input and in the columns,
+// so each sample point's four corners and weights serve C/G channels in one inner loop
+// (grid_sample computes them once per channel plane of C/G = 8 channels).
+template <typename scalar_t, int CG>
+void deform_columns(const torch::Tensor& x_cl, const torch::Tensor& off_cl, torch::Tensor* cols,
+                    int64_t kh, int64_t kw, int64_t stride, int64_t padding, int64_t dilation) {
+  const int64_t B = x_cl.size(0), H = x_cl.size(1), W = x_cl.size(2), C = x_cl.size(3);
+  const int64_t Ho = off_cl.size(1), Wo = off_cl.size(2), K = kh * kw;
+  const int64_t G = off_cl.size(3) / (2 * K), Cg = C / G;
+  const scalar_t* xp = x_cl.data_ptr<scalar_t>();
+  const scalar_t* op = off_cl.data_ptr<scalar_t>();
+  scalar_t* cp = cols->data_ptr<scalar_t>();
+  at::parallel_for(0, B * Ho, 1, [&](int64_t r0, int64_t r1) {
+    for (int64_t r = r0; r < r1; ++r) {
+      const int64_t b = r / Ho, y = r % Ho;
+      const scalar_t* in = xp + b * H * W * C;
+      for (int64_t x = 0; x < Wo; ++x) {
+        const scalar_t* o = op + (r * Wo + x) * 2 * G * K;
+        scalar_t* c = cp + (r * Wo + x) * K * C;
+        for (int64_t g = 0; g < G; ++g) {
+          for (int64_t i = 0; i < kh; ++i) {
+            const scalar_t ty = scalar_t(y * stride - padding + i * dilation);
+            for (int64_t j = 0; j < kw; ++j, o += 2) {
+              const scalar_t py = ty + o[0];
+              const scalar_t px = scalar_t(x * stride - padding + j * dilation) + o[1];
+              scalar_t* dst = c + (i * kw + j) * C + g * Cg;
+              if (!(py > -1 && py < scalar_t(H) && px > -1 && px < scalar_t(W))) {
+                std::fill(dst, dst + Cg, scalar_t(0));
+                continue;
+              }
+              // floor(p) as a truncation of p + 1 > 0 (std::floor is a call without SSE4.1).
+              const int64_t y0 = int64_t(py + 1) - 1, x0 = int64_t(px + 1) - 1;
+              const scalar_t ly = py - scalar_t(y0), lx = px - scalar_t(x0), hy = 1 - ly,
+                             hx = 1 - lx;
+              // A corner outside counts zero: its weight is 0 and its index clamped inside.
+              const bool in_y0 = y0 >= 0, in_y1 = y0 + 1 < H, in_x0 = x0 >= 0, in_x1 = x0 + 1 < W;
+              const scalar_t w00 = in_y0 && in_x0 ? hy * hx : 0, w01 = in_y0 && in_x1 ? hy * lx : 0;
+              const scalar_t w10 = in_y1 && in_x0 ? ly * hx : 0, w11 = in_y1 && in_x1 ? ly * lx : 0;
+              const int64_t ya = std::max<int64_t>(y0, 0), yb = std::min<int64_t>(y0 + 1, H - 1);
+              const int64_t xa = std::max<int64_t>(x0, 0), xb = std::min<int64_t>(x0 + 1, W - 1);
+              const scalar_t* p00 = in + (ya * W + xa) * C + g * Cg;
+              const scalar_t* p01 = in + (ya * W + xb) * C + g * Cg;
+              const scalar_t* p10 = in + (yb * W + xa) * C + g * Cg;
+              const scalar_t* p11 = in + (yb * W + xb) * C + g * Cg;
+              blend<scalar_t, CG>(dst, Cg, w00, p00, w01, p01, w10, p10, w11, p11);
+            }
+          }
+        }
+      }
+    }
+  });
+}
+
+// deform_conv2d where no gradient is needed (CPU): the columns in one pass, then one
+// 1x1 convolution with the weight in the columns' (tap, channel) order.
+torch::Tensor deform_conv2d_direct(const torch::Tensor& input, const torch::Tensor& offset,
+                                   const torch::Tensor& weight, const torch::Tensor& bias,
+                                   int64_t stride, int64_t padding, int64_t dilation, int64_t Ho,
+                                   int64_t Wo) {
+  const int64_t B = input.size(0), C = input.size(1), O = weight.size(0);
+  const int64_t K = weight.size(2) * weight.size(3);
+  const torch::Tensor x_cl = input.permute({0, 2, 3, 1}).contiguous();
+  const torch::Tensor off_cl = offset.permute({0, 2, 3, 1}).contiguous();
+  torch::Tensor cols = torch::empty({B, Ho, Wo, K, C}, input.options());
+  AT_DISPATCH_FLOATING_TYPES(input.scalar_type(), "deform_columns", [&] {
+    const int64_t Cg = C / (offset.size(1) / (2 * K));
+    auto run = Cg == 8    ? deform_columns<scalar_t, 8>  // OffsetNet's f_dc: 64 channels, G = 8
+               : Cg == 16 ? deform_columns<scalar_t, 16>
+                          : deform_columns<scalar_t, 0>;
+    run(x_cl, off_cl, &cols, weight.size(2), weight.size(3), stride, padding, dilation);
+  });
+  // A 1x1 convolution of the columns as a channels-last [B, K*C, Ho, Wo] map (oneDNN: the
+  // BLAS behind addmm took 230 ms for this product at 320x96 here, oneDNN a few).
+  const torch::Tensor w = weight.permute({0, 2, 3, 1}).reshape({O, K * C, 1, 1});
+  return inference_conv2d(cols.view({B, Ho, Wo, K * C}).permute({0, 3, 1, 2}), w, bias, 1, 0);
 }
 
 }  // namespace
@@ -74,6 +168,14 @@ torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& off
               offset.size(2), "x", offset.size(3), " differs from the output size ", Ho, "x", Wo,
               " (input ", H, "x", W, ", stride ", stride, ", padding ", padding, ", dilation ",
               dilation, ")");
+
+  const bool no_gradient = !torch::GradMode::is_enabled() ||
+                           (!input.requires_grad() && !offset.requires_grad() &&
+                            !weight.requires_grad() && !(bias.defined() && bias.requires_grad()));
+  if (no_gradient && direct_deform_enabled() && input.device().is_cpu() &&
+      (input.scalar_type() == torch::kFloat || input.scalar_type() == torch::kDouble)) {
+    return deform_conv2d_direct(input, offset, weight, bias, stride, padding, dilation, Ho, Wo);
+  }
 
   // Zero rows/columns at the bottom/right do not change any sample or gradient (outside
   // the image is zero either way) and make the normalisation exact; their input gradient

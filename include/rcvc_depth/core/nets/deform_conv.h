@@ -6,8 +6,15 @@
 
 #include <torch/torch.h>
 
+#include <atomic>
+
 namespace rcvc_depth {
 namespace core {
+
+inline std::atomic<bool>& direct_deform_enabled() {
+  static std::atomic<bool> on{true};
+  return on;
+}
 
 // input [B, C, H, W], offset [B, 2*G*kh*kw, Ho, Wo], weight [O, C, kh, kw], bias [O] or
 // undefined. G (deformable groups) = offset.size(1) / (2*kh*kw); channel c uses group
@@ -19,7 +26,11 @@ namespace core {
 // offset gradient is the one-sided one of the cell [floor(p), floor(p) + 1], as torchvision's.
 // Ho, Wo are torch::conv2d's output size. Float or double; tested on CPU. Cost: one
 // grid_sample into the sampled [B, C*kh*kw, Ho, Wo] matrix and a 1x1 convolution; with
-// backward the peak is about 4x that matrix.
+// backward the peak is about 4x that matrix. Where no gradient is needed (grad mode off,
+// or no argument requiring one) on CPU, the sampled matrix is built in one pass instead
+// (each sample point's corners and weights once for its group's channels) and multiplied
+// with the weight; the result then has channels-last memory. direct_deform_enabled()
+// off gives the grid_sample path everywhere (the tests' and benches' reference).
 torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& offset,
                             const torch::Tensor& weight, const torch::Tensor& bias,
                             int64_t stride = 1, int64_t padding = 1, int64_t dilation = 1);
