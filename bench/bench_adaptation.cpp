@@ -11,7 +11,10 @@
 // "one forward per frame -> shared" compares the two, and --own-forwards 1 runs the parts
 // and the fine-tuning windows with one forward per frame (before/after in two runs).
 // The lines "f_dc: grid_sample -> one-pass columns" compare deform_conv2d's two column
-// builders without autograd (direct_deform_enabled()).
+// builders without autograd (direct_deform_enabled()); "a lone window -> the next of a
+// stream" a window computing all its forwards against the next window of a stream, which
+// reuses those on the two frames it shares with the last (OnlineAdapter's forward memo).
+// The other consistency lines are of lone windows.
 //   bench_adaptation [--model FILE] [--threads N] [--repeats R] [--own-forwards 0|1]
 #include <algorithm>
 #include <chrono>
@@ -89,7 +92,7 @@ int main(int argc, char** argv) {
   synth::SequenceConfig sc;
   sc.width = a.card().width;
   sc.height = a.card().height;
-  sc.frames = repeats + 4;
+  sc.frames = 2 * repeats + 4;
   const synth::Sequence seq(sc);
   synth::Renderer r(seq.camera());
   synth::RenderedFrame f;
@@ -107,18 +110,37 @@ int main(int argc, char** argv) {
   // The consistency alone (fine_tune off: the weights never change) and its parts.
   // --own-forwards 1: everything but the line comparing the two (the consistency, the
   // parts, the fine-tuning windows) one forward per frame, as before they were shared.
+  // A lone window: nothing kept from an earlier one (the memo cleared before each).
   shared_forwards_enabled() = !own_forwards;
-  const Paired eval = paired(repeats, [&] { a.evaluate(frames[1], frames[2], frames[3]); });
+  auto lone = [&] {
+    a.forward_memo().clear();
+    a.evaluate(frames[1], frames[2], frames[3]);
+  };
+  const Paired eval = paired(repeats, lone);
   // Both on the inference path: one forward per frame ("before") against the window's
   // frames sharing each network's forward.
-  const Paired shared = paired(
-      repeats, [&] { a.evaluate(frames[1], frames[2], frames[3]); }, shared_forwards_enabled());
+  const Paired shared = paired(repeats, lone, shared_forwards_enabled());
   shared_forwards_enabled() = !own_forwards;  // (paired() left it on)
+  // f_dc without autograd: grid_sample's columns ("before") against the one-pass columns.
+  const Paired direct = paired(repeats, lone, direct_deform_enabled());
+  // Successive windows of a stream, (k, k+1, k+2) then (k+1, k+2, k+3): a lone window
+  // ("before": the memo cleared) against the next window, which finds the outputs on the
+  // two frames it shares with the last one in the memo (AdaptationConfig::reuse_forwards).
+  std::atomic<bool> in_stream{false};
+  int next_window = 0;
+  const long depth_hits = a.forward_memo().depth.hits();
+  const Paired stream = paired(
+      repeats,
+      [&] {
+        if (!in_stream) a.forward_memo().clear();
+        const int k = next_window++;
+        a.evaluate(frames[k], frames[k + 1], frames[k + 2]);
+      },
+      in_stream);
+  const long stream_hits = a.forward_memo().depth.hits() - depth_hits;
+  a.forward_memo().clear();
   Trainer& t = a.trainer();
   const torch::Tensor x0 = frames[1].image, x1 = frames[2].image;
-  // f_dc without autograd: grid_sample's columns ("before") against the one-pass columns.
-  const Paired direct = paired(
-      repeats, [&] { a.evaluate(frames[1], frames[2], frames[3]); }, direct_deform_enabled());
   Paired depth, pose, dfa, dfa_direct;
   {
     torch::NoGradGuard no_grad;  // as Trainer::evaluate
@@ -140,7 +162,7 @@ int main(int argc, char** argv) {
   std::vector<double> consistency[2], update[2], step_ms[2];
   a.process(frames[0], frames[1], frames[2]);  // held out (and warm-up)
   a.process(frames[1], frames[2], frames[3]);  // warm-up step
-  for (int i = 2; i + 2 < int(frames.size()); ++i) {
+  for (int i = 2; i + 2 < repeats + 4; ++i) {
     for (bool on : {false, true}) {
       onednn_inference_enabled() = on;
       const WindowResult w = a.process(frames[i], frames[i + 1], frames[i + 2]);
@@ -165,6 +187,7 @@ int main(int argc, char** argv) {
   print_paired("consistency (fine_tune off)", eval);
   print_paired("  one forward per frame -> shared", shared);
   print_paired("  f_dc: grid_sample -> one-pass columns", direct);
+  print_paired("  a lone window -> the next of a stream", stream);
   print_paired("  DepthNet forward (of 3)", depth);
   print_paired("  PoseNet pair (of 2)", pose);
   print_paired("  OffsetNet DFA term (of 2)", dfa);
@@ -172,5 +195,7 @@ int main(int argc, char** argv) {
   print_paired("fine-tuning window: consistency (refolds)",
                {median(consistency[0]), median(consistency[1])});
   print_paired("fine-tuning window: step + guard", {median(update[0]), median(update[1])});
+  std::printf("stream windows: %ld DepthNet outputs of %d frames taken from the memo\n",
+              stream_hits, 3 * repeats);
   return 0;
 }

@@ -141,7 +141,7 @@ double OnlineAdapter::pose_scale() const {
 LossTerms OnlineAdapter::evaluate(const AdaptFrame& prev, const AdaptFrame& ref,
                                   const AdaptFrame& next, bool use_poses) {
   const Window w = make_window(prev, ref, next, use_poses && config_.use_given_poses);
-  return trainer_->evaluate(w.batch, w.poses.empty() ? nullptr : &w.poses);
+  return trainer_->evaluate(w.batch, w.poses.empty() ? nullptr : &w.poses, memo());
 }
 
 WindowResult OnlineAdapter::process(const AdaptFrame& prev, const AdaptFrame& ref,
@@ -151,7 +151,7 @@ WindowResult OnlineAdapter::process(const AdaptFrame& prev, const AdaptFrame& re
   const auto* poses = w.poses.empty() ? nullptr : &w.poses;
   r.pose_source = poses ? "given" : "posenet";
   auto t0 = std::chrono::steady_clock::now();
-  r.terms = trainer_->evaluate(w.batch, poses);
+  r.terms = trainer_->evaluate(w.batch, poses, memo());
   r.eval_ms = ms_since(t0);
   const long index = windows_++;
   auto finish = [&]() -> WindowResult& {
@@ -193,13 +193,15 @@ WindowResult OnlineAdapter::process(const AdaptFrame& prev, const AdaptFrame& re
     const LossTerms L = trainer_->step(w.batch, 0, {}, poses);
     ok = finite(L.total);
   }
+  memo_.clear();  // outputs of the weights before the step
   r.step_ms = ms_since(t0);
   const auto* hposes = holdout_->poses.empty() ? nullptr : &holdout_->poses;
   r.guard_before = holdout_value_;
-  if (ok) r.guard_after = trainer_->evaluate(holdout_->batch, hposes).total.item<double>();
+  if (ok) r.guard_after = trainer_->evaluate(holdout_->batch, hposes, memo()).total.item<double>();
   if (!ok || !std::isfinite(r.guard_after) ||
       r.guard_after > r.guard_before * (1.0 + config_.guard_threshold)) {
     trainer_->restore(last_good_);
+    memo_.clear();  // outputs of the weights rolled back
     r.rolled_back = true;
     ++rollbacks_;
     char buf[160];

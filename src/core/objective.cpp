@@ -24,9 +24,24 @@ torch::Tensor resize(const torch::Tensor& x, int64_t h, int64_t w, bool area) {
 // (frames_independent: eval mode, or frozen) and the inputs share a size, all frames go
 // through one forward, which is the same per frame up to convolution rounding and, at
 // batch 1, fewer and fuller convolutions (issue 15: the adaptation window's consistency).
+// With a memo (no autograd), frames it has seen are taken from it and only the others run.
 std::map<int, DepthDecoderOutput> depth_forwards(DepthModel& depth,
-                                                 const std::map<int, torch::Tensor>& inputs) {
+                                                 const std::map<int, torch::Tensor>& all_inputs,
+                                                 ForwardMemo* memo) {
   std::map<int, DepthDecoderOutput> out;
+  std::map<int, torch::Tensor> inputs;
+  for (const auto& [f, x] : all_inputs) {
+    const DepthDecoderOutput* known = memo ? memo->depth.find(x) : nullptr;
+    if (known) {
+      out.emplace(f, *known);
+    } else {
+      inputs.emplace(f, x);
+    }
+  }
+  auto remember = [&](int f, const DepthDecoderOutput& o) {
+    out.emplace(f, o);
+    if (memo) memo->depth.add(inputs.at(f), o);
+  };
   bool batch = inputs.size() > 1 && frames_independent(*depth.encoder()) &&
                frames_independent(*depth.decoder());
   std::vector<torch::Tensor> xs;
@@ -35,7 +50,7 @@ std::map<int, DepthDecoderOutput> depth_forwards(DepthModel& depth,
     xs.push_back(kv.second);
   }
   if (!batch) {
-    for (const auto& [f, x] : inputs) out.emplace(f, depth.forward(x));
+    for (const auto& [f, x] : inputs) remember(f, depth.forward(x));
     return out;
   }
   const DepthDecoderOutput all = depth.forward(torch::cat(xs, 0));
@@ -47,7 +62,7 @@ std::map<int, DepthDecoderOutput> depth_forwards(DepthModel& depth,
   };
   int64_t k = 0;
   for (const auto& kv : inputs) {
-    out.emplace(kv.first, DepthDecoderOutput{slice(all.disp, k), slice(all.features, k)});
+    remember(kv.first, DepthDecoderOutput{slice(all.disp, k), slice(all.features, k)});
     ++k;
   }
   return out;
@@ -56,7 +71,9 @@ std::map<int, DepthDecoderOutput> depth_forwards(DepthModel& depth,
 }  // namespace
 
 LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset, const Batch& batch,
-                            const ObjectiveConfig& cfg, const std::map<int, torch::Tensor>* poses) {
+                            const ObjectiveConfig& cfg, const std::map<int, torch::Tensor>* poses,
+                            ForwardMemo* memo) {
+  if (torch::GradMode::is_enabled()) memo = nullptr;  // outputs that autograd needs: computed
   const auto& images = batch.images;
   auto input = [&](int f) {
     auto it = batch.inputs.find(f);
@@ -87,7 +104,7 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
     if (need_source_depth) {
       for (int f : sources) frames.emplace(f, input(f));
     }
-    src_out = depth_forwards(depth, frames);
+    src_out = depth_forwards(depth, frames, memo);
     out = src_out.at(0);
     src_out.erase(0);
   }
@@ -99,7 +116,8 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
     for (int f : sources) {
       if (!(poses && poses->count(f)) || cfg.pose_supervision > 0) pairs.emplace(f, input(f));
     }
-    const std::map<int, torch::Tensor> T = pose->transforms(input(0), pairs);
+    const std::map<int, torch::Tensor> T =
+        pose->transforms(input(0), pairs, memo ? &memo->pose : nullptr);
     for (int f : sources) {
       if (poses && poses->count(f)) {
         L.poses[f] = poses->at(f);
@@ -164,10 +182,13 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
       if (cfg.use_df) source_features.push_back(src_out.at(f).features.at(level));
     }
     if (!cfg.use_df) {
-      for (const auto& r : (*offset)->reconstruction_losses(target, source_images)) re = re + r;
+      for (const auto& r :
+           (*offset)->reconstruction_losses(target, source_images, memo ? &memo->phi : nullptr))
+        re = re + r;
     } else {
-      for (const DfaTerms& t : (*offset)->dfa_losses(target, source_images, out.features.at(level),
-                                                     source_features, cfg.normalise_df)) {
+      for (const DfaTerms& t :
+           (*offset)->dfa_losses(target, source_images, out.features.at(level), source_features,
+                                 cfg.normalise_df, memo ? &memo->phi : nullptr)) {
         re = re + t.re;
         df = df + t.df;
       }

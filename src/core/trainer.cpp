@@ -179,7 +179,8 @@ Batch to_device(const TrainBatch& batch, torch::Device device) {
 
 }  // namespace
 
-LossTerms Trainer::evaluate(const TrainBatch& batch, const std::map<int, torch::Tensor>* poses) {
+LossTerms Trainer::evaluate(const TrainBatch& batch, const std::map<int, torch::Tensor>* poses,
+                            ForwardMemo* memo) {
   torch::NoGradGuard no_grad;
   depth_->eval();
   pose_->eval();
@@ -188,7 +189,7 @@ LossTerms Trainer::evaluate(const TrainBatch& batch, const std::map<int, torch::
   ObjectiveConfig objective = config_.objective;
   if (!objective.use_dfa) objective.use_df = false;
   return compute_objective(*depth_, pose_, objective.use_dfa ? &offset_ : nullptr, b, objective,
-                           poses);
+                           poses, memo);
 }
 
 LossTerms Trainer::step(const TrainBatch& batch, int epoch,

@@ -2,8 +2,8 @@
 // checkpoints that survive kill -9 mid-write, and VDA with true vs wrong poses on real
 // KITTI frames.
 #include <gtest/gtest.h>
-#include <signal.h>
 #include <poll.h>
+#include <signal.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -12,8 +12,8 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
-#include <opencv2/imgcodecs.hpp>
 #include <map>
+#include <opencv2/imgcodecs.hpp>
 #include <set>
 #include <thread>
 
@@ -68,6 +68,96 @@ AdaptationConfig fine_tune_config(const std::string& key, double lr) {
 }
 
 }  // namespace
+
+// The memo recognises inputs by value: a copy is kept (writing into the caller's tensor
+// afterwards changes nothing), one changed element is another input, and only the newest
+// `capacity` inputs stay.
+TEST(ForwardMemo, RecognisesInputsByValueKeepsACopyAndTheNewestOnes) {
+  InputMemo<int> memo(2);
+  torch::Tensor a = torch::rand({1, 3, 8, 8}), b = torch::rand({1, 3, 8, 8});
+  memo.add(a, 1);
+  const torch::Tensor a_values = a.clone();
+  a.mul_(2);  // the caller reuses its buffer
+  ASSERT_NE(memo.find(a_values), nullptr);
+  EXPECT_EQ(*memo.find(a_values.clone()), 1);  // another tensor, the same values
+  EXPECT_EQ(memo.find(a), nullptr);
+  torch::Tensor one_off = a_values.clone();
+  one_off[0][1][4][4] += 1e-6;
+  EXPECT_EQ(memo.find(one_off), nullptr);
+  EXPECT_EQ(memo.find(a_values.view({1, 3, 64})), nullptr);  // the same values, other sizes
+  EXPECT_EQ(memo.find(a_values.to(torch::kDouble)), nullptr);
+  memo.add(b, 2);
+  memo.add(one_off, 3);  // capacity 2: a_values's entry goes
+  EXPECT_EQ(memo.find(a_values), nullptr);
+  EXPECT_EQ(*memo.find(b), 2);
+  EXPECT_EQ(*memo.find(one_off), 3);
+  EXPECT_EQ(memo.size(), 2u);
+  EXPECT_EQ(memo.hits(), 4);
+  EXPECT_EQ(memo.misses(), 5);
+}
+
+// Successive windows of a stream share two frames: the next window takes the outputs on
+// them from the memo (one DepthNet forward, one PoseNet pair and one OffsetNet
+// extraction instead of three, two and three) and its terms are those of a window that
+// computes everything. After an optimiser step the memo holds nothing of the old weights.
+TEST(Adaptation, AStreamsNextWindowReusesTheSharedFramesOutputsAndKeepsTheTerms) {
+  configure_threads(0);
+  AdaptationConfig c;
+  c.model_path = kModel;
+  c.use_given_poses = false;  // PoseNet's poses: its pairs are reused too
+  OnlineAdapter reusing(c);
+  c.reuse_forwards = false;
+  OnlineAdapter computing(c);
+  const auto frames = synthetic_frames(reusing, 7);
+  ForwardMemo& memo = reusing.forward_memo();
+  double worst = 0;
+  for (int k = 0; k + 2 < 6; ++k) {
+    const long d0 = memo.depth.hits(), p0 = memo.pose.hits(), f0 = memo.phi.hits();
+    const LossTerms L = reusing.evaluate(frames[k], frames[k + 1], frames[k + 2]);
+    const LossTerms R = computing.evaluate(frames[k], frames[k + 1], frames[k + 2]);
+    for (auto t : {&LossTerms::total, &LossTerms::photometric, &LossTerms::smoothness,
+                   &LossTerms::re, &LossTerms::df, &LossTerms::vda}) {
+      const double x = (L.*t).item<double>(), y = (R.*t).item<double>();
+      worst = std::max(worst, std::abs(x - y) / std::max(std::abs(y), 1e-12));
+    }
+    for (int f : {-1, 1})
+      worst = std::max(worst, (L.poses.at(f) - R.poses.at(f)).abs().max().item<double>());
+    worst = std::max(worst, (L.disp - R.disp).abs().max().item<double>());
+    const long expect_frames = k == 0 ? 0 : 2, expect_pairs = k == 0 ? 0 : 1;
+    EXPECT_EQ(memo.depth.hits() - d0, expect_frames) << "window " << k;
+    EXPECT_EQ(memo.pose.hits() - p0, expect_pairs) << "window " << k;
+    EXPECT_EQ(memo.phi.hits() - f0, expect_frames) << "window " << k;
+  }
+  std::printf("stream of 4 windows: worst relative difference to computing everything %.3g\n",
+              worst);
+  EXPECT_LT(worst, 1e-5);
+  EXPECT_EQ(computing.forward_memo().depth.size(), 0u);  // reuse_forwards false: unused
+  EXPECT_EQ(memo.depth.size(), 6u);                      // the 6 newest of 6 frames
+
+  // Fine-tuning (a large step, accepted whatever the guard sees): after it, the memo holds
+  // only what the new weights computed, so the window after the update is the same with
+  // and without the memo, and differs from what the old weights gave.
+  AdaptationConfig t = fine_tune_config("test_memo", 1e-3);
+  t.guard_threshold = 1e9;
+  t.snapshot_every = 0;
+  t.use_given_poses = false;
+  OnlineAdapter tuning(t);
+  const LossTerms before = tuning.evaluate(frames[3], frames[4], frames[5]);
+  tuning.process(frames[0], frames[1], frames[2]);  // held out
+  const WindowResult u = tuning.process(frames[2], frames[3], frames[4]);
+  ASSERT_TRUE(u.updated) << u.note;
+  const LossTerms next = tuning.evaluate(frames[3], frames[4], frames[5]);
+  tuning.forward_memo().clear();
+  const LossTerms fresh = tuning.evaluate(frames[3], frames[4], frames[5]);
+  const double d_next =
+      std::abs(next.total.item<double>() - fresh.total.item<double>()) / fresh.total.item<double>();
+  const double d_step = std::abs(before.total.item<double>() - fresh.total.item<double>()) /
+                        fresh.total.item<double>();
+  std::printf("after a step: with the memo %.3g, the old weights' window %.3g (relative)\n", d_next,
+              d_step);
+  EXPECT_LT(d_next, 1e-5);
+  EXPECT_GT(d_step, 1e-3);  // the step changed the objective: a stale memo would show
+}
 
 TEST(Adaptation, GuardRollsBackADivergingUpdate) {
   configure_threads(0);
@@ -278,7 +368,9 @@ TEST(Adaptation, CheckpointKilledMidWriteLeavesTheNewestFinishedOneToResumeFrom)
     ::close(fds[1]);
     int64_t reported = -1, s = 0;
     const auto t0 = std::chrono::steady_clock::now();
-    auto timed_out = [&] { return std::chrono::steady_clock::now() - t0 > std::chrono::seconds(120); };
+    auto timed_out = [&] {
+      return std::chrono::steady_clock::now() - t0 > std::chrono::seconds(120);
+    };
     for (int k = 0; k < saves_before && !timed_out(); ++k) {
       pollfd pfd{fds[0], POLLIN, 0};
       if (::poll(&pfd, 1, 120000) == 1 && ::read(fds[0], &s, sizeof(s)) == sizeof(s)) {
@@ -347,13 +439,14 @@ TEST(Adaptation, CheckpointKilledMidWriteLeavesTheNewestFinishedOneToResumeFrom)
     {
       OnlineAdapter resumed(c);
       EXPECT_EQ(resumed.step(), expected);
-      EXPECT_EQ(fs::path(resumed.resumed_from()).filename().string().rfind(step_prefix(expected), 0),
-                0u)
+      EXPECT_EQ(
+          fs::path(resumed.resumed_from()).filename().string().rfind(step_prefix(expected), 0), 0u)
           << resumed.resumed_from();
       EXPECT_TRUE(resumed.resume_skipped().empty());
       const double diff = state_difference(resumed.trainer().state(), want);
       EXPECT_EQ(diff, 0.0) << "resumed weights differ from those saved at step " << expected;
-      if (round == 1) std::printf("resumed vs saved weights and statistics: max |diff| %.3g\n", diff);
+      if (round == 1)
+        std::printf("resumed vs saved weights and statistics: max |diff| %.3g\n", diff);
     }
     // The newest is damaged (a half-written file under a newer final name): it is passed
     // over and named, and the one before it is taken. (Last round only: a restart costs.)
@@ -387,7 +480,8 @@ TEST(Adaptation, CheckpointKilledMidWriteLeavesTheNewestFinishedOneToResumeFrom)
 // Resume takes the newest checkpoint that loads, names the newer damaged ones it passed
 // over, and starts from the weights that were saved (not the ~model file's).
 TEST(Adaptation, ResumeSkipsADamagedNewerCheckpointNamesItAndLoadsTheSavedWeights) {
-  const fs::path dir = fs::temp_directory_path() / ("rcvc_adapt_resume_" + std::to_string(getpid()));
+  const fs::path dir =
+      fs::temp_directory_path() / ("rcvc_adapt_resume_" + std::to_string(getpid()));
   fs::remove_all(dir);
   AdaptationConfig c;
   c.model_path = kModel;
@@ -407,9 +501,11 @@ TEST(Adaptation, ResumeSkipsADamagedNewerCheckpointNamesItAndLoadsTheSavedWeight
   OnlineAdapter resumed(c);
   EXPECT_EQ(resumed.resumed_from(), saved);
   ASSERT_EQ(resumed.resume_skipped().size(), 1u);
-  EXPECT_EQ(resumed.resume_skipped()[0].rfind(damaged + ": ", 0), 0u) << resumed.resume_skipped()[0];
+  EXPECT_EQ(resumed.resume_skipped()[0].rfind(damaged + ": ", 0), 0u)
+      << resumed.resume_skipped()[0];
   // The same weights as the adapter that saved them, unlike the model file's.
-  const torch::Tensor image = torch::rand({1, 3, 96, 320}, torch::TensorOptions().dtype(torch::kFloat32));
+  const torch::Tensor image =
+      torch::rand({1, 3, 96, 320}, torch::TensorOptions().dtype(torch::kFloat32));
   torch::Tensor d_saved, d_resumed, d_file;
   {
     c10::InferenceMode guard;
@@ -419,7 +515,8 @@ TEST(Adaptation, ResumeSkipsADamagedNewerCheckpointNamesItAndLoadsTheSavedWeight
   }
   const double same = (d_saved - d_resumed).abs().max().item<double>();
   const double moved = (d_saved - d_file).abs().max().item<double>();
-  std::printf("resumed vs saved weights: max |depth diff| %.2e; vs the model file %.2e\n", same, moved);
+  std::printf("resumed vs saved weights: max |depth diff| %.2e; vs the model file %.2e\n", same,
+              moved);
   EXPECT_LE(same, 1e-3);  // the checkpoint is fp32; the snapshot folds batch norm
   EXPECT_GT(moved, 100 * std::max(same, 1e-6));
   fs::remove_all(dir);
@@ -486,7 +583,7 @@ TEST(Adaptation, HandOffRacedAgainstInferenceServesWholeVersions) {
   };
   std::atomic<bool> stop{false};
   std::vector<std::pair<uint64_t, double>> seen;  // the reader's (version, output)
-  std::atomic<size_t> reads{0};                    // seen.size(), for this thread
+  std::atomic<size_t> reads{0};                   // seen.size(), for this thread
   std::thread reader([&] {
     c10::InferenceMode guard;
     while (!stop) {
@@ -524,9 +621,10 @@ TEST(Adaptation, HandOffRacedAgainstInferenceServesWholeVersions) {
     worst = std::max(worst, rel);
     bad += rel > 1e-4;
   }
-  std::printf("hand-off race: %d hand-offs, %zu reads over %zu versions, worst relative "
-              "difference to the adapter's network %.2e\n",
-              handoffs, seen.size(), versions.size(), worst);
+  std::printf(
+      "hand-off race: %d hand-offs, %zu reads over %zu versions, worst relative "
+      "difference to the adapter's network %.2e\n",
+      handoffs, seen.size(), versions.size(), worst);
   EXPECT_GE(handoffs, 2);
   EXPECT_GE(versions.size(), 2u);  // the reads did span hand-offs
   EXPECT_EQ(bad, 0);

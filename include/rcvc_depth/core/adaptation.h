@@ -39,6 +39,11 @@ struct AdaptationConfig {
   // model's units, the given poses know the direction and the rotation).
   double pose_scale = 0.0;
 
+  // Successive windows share two frames: the networks' outputs on a frame are kept and
+  // reused by the next windows while the weights stay the same (core/forward_memo.h).
+  // false: every window runs all its forwards (the tests' and benches' reference).
+  bool reuse_forwards = true;
+
   bool fine_tune = false;
   double learning_rate = 1e-5;
   std::vector<std::string> train_parts{"encoder", "decoder", "pose"};
@@ -115,6 +120,10 @@ class OnlineAdapter {
   uint64_t weights_version() const { return weights_version_; }
   const AdaptationConfig& config() const { return config_; }
   Trainer& trainer() { return *trainer_; }
+  // The outputs kept for the next windows (reuse_forwards); cleared whenever the adapter
+  // changes the weights (a caller changing them through trainer() clears it too).
+  // Clearing it by hand makes the next window compute everything.
+  ForwardMemo& forward_memo() { return memo_; }
 
  private:
   struct Window {
@@ -124,6 +133,7 @@ class OnlineAdapter {
   Window make_window(const AdaptFrame& prev, const AdaptFrame& ref, const AdaptFrame& next,
                      bool use_poses);
   void handoff();
+  ForwardMemo* memo() { return config_.reuse_forwards ? &memo_ : nullptr; }
   double update_pose_scale(const AdaptFrame& prev, const AdaptFrame& ref, const AdaptFrame& next,
                            const Eigen::Isometry3d& T_prev, const Eigen::Isometry3d& T_next);
 
@@ -132,6 +142,7 @@ class OnlineAdapter {
   std::vector<std::string> loaded_;
   std::string resumed_from_;
   std::vector<std::string> resume_skipped_;
+  ForwardMemo memo_;
   TrainerState last_good_;
   std::optional<Window> holdout_;
   double holdout_value_ = std::nan("");  // objective on holdout_ at last_good_

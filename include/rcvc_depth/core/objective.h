@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/forward_memo.h"
 #include "rcvc_depth/core/losses/vda_loss.h"
 #include "rcvc_depth/core/nets/offset_net.h"
 #include "rcvc_depth/core/nets/pose_net.h"
@@ -71,10 +72,13 @@ struct LossTerms {
 };
 
 // `poses` (optional): frame id -> T [B, 4, 4] target -> source, e.g. from TF; frames
-// without one use PoseNet. `offset` may be null when DFA is off.
+// without one use PoseNet. `offset` may be null when DFA is off. `memo` (optional, used
+// only with grad mode off): the networks' outputs on frames seen before with the same
+// weights are taken from it, and the new ones added (core/forward_memo.h).
 LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset, const Batch& batch,
                             const ObjectiveConfig& cfg,
-                            const std::map<int, torch::Tensor>* poses = nullptr);
+                            const std::map<int, torch::Tensor>* poses = nullptr,
+                            ForwardMemo* memo = nullptr);
 
 }  // namespace core
 }  // namespace rcvc_depth

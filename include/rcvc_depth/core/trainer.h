@@ -65,8 +65,11 @@ class Trainer {
                  const std::map<int, torch::Tensor>* poses = nullptr);
 
   // The objective on a batch with the current weights, networks in eval mode, no
-  // gradient: the consistency of the model on these frames.
-  LossTerms evaluate(const TrainBatch& batch, const std::map<int, torch::Tensor>* poses = nullptr);
+  // gradient: the consistency of the model on these frames. `memo` (optional): outputs
+  // on frames seen before with these weights (compute_objective); the caller clears it
+  // when the weights change.
+  LossTerms evaluate(const TrainBatch& batch, const std::map<int, torch::Tensor>* poses = nullptr,
+                     ForwardMemo* memo = nullptr);
 
   // Snapshot and restore of all weights; restore also clears the optimiser's moments
   // (they belong to the trajectory being undone).

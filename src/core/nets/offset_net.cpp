@@ -93,12 +93,18 @@ torch::Tensor OffsetNetImpl::deform(const torch::Tensor& feature, const torch::T
 
 namespace {
 
+// L_RE = mean ||I_t - Re(F^)||^2 of one source's reconstruction.
+torch::Tensor reconstruction_error(const torch::Tensor& reconstructed,
+                                   const torch::Tensor& image_ref) {
+  return (reconstructed - image_ref).pow(2).mean();
+}
+
 // L_DFA's terms for one source from its reconstruction and its aligned depth feature.
 DfaTerms dfa_terms(const torch::Tensor& reconstructed, const torch::Tensor& image_ref,
                    const torch::Tensor& depth_feature_ref, const torch::Tensor& aligned,
                    bool normalise) {
   DfaTerms t;
-  t.re = (reconstructed - image_ref).pow(2).mean();
+  t.re = reconstruction_error(reconstructed, image_ref);
   t.df = (depth_feature_ref - aligned).pow(2).mean();
   if (normalise) {
     // Per-channel spatial variance of each side: what alignment has to explain.
@@ -114,7 +120,7 @@ DfaTerms dfa_terms(const torch::Tensor& reconstructed, const torch::Tensor& imag
 torch::Tensor OffsetNetImpl::reconstruction_loss(const torch::Tensor& image_ref,
                                                  const torch::Tensor& image_src) {
   const AlignmentOutput a = align(extract(image_src), extract(image_ref));
-  return (a.reconstructed - image_ref).pow(2).mean();
+  return reconstruction_error(a.reconstructed, image_ref);
 }
 
 DfaTerms OffsetNetImpl::dfa_loss(const torch::Tensor& image_ref, const torch::Tensor& image_src,
@@ -126,27 +132,57 @@ DfaTerms OffsetNetImpl::dfa_loss(const torch::Tensor& image_ref, const torch::Te
 }
 
 AlignmentOutput OffsetNetImpl::align_sources(const torch::Tensor& image_ref,
-                                             const std::vector<torch::Tensor>& image_src) {
+                                             const std::vector<torch::Tensor>& image_src,
+                                             InputMemo<torch::Tensor>* memo) {
   TORCH_CHECK(!image_src.empty(), "OffsetNet: no source frames");
   const int64_t b = image_ref.size(0), n = int64_t(image_src.size());
   std::vector<torch::Tensor> images{image_ref};
   images.insert(images.end(), image_src.begin(), image_src.end());
-  const torch::Tensor features = extract(torch::cat(images, 0));
-  const torch::Tensor ref = features.narrow(0, 0, b);
-  return align(features.narrow(0, b, n * b), n == 1 ? ref : ref.repeat({n, 1, 1, 1}));
+  torch::Tensor ref, src;
+  if (!memo) {
+    const torch::Tensor features = extract(torch::cat(images, 0));
+    ref = features.narrow(0, 0, b);
+    src = features.narrow(0, b, n * b);
+  } else {
+    // Features of the images the memo knows from it; the others in one extraction.
+    std::vector<torch::Tensor> features(images.size()), todo;
+    for (size_t k = 0; k < images.size(); ++k) {
+      const torch::Tensor* known = memo->find(images[k]);
+      if (known) {
+        features[k] = *known;
+      } else {
+        todo.push_back(images[k]);
+      }
+    }
+    if (!todo.empty()) {
+      const torch::Tensor fresh = extract(todo.size() == 1 ? todo[0] : torch::cat(todo, 0));
+      int64_t at = 0;
+      for (size_t k = 0; k < images.size(); ++k) {
+        if (features[k].defined()) continue;
+        features[k] = fresh.narrow(0, at, b);
+        memo->add(images[k], features[k]);
+        at += b;
+      }
+    }
+    ref = features[0];
+    src = n == 1 ? features[1]
+                 : torch::cat(std::vector<torch::Tensor>(features.begin() + 1, features.end()), 0);
+  }
+  return align(src, n == 1 ? ref : ref.repeat({n, 1, 1, 1}));
 }
 
 std::vector<torch::Tensor> OffsetNetImpl::reconstruction_losses(
-    const torch::Tensor& image_ref, const std::vector<torch::Tensor>& image_src) {
+    const torch::Tensor& image_ref, const std::vector<torch::Tensor>& image_src,
+    InputMemo<torch::Tensor>* memo) {
   std::vector<torch::Tensor> re;
   if (!shared_forwards_enabled()) {
     for (const auto& src : image_src) re.push_back(reconstruction_loss(image_ref, src));
     return re;
   }
-  const AlignmentOutput a = align_sources(image_ref, image_src);
+  const AlignmentOutput a = align_sources(image_ref, image_src, memo);
   const int64_t b = image_ref.size(0);
   for (size_t k = 0; k < image_src.size(); ++k) {
-    re.push_back((a.reconstructed.narrow(0, int64_t(k) * b, b) - image_ref).pow(2).mean());
+    re.push_back(reconstruction_error(a.reconstructed.narrow(0, int64_t(k) * b, b), image_ref));
   }
   return re;
 }
@@ -155,7 +191,7 @@ std::vector<DfaTerms> OffsetNetImpl::dfa_losses(const torch::Tensor& image_ref,
                                                 const std::vector<torch::Tensor>& image_src,
                                                 const torch::Tensor& depth_feature_ref,
                                                 const std::vector<torch::Tensor>& depth_feature_src,
-                                                bool normalise) {
+                                                bool normalise, InputMemo<torch::Tensor>* memo) {
   TORCH_CHECK(image_src.size() == depth_feature_src.size(),
               "OffsetNet: one depth feature per source frame");
   std::vector<DfaTerms> terms;
@@ -166,7 +202,7 @@ std::vector<DfaTerms> OffsetNetImpl::dfa_losses(const torch::Tensor& image_ref,
     }
     return terms;
   }
-  const AlignmentOutput a = align_sources(image_ref, image_src);
+  const AlignmentOutput a = align_sources(image_ref, image_src, memo);
   const torch::Tensor aligned = deform(
       depth_feature_src.size() == 1 ? depth_feature_src[0] : torch::cat(depth_feature_src, 0),
       a.offset);

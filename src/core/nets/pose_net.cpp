@@ -29,22 +29,44 @@ torch::Tensor PoseNetImpl::transform(const torch::Tensor& target, const torch::T
 }
 
 std::map<int, torch::Tensor> PoseNetImpl::transforms(const torch::Tensor& target,
-                                                     const std::map<int, torch::Tensor>& sources) {
+                                                     const std::map<int, torch::Tensor>& sources,
+                                                     InputMemo<PoseParameters>* memo) {
   std::map<int, torch::Tensor> T;
-  if (sources.size() < 2 || !frames_independent(*this)) {
+  if (!memo && (sources.size() < 2 || !frames_independent(*this))) {
     for (const auto& [f, source] : sources) T[f] = transform(target, source, f);
     return T;
   }
-  std::vector<torch::Tensor> pairs;
-  for (const auto& [f, source] : sources) pairs.push_back(ordered_pair(target, source, f));
-  auto [axisangle, translation] = predict(torch::cat(pairs, 0));
-  const int64_t b = target.size(0);
-  int64_t k = 0;
-  for (const auto& kv : sources) {
-    const int f = kv.first;
-    T[f] = transformation_from_parameters(axisangle.narrow(0, k * b, b).select(1, 0),
-                                          translation.narrow(0, k * b, b).select(1, 0), f < 0);
-    ++k;
+  // The pairs in temporal order; those the memo knows are taken from it, the others go
+  // through one forward (one each when batch norm follows the batch).
+  std::map<int, torch::Tensor> pairs;
+  std::map<int, PoseParameters> params;
+  std::vector<int> todo;
+  for (const auto& [f, source] : sources) {
+    pairs[f] = ordered_pair(target, source, f);
+    const PoseParameters* known = memo ? memo->find(pairs[f]) : nullptr;
+    if (known) {
+      params[f] = *known;
+    } else {
+      todo.push_back(f);
+    }
+  }
+  if (todo.size() > 1 && frames_independent(*this)) {
+    std::vector<torch::Tensor> batch;
+    for (int f : todo) batch.push_back(pairs[f]);
+    const PoseParameters all = predict(torch::cat(batch, 0));
+    const int64_t b = target.size(0);
+    for (size_t k = 0; k < todo.size(); ++k) {
+      params[todo[k]] = {all.first.narrow(0, int64_t(k) * b, b),
+                         all.second.narrow(0, int64_t(k) * b, b)};
+    }
+  } else {
+    for (int f : todo) params[f] = predict(pairs[f]);
+  }
+  for (int f : todo) {
+    if (memo) memo->add(pairs[f], params[f]);
+  }
+  for (const auto& [f, p] : params) {
+    T[f] = transformation_from_parameters(p.first.select(1, 0), p.second.select(1, 0), f < 0);
   }
   return T;
 }
@@ -54,7 +76,7 @@ bool PoseNetImpl::takes_inference_path() const {
          !encoder->is_training() && !decoder->is_training();
 }
 
-std::pair<torch::Tensor, torch::Tensor> PoseNetImpl::predict(const torch::Tensor& pair) {
+PoseParameters PoseNetImpl::predict(const torch::Tensor& pair) {
   if (takes_inference_path()) {
     return decoder->forward_inference({encoder->forward_inference(pair).back()});
   }

@@ -17,6 +17,7 @@
 #include <array>
 #include <vector>
 
+#include "rcvc_depth/core/forward_memo.h"
 #include "rcvc_depth/core/nets/deform_conv.h"
 #include "rcvc_depth/core/nets/layout.h"
 
@@ -68,13 +69,16 @@ class OffsetNetImpl : public torch::nn::Module {
   // reconstruction_loss / dfa_loss for several source frames against one reference, in
   // one batch: the reference's features are extracted once (not once per source) and
   // all sources are aligned in one forward. The same terms up to convolution rounding.
+  // `memo` (optional, no autograd): Phi of the images it has seen is taken from it, the
+  // others extracted (in one batch) and added.
   std::vector<torch::Tensor> reconstruction_losses(const torch::Tensor& image_ref,
-                                                   const std::vector<torch::Tensor>& image_src);
+                                                   const std::vector<torch::Tensor>& image_src,
+                                                   InputMemo<torch::Tensor>* memo = nullptr);
   std::vector<DfaTerms> dfa_losses(const torch::Tensor& image_ref,
                                    const std::vector<torch::Tensor>& image_src,
                                    const torch::Tensor& depth_feature_ref,
                                    const std::vector<torch::Tensor>& depth_feature_src,
-                                   bool normalise = true);
+                                   bool normalise = true, InputMemo<torch::Tensor>* memo = nullptr);
 
   const OffsetNetOptions& options() const { return options_; }
   // Eval mode, grad mode off and onednn_inference_enabled(): extract and align run their
@@ -86,7 +90,8 @@ class OffsetNetImpl : public torch::nn::Module {
   // align() of every source against the reference, batched: sources stacked along the
   // batch dimension in order.
   AlignmentOutput align_sources(const torch::Tensor& image_ref,
-                                const std::vector<torch::Tensor>& image_src);
+                                const std::vector<torch::Tensor>& image_src,
+                                InputMemo<torch::Tensor>* memo);
 
   OffsetNetOptions options_;
   torch::nn::Sequential phi_{nullptr}, offset_head_{nullptr}, re_{nullptr};

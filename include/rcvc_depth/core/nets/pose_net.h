@@ -7,6 +7,7 @@
 #include <map>
 #include <vector>
 
+#include "rcvc_depth/core/forward_memo.h"
 #include "rcvc_depth/core/nets/pose_decoder.h"
 #include "rcvc_depth/core/nets/resnet_encoder.h"
 
@@ -23,16 +24,18 @@ class PoseNetImpl : public torch::nn::Module {
   torch::Tensor transform(const torch::Tensor& target, const torch::Tensor& source, int frame_id);
   // transform(target, source, id) for each (id, source): the pairs in one batch when
   // frames_independent(*this) (eval mode or frozen batch norm; the same values up to
-  // convolution rounding), one forward each otherwise.
+  // convolution rounding), one forward each otherwise. `memo` (optional, no autograd):
+  // pairs it has seen (as fed, in temporal order) are taken from it, the others added.
   std::map<int, torch::Tensor> transforms(const torch::Tensor& target,
-                                          const std::map<int, torch::Tensor>& sources);
+                                          const std::map<int, torch::Tensor>& sources,
+                                          InputMemo<PoseParameters>* memo = nullptr);
 
   // (axisangle, translation) [B, 2, 1, 3] of an image pair [B, 6, H, W] (transform's
   // input). In eval mode with grad mode off, while onednn_inference_enabled(), the
   // inference path (ResnetEncoder/PoseDecoder::forward_inference: folded batch norm,
   // retaken whenever the weights changed; oneDNN convolutions, channels-last): the
   // module forward's values up to convolution rounding. Otherwise the module forward.
-  std::pair<torch::Tensor, torch::Tensor> predict(const torch::Tensor& pair);
+  PoseParameters predict(const torch::Tensor& pair);
   bool takes_inference_path() const;
 
   ResnetEncoder encoder{nullptr};
