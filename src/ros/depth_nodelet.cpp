@@ -6,6 +6,7 @@
 #include <pcl/console/print.h>
 #include <tf2_eigen/tf2_eigen.h>
 
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -13,6 +14,7 @@
 #include <pluginlib/class_list_macros.hpp>
 
 #include "rcvc_depth/core/model_registry.h"
+#include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/camera_subscription.h"
@@ -38,6 +40,7 @@ void DepthNodelet::onInit() {
   std::lock_guard<std::mutex> lock(connect_mutex_);  // connect_cb waits for the publishers
 
   pnh.param("num_threads", num_threads_, 0);
+  pnh.param("warm_up", warm_up_, true);
   pnh.param("queue_size", queue_size_, 5);  // as config/depth.yaml: 1 loses image/info pairs
   int cx = 0, cy = 0, cw = 0, ch = 0;
   pnh.param("crop_x", cx, 0);
@@ -97,7 +100,10 @@ void DepthNodelet::onInit() {
                                    [this](const ros::WallTimerEvent&) { updater_->update(); });
 
   worker_.start(
-      [this] { threads_used_ = core::configure_threads(num_threads_); },  // OpenMP's count is per thread
+      [this] {
+        threads_used_ = core::configure_threads(num_threads_);  // OpenMP's count is per thread
+        if (warm_up_) warm_up();
+      },
       [this](Frame& frame) {
         c10::InferenceMode guard;  // grad mode is thread-local
         process(frame);
@@ -168,6 +174,33 @@ void DepthNodelet::load_model(ros::NodeHandle& pnh) {
   card_ = model_->card();
 }
 
+void DepthNodelet::warm_up() {
+  try {
+    c10::InferenceMode guard;
+    const auto t0 = std::chrono::steady_clock::now();
+    const int64_t sizes0 = core::PackedConv::sizes_met().load();
+    torch::manual_seed(0);
+    const torch::Tensor x = torch::rand({1, 3, card_.height, card_.width});
+    double first_ms = 0;
+    for (int i = 0; i < 2; ++i) {
+      model_->infer(x.to(model_->device()));
+      if (i == 0)
+        first_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0)
+                       .count();
+    }
+    const double ms =
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    sizes_after_warm_up_ = core::PackedConv::sizes_met().load();
+    warm_up_ms_ = ms;
+    NODELET_INFO(
+        "warm-up: 2 forwards at the model's %dx%d in %.0f ms (the first %.0f ms: %ld "
+        "convolutions chose their kernel)",
+        card_.width, card_.height, ms, first_ms, long(sizes_after_warm_up_ - sizes0));
+  } catch (const std::exception& e) {
+    NODELET_ERROR("warm-up failed (the first frame will pay the kernel choice): %s", e.what());
+  }
+}
+
 void DepthNodelet::connect_cb() {
   std::lock_guard<std::mutex> lock(connect_mutex_);
   const bool wanted = pub_depth_.getNumSubscribers() > 0 || pub_color_.getNumSubscribers() > 0 ||
@@ -218,7 +251,8 @@ bool DepthNodelet::has_metric_scale(const core::ModelCard& card, bool scale_vali
 std::string DepthNodelet::withheld_reason() const {
   if (scale_mode_ == ScaleMode::kCameraHeight)
     return "camera_height: no valid ground fit yet, so no metric scale: depth/image and "
-           "depth/points wait for one (last fit: " + scale_note_ + ")";
+           "depth/points wait for one (last fit: " +
+           scale_note_ + ")";
   return "model '" + model_path_ +
          "' gives relative depth (its card says not metric) and scale_mode is none: "
          "depth/image and depth/points (metres) are not published; set scale_mode to "
@@ -283,6 +317,11 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("weights version", weights_version_seen_);
   stat.add("weights", weights_note_);
   stat.add("torch threads", threads_used_.load());
+  stat.add("warm-up (ms)", warm_up_ms_.load());
+  const int64_t after = sizes_after_warm_up_.load();
+  stat.add("convolution sizes met since the warm-up (this process)",
+           after < 0 ? std::string("no warm-up")
+                     : std::to_string(core::PackedConv::sizes_met().load() - after));
   if (s.rejected > p.rejected)
     stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, "rejecting frames: " + last_error_);
   else if (!transport_note_.empty())

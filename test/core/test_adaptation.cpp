@@ -21,6 +21,7 @@
 #include "rcvc_depth/core/model_registry.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/loss_terms_support.h"
 #include "support/test_support.h"
 
 using namespace rcvc_depth::core;
@@ -115,14 +116,8 @@ TEST(Adaptation, AStreamsNextWindowReusesTheSharedFramesOutputsAndKeepsTheTerms)
     const long d0 = memo.depth.hits(), p0 = memo.pose.hits(), f0 = memo.phi.hits();
     const LossTerms L = reusing.evaluate(frames[k], frames[k + 1], frames[k + 2]);
     const LossTerms R = computing.evaluate(frames[k], frames[k + 1], frames[k + 2]);
-    for (auto t : {&LossTerms::total, &LossTerms::photometric, &LossTerms::smoothness,
-                   &LossTerms::re, &LossTerms::df, &LossTerms::vda}) {
-      const double x = (L.*t).item<double>(), y = (R.*t).item<double>();
-      worst = std::max(worst, std::abs(x - y) / std::max(std::abs(y), 1e-12));
-    }
-    for (int f : {-1, 1})
-      worst = std::max(worst, (L.poses.at(f) - R.poses.at(f)).abs().max().item<double>());
-    worst = std::max(worst, (L.disp - R.disp).abs().max().item<double>());
+    worst = std::max({worst, rcvc_test::worst_term_difference(L, R),
+                      (L.disp - R.disp).abs().max().item<double>()});
     const long expect_frames = k == 0 ? 0 : 2, expect_pairs = k == 0 ? 0 : 1;
     EXPECT_EQ(memo.depth.hits() - d0, expect_frames) << "window " << k;
     EXPECT_EQ(memo.pose.hits() - p0, expect_pairs) << "window " << k;

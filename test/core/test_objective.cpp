@@ -12,6 +12,7 @@
 #include "rcvc_depth/core/objective.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/loss_terms_support.h"
 
 using namespace rcvc_depth::core;
 
@@ -305,17 +306,6 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
   OffsetNet offset;
   const ObjectiveConfig cfg;
   const std::vector<torch::Tensor> params = parameters_of(depth, pose, offset);
-  auto worst_term = [](const LossTerms& a, const LossTerms& b) {
-    double worst = 0;
-    for (auto t : {&LossTerms::total, &LossTerms::photometric, &LossTerms::smoothness,
-                   &LossTerms::re, &LossTerms::df, &LossTerms::vda}) {
-      const double x = (a.*t).item<double>(), y = (b.*t).item<double>();
-      worst = std::max(worst, std::abs(x - y) / std::max(std::abs(y), 1e-12));
-    }
-    for (int f : {-1, 1})
-      worst = std::max(worst, (a.poses.at(f) - b.poses.at(f)).abs().max().item<double>());
-    return worst;
-  };
 
   // The consistency: eval mode, no autograd (the inference path), convolutions counted.
   depth.eval();
@@ -333,7 +323,7 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
   };
   const auto [shared, convs_shared] = consistency(true);
   const auto [own, convs_own] = consistency(false);
-  const double eval_worst = worst_term(shared, own);
+  const double eval_worst = rcvc_test::worst_term_difference(shared, own);
   std::printf(
       "eval: worst relative term difference %.3g; convolutions %ld "
       "shared, %ld one forward per frame\n",
@@ -353,7 +343,7 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
   };
   const auto [ft_shared, g_shared] = fine_tune(true);
   const auto [ft_own, g_own] = fine_tune(false);
-  const double ft_worst = worst_term(ft_shared, ft_own);
+  const double ft_worst = rcvc_test::worst_term_difference(ft_shared, ft_own);
   const double ft_grad = relative_gradient_difference(g_shared, g_own);
   std::printf("frozen batch norm: worst relative term difference %.3g, gradient %.3g\n", ft_worst,
               ft_grad);

@@ -3,9 +3,9 @@
 // depth/points carry metres only: a relative model's depth reaches them once a scale is
 // known (scale_mode fixed, or camera_height after its first valid ground fit); the
 // model's own units are published on depth_relative/image when ~publish_relative asks.
-// Inference runs on a worker thread behind a one-slot latest-frame queue: a slow model drops frames (and
-// counts them), it never builds a backlog. Subscribes to the camera only while an
-// output has a subscriber.
+// Inference runs on a worker thread behind a one-slot latest-frame queue: a slow model drops frames
+// (and counts them), it never builds a backlog. Subscribes to the camera only while an output has a
+// subscriber.
 #pragma once
 
 #include <diagnostic_updater/diagnostic_updater.h>
@@ -48,6 +48,8 @@ class DepthNodelet : public nodelet::Nodelet {
 
   void onInit() override;
   void load_model(ros::NodeHandle& pnh);
+  // Two forwards of a random image at the model's size (worker thread; errors logged).
+  void warm_up();
   void connect_cb();
   void camera_cb(const sensor_msgs::ImageConstPtr& image,
                  const sensor_msgs::CameraInfoConstPtr& info);
@@ -116,7 +118,12 @@ class DepthNodelet : public nodelet::Nodelet {
   std::string scale_note_;
   long fits_valid_ = 0, fits_rejected_ = 0;
   std::atomic<int> threads_used_{0};
-  uint64_t weights_version_seen_ = 0;  // for diagnostics (stats_mutex_)
+  // The warm-up (~warm_up): forwards at the model's size on the worker thread before the
+  // first frame, so that frame does not pay each convolution's kernel choice.
+  bool warm_up_ = true;
+  std::atomic<double> warm_up_ms_{0.0};           // 0: none done
+  std::atomic<int64_t> sizes_after_warm_up_{-1};  // PackedConv::sizes_met() after it
+  uint64_t weights_version_seen_ = 0;             // for diagnostics (stats_mutex_)
   std::string weights_note_ = "the ~model file";
   core::ModelCard card_;  // of the weights in use, for diagnostics (stats_mutex_)
   std::unique_ptr<diagnostic_updater::Updater> updater_;

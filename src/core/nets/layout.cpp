@@ -59,7 +59,8 @@ double best_time(F&& f) {
   for (int i = 0; i < 2; ++i) {
     const auto t0 = std::chrono::steady_clock::now();
     f();
-    best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    best = std::min(best,
+                    std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
   return best;
 }
@@ -80,6 +81,11 @@ std::atomic<int64_t>& PackedConv::runs() {
 }
 
 std::atomic<int64_t>& PackedConv::unpacked_runs() {
+  static std::atomic<int64_t> n{0};
+  return n;
+}
+
+std::atomic<int64_t>& PackedConv::sizes_met() {
   static std::atomic<int64_t> n{0};
   return n;
 }
@@ -121,6 +127,7 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
       if (it.size == size) e = &it;
     }
     if (e == nullptr) {  // the first input of this size: make the pack and choose the kernel
+      sizes_met().fetch_add(1, std::memory_order_relaxed);
       if (entries_.size() >= kMaxSizes) entries_.erase(entries_.begin());
       entries_.push_back({size, true, make_pack(weight, bias, stride, padding, size, relu)});
       e = &entries_.back();

@@ -99,6 +99,9 @@ class PackedConv {
   // Convolutions run by each kernel through any PackedConv of this process (tests count them).
   static std::atomic<int64_t>& runs();           // prepacked
   static std::atomic<int64_t>& unpacked_runs();  // one at::mkldnn_convolution call
+  // First inputs of a size met by any PackedConv of this process: each made a pack and
+  // (measured_kernel_choice) timed both kernels, several forwards' worth of a layer.
+  static std::atomic<int64_t>& sizes_met();
 
  private:
   struct Entry {
