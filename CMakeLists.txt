@@ -95,6 +95,13 @@ endif()
 set_source_files_properties(src/core/distributed.cpp PROPERTIES
   COMPILE_DEFINITIONS "${rcvc_c10d_defs}")
 target_compile_options(rcvc_depth_core PUBLIC ${TORCH_CXX_FLAGS})
+# at::parallel_for is inline in ATen's headers: its `#pragma omp parallel` splits a range
+# over LibTorch's threads only in a translation unit compiled with OpenMP (this LibTorch's
+# runtime is GNU OpenMP, libgomp). Without it our own kernels (the one-pass reprojection
+# error, f_dc's one-pass columns, the decoder's padded ELU) ran on one thread
+# (Threads.ParallelForOfTheLibrarySplitsOverTheConfiguredThreads).
+find_package(OpenMP REQUIRED)
+target_link_libraries(rcvc_depth_core PRIVATE OpenMP::OpenMP_CXX)
 
 # ---------------------------------------------------------------------------
 # rcvc_depth_ros: the ROS layer (messages, bags) over core.

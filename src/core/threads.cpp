@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cstdlib>
 #include <thread>
 
@@ -20,6 +21,15 @@ void prepare_process(char** argv) {
     setenv("OMP_WAIT_POLICY", "PASSIVE", 1);
     execv("/proc/self/exe", argv);  // returns only on failure: then run as we are
   }
+}
+
+int parallel_for_threads(int64_t n) {
+  std::atomic<int> seen{0};
+  at::parallel_for(0, n, 1, [&](int64_t, int64_t) {
+    const int mine = 1 << std::min(at::get_thread_num(), 30);
+    seen.fetch_or(mine);
+  });
+  return __builtin_popcount(static_cast<unsigned>(seen.load()));
 }
 
 int configure_threads(int requested) {

@@ -8,6 +8,7 @@
 #include "rcvc_depth/core/camera.h"
 #include "rcvc_depth/core/losses/photometric.h"
 #include "rcvc_depth/core/losses/vda_loss.h"
+#include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
 
@@ -134,6 +135,19 @@ TEST(Photometric, OnePassReprojectionEqualsTheComposite) {
   reprojection_loss(pred, target).sum().backward();
   ASSERT_TRUE(pred.grad().defined());
   EXPECT_GT(pred.grad().abs().sum().item<double>(), 0.0);
+}
+
+// The library's own row-parallel kernels (the one-pass reprojection error here, f_dc's
+// columns, the decoder's padded ELU) split their rows with at::parallel_for, which is
+// inline in ATen's headers and parallel only where the library is compiled with OpenMP.
+TEST(Threads, ParallelForOfTheLibrarySplitsOverTheConfiguredThreads) {
+  const int before = configure_threads(0);
+  EXPECT_EQ(configure_threads(2), 2);
+  EXPECT_EQ(parallel_for_threads(64), 2);
+  EXPECT_EQ(parallel_for_threads(1), 1);  // one item: one thread
+  EXPECT_EQ(configure_threads(1), 1);
+  EXPECT_EQ(parallel_for_threads(64), 1);
+  configure_threads(before);
 }
 
 TEST(Photometric, SmoothnessOfConstantDisparityIsZero) {
