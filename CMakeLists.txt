@@ -98,7 +98,7 @@ target_compile_options(rcvc_depth_core PUBLIC ${TORCH_CXX_FLAGS})
 # at::parallel_for is inline in ATen's headers: its `#pragma omp parallel` splits a range
 # over LibTorch's threads only in a translation unit compiled with OpenMP (this LibTorch's
 # runtime is GNU OpenMP, libgomp). Without it our own kernels (the one-pass reprojection
-# error, f_dc's one-pass columns, the decoder's padded ELU) ran on one thread
+# error, f_dc's one-pass columns, the decoder's padded-input gather) ran on one thread
 # (Threads.ParallelForOfTheLibrarySplitsOverTheConfiguredThreads).
 find_package(OpenMP REQUIRED)
 target_link_libraries(rcvc_depth_core PRIVATE OpenMP::OpenMP_CXX)

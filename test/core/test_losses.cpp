@@ -138,8 +138,9 @@ TEST(Photometric, OnePassReprojectionEqualsTheComposite) {
 }
 
 // The library's own row-parallel kernels (the one-pass reprojection error here, f_dc's
-// columns, the decoder's padded ELU) split their rows with at::parallel_for, which is
-// inline in ATen's headers and parallel only where the library is compiled with OpenMP.
+// columns, the decoder's padded-input gather) split their rows with at::parallel_for,
+// which is inline in ATen's headers and parallel only where the library is compiled with
+// OpenMP.
 TEST(Threads, ParallelForOfTheLibrarySplitsOverTheConfiguredThreads) {
   const int before = configure_threads(0);
   EXPECT_EQ(configure_threads(2), 2);
