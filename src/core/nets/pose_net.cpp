@@ -32,10 +32,6 @@ std::map<int, torch::Tensor> PoseNetImpl::transforms(const torch::Tensor& target
                                                      const std::map<int, torch::Tensor>& sources,
                                                      InputMemo<PoseParameters>* memo) {
   std::map<int, torch::Tensor> T;
-  if (!memo && (sources.size() < 2 || !frames_independent(*this))) {
-    for (const auto& [f, source] : sources) T[f] = transform(target, source, f);
-    return T;
-  }
   // The pairs in temporal order; those the memo knows are taken from it, the others go
   // through one forward (one each when batch norm follows the batch).
   std::map<int, torch::Tensor> pairs;
