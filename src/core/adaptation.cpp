@@ -242,8 +242,13 @@ std::shared_ptr<DepthModel> OnlineAdapter::snapshot() const {
 }
 
 void OnlineAdapter::handoff() {
+  std::shared_ptr<DepthModel> model = snapshot();
+  // One forward at the card's size here, on the adaptation thread: the copy's convolutions
+  // pack their weights (the kernel choices are the process's, PackedConv), so the reader's
+  // first frame with it costs a forward, not a warm-up.
+  model->infer(torch::zeros({1, 3, card().height, card().width}));
   weights_version_ = ModelRegistry::instance().publish(
-      config_.registry_key, snapshot(),
+      config_.registry_key, std::move(model),
       "online adaptation, step " + std::to_string(trainer_->global_step()));
 }
 

@@ -178,7 +178,8 @@ void DepthNodelet::warm_up() {
   try {
     c10::InferenceMode guard;
     const auto t0 = std::chrono::steady_clock::now();
-    const int64_t sizes0 = core::PackedConv::sizes_met().load();
+    const int64_t sizes0 = core::PackedConv::sizes_met_on_this_thread();
+    const int64_t timings0 = core::PackedConv::kernel_timings().load();
     torch::manual_seed(0);
     const torch::Tensor x = torch::rand({1, 3, card_.height, card_.width});
     double first_ms = 0;
@@ -190,12 +191,13 @@ void DepthNodelet::warm_up() {
     }
     const double ms =
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-    sizes_after_warm_up_ = core::PackedConv::sizes_met().load();
     warm_up_ms_ = ms;
     NODELET_INFO(
         "warm-up: 2 forwards at the model's %dx%d in %.0f ms (the first %.0f ms: %ld "
-        "convolutions chose their kernel)",
-        card_.width, card_.height, ms, first_ms, long(sizes_after_warm_up_ - sizes0));
+        "convolutions met the size, %ld of them timed their kernels)",
+        card_.width, card_.height, ms, first_ms,
+        long(core::PackedConv::sizes_met_on_this_thread() - sizes0),
+        long(core::PackedConv::kernel_timings().load() - timings0));
   } catch (const std::exception& e) {
     NODELET_ERROR("warm-up failed (the first frame will pay the kernel choice): %s", e.what());
   }
@@ -318,10 +320,7 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   stat.add("weights", weights_note_);
   stat.add("torch threads", threads_used_.load());
   stat.add("warm-up (ms)", warm_up_ms_.load());
-  const int64_t after = sizes_after_warm_up_.load();
-  stat.add("convolution sizes met since the warm-up (this process)",
-           after < 0 ? std::string("no warm-up")
-                     : std::to_string(core::PackedConv::sizes_met().load() - after));
+  stat.add("convolution sizes first met by frames", sizes_met_by_frames_.load());
   if (s.rejected > p.rejected)
     stat.summary(diagnostic_msgs::DiagnosticStatus::WARN, "rejecting frames: " + last_error_);
   else if (!transport_note_.empty())

@@ -13,6 +13,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "rcvc_depth/core/model_registry.h"
+#include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/cloud_conversions.h"
@@ -67,7 +68,9 @@ void DepthNodelet::process(const Frame& frame) {
     }
   }
   const ros::WallTime t0 = ros::WallTime::now();
+  const int64_t sizes0 = core::PackedConv::sizes_met_on_this_thread();
   const core::DepthOutput inferred = model_->infer(image, order, output_input_size_);
+  sizes_met_by_frames_ += core::PackedConv::sizes_met_on_this_thread() - sizes0;
   cv::Mat depth = core::tensor_to_mat(inferred.depth);
   const double infer_ms = (ros::WallTime::now() - t0).toSec() * 1e3;
 

@@ -19,6 +19,7 @@
 
 #include "rcvc_depth/core/adaptation.h"
 #include "rcvc_depth/core/model_registry.h"
+#include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
 #include "support/loss_terms_support.h"
@@ -213,7 +214,11 @@ TEST(Adaptation, AcceptedStepsAreHandedOffAsAnInferenceCopy) {
     a.trainer().depth().eval();
     ours = a.trainer().depth().forward(frames[2].image).disp[0];
   }
+  // It was handed over packed at the card's size: its first forward there meets no
+  // convolution size (without that forward in the hand-off: 34).
+  const int64_t sizes0 = PackedConv::sizes_met_on_this_thread();
   const torch::Tensor theirs = p.model->infer(frames[2].image).disp;
+  EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes0, 0);
   EXPECT_LT((ours - theirs).abs().max().item<double>(), 1e-4);
 }
 

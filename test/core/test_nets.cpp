@@ -305,6 +305,53 @@ TEST_F(NetsTest, ThreadsSharingAModelMeetNewSizesAtOnce) {
   EXPECT_EQ(PackedConv::runs() + PackedConv::unpacked_runs() - runs0, 4 * 3 * 34);
 }
 
+// Issue 15: the kernel choices are the process's, per layer shape and input size. A second
+// model of the same architecture (an adapted copy handed over, a checkpoint reloaded) meets
+// a size the first already met without timing anything: it packs its own weights, takes
+// the same kernel for every convolution, and gives its own disparities.
+TEST_F(NetsTest, ASecondModelOfTheSameLayersTakesTheKernelChoicesMadeBefore) {
+  measured_kernel_choice() = true;
+  torch::manual_seed(21);
+  DepthModel first{card_with_layers(18)};
+  DepthModel second{card_with_layers(18)};  // other random weights
+  for (DepthModel* m : {&first, &second}) {
+    m->eval();
+    m->fold_batch_norm();
+  }
+  c10::InferenceMode guard;
+  const torch::Tensor x = torch::rand({1, 3, 96, 288});  // a size no other test here meets
+  const int64_t timings0 = PackedConv::kernel_timings();
+  const int64_t sizes0 = PackedConv::sizes_met_on_this_thread();
+  first.forward(x);
+  // 34 convolutions met the size, 29 layer shapes timed: layer1's two blocks are the same
+  // two convolutions (64 -> 64 with the ReLU fused, then without), and in layers 2-4 the
+  // second block repeats the first block's second convolution (3 of them).
+  EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes0, 34);
+  EXPECT_EQ(PackedConv::kernel_timings() - timings0, 29);
+  int64_t packed = PackedConv::runs(), unpacked = PackedConv::unpacked_runs();
+  const torch::Tensor d_first = first.forward(x).disp[0];
+  const int64_t first_packed = PackedConv::runs() - packed;
+  const int64_t first_unpacked = PackedConv::unpacked_runs() - unpacked;
+
+  const int64_t timings1 = PackedConv::kernel_timings();
+  const int64_t sizes1 = PackedConv::sizes_met_on_this_thread();
+  packed = PackedConv::runs();
+  unpacked = PackedConv::unpacked_runs();
+  const torch::Tensor d_second = second.forward(x).disp[0];
+  EXPECT_EQ(PackedConv::kernel_timings() - timings1, 0);
+  EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes1, 34);  // its own packs
+  EXPECT_EQ(PackedConv::runs() - packed, first_packed);
+  EXPECT_EQ(PackedConv::unpacked_runs() - unpacked, first_unpacked);
+  second.set_fast_inference(false);
+  const torch::Tensor plain = second.forward(x).disp[0];
+  EXPECT_LE(max_abs_diff(d_second, plain), 1e-5);
+  EXPECT_GT(max_abs_diff(d_second, d_first), 1e-4);  // not the first model's packs
+  std::printf("288x96: the first model timed 29 layer shapes (%ld prepacked, %ld one call), the "
+              "second %ld; its disparity against its module forward %.2g\n",
+              long(first_packed), long(first_unpacked),
+              long(PackedConv::kernel_timings() - timings1), max_abs_diff(d_second, plain));
+}
+
 // Issue 15: a DepthModel never folded (a Trainer's, evaluated by the adaptation window's
 // consistency) takes the inference path in eval mode without autograd, folding itself and
 // refolding after an optimiser step; with autograd it stays the module forward.

@@ -38,6 +38,7 @@ struct Listener {
   std::vector<sensor_msgs::ImageConstPtr> depth;
   std::vector<rcvc_depth::ConsistencyConstPtr> consistency;
   long depth_weights_version = -1;
+  std::string depth_sizes_met;  // the depth nodelet's "convolution sizes first met by frames"
   std::map<std::string, std::string> adaptation_diag;  // the adaptation nodelet's last status
   ros::Subscriber s1, s2, s3;
 
@@ -57,8 +58,10 @@ struct Listener {
               continue;
             }
             if (st.name.find("rcvc_depth") == std::string::npos) continue;
-            for (const auto& kv : st.values)
+            for (const auto& kv : st.values) {
               if (kv.key == "weights version") depth_weights_version = std::stol(kv.value);
+              if (kv.key == "convolution sizes first met by frames") depth_sizes_met = kv.value;
+            }
           }
         });
   }
@@ -224,6 +227,10 @@ TEST(AdaptationNodelet, SyntheticBagThroughBothNodelets) {
       << "depth nodelet reports weights version " << L.depth_weights_version;
   const double change = max_abs_diff(*L.depth[0], *L.depth.back());
   EXPECT_GT(change, 1e-5);
+  // Every copy handed over arrived with its convolutions packed at the model's size (one
+  // forward on the adaptation thread) and the process's kernel choices: the depth
+  // nodelet's frames met no convolution size of their own through the swaps.
+  EXPECT_EQ(L.depth_sizes_met, "0");
   std::printf("windows %zu, updates kept %d, weights version %lu, depth change %.3g\n", c.size(),
               updates, static_cast<unsigned long>(version), change);
 

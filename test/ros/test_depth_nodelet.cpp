@@ -577,7 +577,7 @@ TEST_F(DepthNodeletTest, SlowModelDropsOldFramesServesTheNewestAndCountsDrops) {
   // The warm-up ran every convolution at the model's size before the first frame: the
   // frames (640x192, resized to 320x96) made no kernel choice of their own.
   EXPECT_GT(std::stod(diag["warm-up (ms)"]), 0.0);
-  EXPECT_EQ(diag["convolution sizes met since the warm-up (this process)"], "0");
+  EXPECT_EQ(diag["convolution sizes first met by frames"], "0");
   for (const char* key : {"input rate (Hz)", "output rate (Hz)", "latency now - stamp (ms)",
                           "scale", "rejected frames (bad input)"})
     EXPECT_EQ(diag.count(key), 1u) << key;

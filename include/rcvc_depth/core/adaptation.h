@@ -6,7 +6,8 @@
 //    weights, and an update that makes it worse by more than `guard_threshold` (or gives
 //    a non-finite loss) is rolled back;
 //  - a hand-off: every `snapshot_every` accepted steps an inference copy of DepthNet goes
-//    to the process-wide ModelRegistry (the depth nodelet picks it up between frames);
+//    to the process-wide ModelRegistry (the depth nodelet picks it up between frames),
+//    after one forward at the card's size that packs its convolutions' weights;
 //  - checkpoints of every network, written atomically and named with step and time.
 // The ROS nodelet and rcvc_adapt both drive this class; the loss is the trainer's.
 #pragma once

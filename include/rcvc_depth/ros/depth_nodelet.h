@@ -121,8 +121,10 @@ class DepthNodelet : public nodelet::Nodelet {
   // The warm-up (~warm_up): forwards at the model's size on the worker thread before the
   // first frame, so that frame does not pay each convolution's kernel choice.
   bool warm_up_ = true;
-  std::atomic<double> warm_up_ms_{0.0};           // 0: none done
-  std::atomic<int64_t> sizes_after_warm_up_{-1};  // PackedConv::sizes_met() after it
+  std::atomic<double> warm_up_ms_{0.0};  // 0: none done
+  // Convolution sizes first met by the frames' forwards (PackedConv, counted on the worker
+  // thread only: an adaptation nodelet's networks in the same manager are not counted).
+  std::atomic<int64_t> sizes_met_by_frames_{0};
   uint64_t weights_version_seen_ = 0;             // for diagnostics (stats_mutex_)
   std::string weights_note_ = "the ~model file";
   core::ModelCard card_;  // of the weights in use, for diagnostics (stats_mutex_)

@@ -6,8 +6,10 @@
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
+#include <map>
 #include <mutex>
 #include <string>
+#include <tuple>
 
 namespace rcvc_depth {
 namespace core {
@@ -73,6 +75,34 @@ torch::Tensor run_unpacked(const torch::Tensor& x, const torch::Tensor& weight,
   return relu ? y.relu_() : y;
 }
 
+// A layer shape and input size: what a kernel choice is kept for, process-wide.
+struct ChoiceKey {
+  std::array<int64_t, 4> weight, size;
+  int64_t stride, padding;
+  bool bias, relu;
+  bool operator<(const ChoiceKey& o) const {
+    return std::tie(weight, size, stride, padding, bias, relu) <
+           std::tie(o.weight, o.size, o.stride, o.padding, o.bias, o.relu);
+  }
+};
+
+// One lock for every PackedConv's bookkeeping and the choices (a model shared by two
+// threads, such as a registry's published model, meets a new size in both at once); held
+// for the lookup, and for packing and timing on the first input of a size, never for the
+// convolution itself.
+std::mutex& bookkeeping_mutex() {
+  static std::mutex m;
+  return m;
+}
+
+// true: prepacked, false: one oneDNN call. Guarded by bookkeeping_mutex().
+std::map<ChoiceKey, bool>& kernel_choices() {
+  static std::map<ChoiceKey, bool> m;
+  return m;
+}
+
+thread_local int64_t sizes_met_here = 0;
+
 }  // namespace
 
 std::atomic<int64_t>& PackedConv::runs() {
@@ -90,6 +120,13 @@ std::atomic<int64_t>& PackedConv::sizes_met() {
   return n;
 }
 
+int64_t PackedConv::sizes_met_on_this_thread() { return sizes_met_here; }
+
+std::atomic<int64_t>& PackedConv::kernel_timings() {
+  static std::atomic<int64_t> n{0};
+  return n;
+}
+
 void PackedConv::clear() {
   for (auto& e : entries_) e.context = c10::IValue();
   weight_ptr_ = nullptr;
@@ -102,14 +139,10 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
       x.scalar_type() != torch::kFloat || weight.scalar_type() != torch::kFloat ||
       torch::GradMode::is_enabled() || !at::hasMKLDNN() || !pack_ops().available)
     return c10::nullopt;
-  // One lock for every PackedConv's bookkeeping (a model shared by two threads, such as a
-  // registry's published model, meets a new size in both at once); held for the lookup, and
-  // for packing and timing on the first input of a size, never for the convolution itself.
-  static std::mutex mutex;
   bool prepacked = true;
   c10::IValue pack;
   {
-    std::lock_guard<std::mutex> lock(mutex);
+    std::lock_guard<std::mutex> lock(bookkeeping_mutex());
     const void* wptr = weight.data_ptr();
     const int64_t wver = weight.is_inference() ? -1 : static_cast<int64_t>(weight._version());
     const void* bptr = bias.defined() ? bias.data_ptr() : nullptr;
@@ -126,18 +159,32 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
     for (auto& it : entries_) {
       if (it.size == size) e = &it;
     }
-    if (e == nullptr) {  // the first input of this size: make the pack and choose the kernel
+    if (e == nullptr) {  // the first input of this size: choose the kernel, make the pack
       sizes_met().fetch_add(1, std::memory_order_relaxed);
+      ++sizes_met_here;
       if (entries_.size() >= kMaxSizes) entries_.erase(entries_.begin());
-      entries_.push_back({size, true, make_pack(weight, bias, stride, padding, size, relu)});
+      const ChoiceKey key{{weight.size(0), weight.size(1), weight.size(2), weight.size(3)},
+                          size,
+                          stride,
+                          padding,
+                          bias.defined(),
+                          relu};
+      const auto known = kernel_choices().find(key);
+      entries_.push_back({size, true, c10::IValue()});
       e = &entries_.back();
-      if (measured_kernel_choice()) {
-        const c10::IValue fresh = e->context;
+      if (!measured_kernel_choice()) {
+        // always prepacked (e->context is made below)
+      } else if (known != kernel_choices().end()) {
+        e->prepacked = known->second;  // met before by a layer of the same shape: no timing
+      } else {
+        kernel_timings().fetch_add(1, std::memory_order_relaxed);
+        const c10::IValue fresh = make_pack(weight, bias, stride, padding, size, relu);
         const double packed = best_time([&] { run_pack(x, fresh); });
         const double unpacked =
             best_time([&] { run_unpacked(x, weight, bias, stride, padding, relu); });
         e->prepacked = packed <= unpacked;
-        if (!e->prepacked) e->context = c10::IValue();
+        if (e->prepacked) e->context = fresh;
+        kernel_choices()[key] = e->prepacked;
         static const bool log = std::getenv("RCVC_KERNEL_LOG") != nullptr;
         if (log)
           std::fprintf(stderr,

@@ -76,11 +76,12 @@ inline std::atomic<bool>& measured_kernel_choice() {
 }
 
 // One convolution's inference kernels, per input size met (at most kMaxSizes; the oldest goes
-// first): which of the two is faster at that size (timed on its first input: the best of 2
-// runs of each after one untimed, the outputs equal to rounding) and, where that is the
-// prepacked one, its pack. The weight a pack was made from is remembered by storage and
-// version counter: a changed weight (an optimiser step, a refold in place) repacks, keeping
-// the choices. Weights that are inference tensors have no version counter: whoever rewrites
+// first): which of the two is faster at that size (timed on the first input of that layer
+// shape and size in the process: the best of 2 runs of each after one untimed, the outputs
+// equal to rounding; later PackedConvs of the same shape take that choice) and, where that
+// is the prepacked one, its pack. The weight a pack was made from is remembered by storage
+// and version counter: a changed weight (an optimiser step, a refold in place) repacks,
+// keeping the choices. Weights that are inference tensors have no version counter: whoever rewrites
 // them in place calls clear(). run() may be called from several threads at once (one lock
 // guards the bookkeeping; the convolutions run outside it).
 class PackedConv {
@@ -99,9 +100,18 @@ class PackedConv {
   // Convolutions run by each kernel through any PackedConv of this process (tests count them).
   static std::atomic<int64_t>& runs();           // prepacked
   static std::atomic<int64_t>& unpacked_runs();  // one at::mkldnn_convolution call
-  // First inputs of a size met by any PackedConv of this process: each made a pack and
-  // (measured_kernel_choice) timed both kernels, several forwards' worth of a layer.
+  // First inputs of a size met by any PackedConv of this process: each made a pack (where
+  // the choice is the prepacked kernel) and, for a layer shape and size no PackedConv had
+  // met before, timed both kernels (kernel_timings()), several forwards' worth of a layer.
   static std::atomic<int64_t>& sizes_met();
+  // The same, met by PackedConvs on the calling thread only (an inference thread's own
+  // first-frame costs, apart from other threads' networks in the process).
+  static int64_t sizes_met_on_this_thread();
+  // Kernel choices timed in this process. A choice is kept per layer shape (weight sizes,
+  // stride, padding, bias, fused ReLU) and input size for the whole process, so a second
+  // model of the same architecture (an adapted copy handed over, a reloaded checkpoint)
+  // reuses it and only packs its weights.
+  static std::atomic<int64_t>& kernel_timings();
 
  private:
   struct Entry {
