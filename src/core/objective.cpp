@@ -26,45 +26,35 @@ torch::Tensor resize(const torch::Tensor& x, int64_t h, int64_t w, bool area) {
 // batch 1, fewer and fuller convolutions (issue 15: the adaptation window's consistency).
 // With a memo (no autograd), frames it has seen are taken from it and only the others run.
 std::map<int, DepthDecoderOutput> depth_forwards(DepthModel& depth,
-                                                 const std::map<int, torch::Tensor>& all_inputs,
+                                                 const std::map<int, torch::Tensor>& inputs,
                                                  ForwardMemo* memo) {
-  std::map<int, DepthDecoderOutput> out;
-  std::map<int, torch::Tensor> inputs;
-  for (const auto& [f, x] : all_inputs) {
-    const DepthDecoderOutput* known = memo ? memo->depth.find(x) : nullptr;
-    if (known) {
-      out.emplace(f, *known);
-    } else {
-      inputs.emplace(f, x);
-    }
-  }
-  auto remember = [&](int f, const DepthDecoderOutput& o) {
-    out.emplace(f, o);
-    if (memo) memo->depth.add(inputs.at(f), o);
-  };
-  bool batch = inputs.size() > 1 && frames_independent(*depth.encoder()) &&
-               frames_independent(*depth.decoder());
   std::vector<torch::Tensor> xs;
-  for (const auto& kv : inputs) {
-    batch = batch && kv.second.sizes() == inputs.begin()->second.sizes();
-    xs.push_back(kv.second);
-  }
-  if (!batch) {
-    for (const auto& [f, x] : inputs) remember(f, depth.forward(x));
-    return out;
-  }
-  const DepthDecoderOutput all = depth.forward(torch::cat(xs, 0));
-  const int64_t b = xs[0].size(0);
-  auto slice = [b](const std::vector<torch::Tensor>& ts, int64_t k) {
-    std::vector<torch::Tensor> r;
-    for (const auto& t : ts) r.push_back(t.defined() ? t.narrow(0, k * b, b) : t);
+  for (const auto& kv : inputs) xs.push_back(kv.second);
+  auto forward = [&](const std::vector<torch::Tensor>& todo) {
+    std::vector<DepthDecoderOutput> r;
+    bool batch = todo.size() > 1 && frames_independent(*depth.encoder()) &&
+                 frames_independent(*depth.decoder());
+    for (const auto& x : todo) batch = batch && x.sizes() == todo[0].sizes();
+    if (!batch) {
+      for (const auto& x : todo) r.push_back(depth.forward(x));
+      return r;
+    }
+    const DepthDecoderOutput all = depth.forward(torch::cat(todo, 0));
+    const int64_t b = todo[0].size(0);
+    auto slice = [b](const std::vector<torch::Tensor>& ts, int64_t k) {
+      std::vector<torch::Tensor> sl;
+      for (const auto& t : ts) sl.push_back(t.defined() ? t.narrow(0, k * b, b) : t);
+      return sl;
+    };
+    for (int64_t k = 0; k < int64_t(todo.size()); ++k)
+      r.push_back(DepthDecoderOutput{slice(all.disp, k), slice(all.features, k)});
     return r;
   };
-  int64_t k = 0;
-  for (const auto& kv : inputs) {
-    remember(kv.first, DepthDecoderOutput{slice(all.disp, k), slice(all.features, k)});
-    ++k;
-  }
+  const std::vector<DepthDecoderOutput> outs =
+      recall_or_compute(memo ? &memo->depth : nullptr, xs, forward);
+  std::map<int, DepthDecoderOutput> out;
+  size_t k = 0;
+  for (const auto& kv : inputs) out.emplace(kv.first, outs[k++]);
   return out;
 }
 

@@ -17,6 +17,7 @@
 
 #include <deque>
 #include <utility>
+#include <vector>
 
 #include "rcvc_depth/core/nets/depth_decoder.h"
 
@@ -56,6 +57,36 @@ class InputMemo {
   std::deque<std::pair<torch::Tensor, V>> entries_;
   long hits_ = 0, misses_ = 0;
 };
+
+// The values for `inputs`, in order: those `memo` knows (null: no memo) taken from it, the
+// others from one call of `compute` on them (in their order; one value each), then added to
+// the memo. The three networks' memoised forwards (DepthNet per frame, PoseNet per pair,
+// OffsetNet's Phi per image) batch what `compute` gets as they can.
+template <typename V, typename Compute>
+std::vector<V> recall_or_compute(InputMemo<V>* memo, const std::vector<torch::Tensor>& inputs,
+                                 Compute&& compute) {
+  std::vector<V> out(inputs.size());
+  std::vector<size_t> todo;
+  std::vector<torch::Tensor> unknown;
+  for (size_t k = 0; k < inputs.size(); ++k) {
+    const V* known = memo ? memo->find(inputs[k]) : nullptr;
+    if (known) {
+      out[k] = *known;
+    } else {
+      todo.push_back(k);
+      unknown.push_back(inputs[k]);
+    }
+  }
+  if (todo.empty()) return out;
+  std::vector<V> fresh = compute(unknown);
+  TORCH_CHECK(fresh.size() == todo.size(), "recall_or_compute: ", fresh.size(),
+              " values computed for ", todo.size(), " inputs");
+  for (size_t i = 0; i < todo.size(); ++i) {
+    if (memo) memo->add(unknown[i], fresh[i]);
+    out[todo[i]] = std::move(fresh[i]);
+  }
+  return out;
+}
 
 // PoseNet's (axisangle, translation), each [B, 2, 1, 3], of one image pair.
 using PoseParameters = std::pair<torch::Tensor, torch::Tensor>;

@@ -138,36 +138,18 @@ AlignmentOutput OffsetNetImpl::align_sources(const torch::Tensor& image_ref,
   const int64_t b = image_ref.size(0), n = int64_t(image_src.size());
   std::vector<torch::Tensor> images{image_ref};
   images.insert(images.end(), image_src.begin(), image_src.end());
-  torch::Tensor ref, src;
-  if (!memo) {
-    const torch::Tensor features = extract(torch::cat(images, 0));
-    ref = features.narrow(0, 0, b);
-    src = features.narrow(0, b, n * b);
-  } else {
-    // Features of the images the memo knows from it; the others in one extraction.
-    std::vector<torch::Tensor> features(images.size()), todo;
-    for (size_t k = 0; k < images.size(); ++k) {
-      const torch::Tensor* known = memo->find(images[k]);
-      if (known) {
-        features[k] = *known;
-      } else {
-        todo.push_back(images[k]);
-      }
-    }
-    if (!todo.empty()) {
-      const torch::Tensor fresh = extract(todo.size() == 1 ? todo[0] : torch::cat(todo, 0));
-      int64_t at = 0;
-      for (size_t k = 0; k < images.size(); ++k) {
-        if (features[k].defined()) continue;
-        features[k] = fresh.narrow(0, at, b);
-        memo->add(images[k], features[k]);
-        at += b;
-      }
-    }
-    ref = features[0];
-    src = n == 1 ? features[1]
-                 : torch::cat(std::vector<torch::Tensor>(features.begin() + 1, features.end()), 0);
-  }
+  // Features of the images the memo knows from it; the others in one extraction.
+  auto extract_all = [&](const std::vector<torch::Tensor>& todo) {
+    const torch::Tensor fresh = extract(todo.size() == 1 ? todo[0] : torch::cat(todo, 0));
+    std::vector<torch::Tensor> r;
+    for (int64_t k = 0; k < int64_t(todo.size()); ++k) r.push_back(fresh.narrow(0, k * b, b));
+    return r;
+  };
+  const std::vector<torch::Tensor> features = recall_or_compute(memo, images, extract_all);
+  const torch::Tensor ref = features[0];
+  const torch::Tensor src =
+      n == 1 ? features[1]
+             : torch::cat(std::vector<torch::Tensor>(features.begin() + 1, features.end()), 0);
   return align(src, n == 1 ? ref : ref.repeat({n, 1, 1, 1}));
 }
 

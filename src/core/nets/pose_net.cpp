@@ -31,38 +31,32 @@ torch::Tensor PoseNetImpl::transform(const torch::Tensor& target, const torch::T
 std::map<int, torch::Tensor> PoseNetImpl::transforms(const torch::Tensor& target,
                                                      const std::map<int, torch::Tensor>& sources,
                                                      InputMemo<PoseParameters>* memo) {
-  std::map<int, torch::Tensor> T;
   // The pairs in temporal order; those the memo knows are taken from it, the others go
   // through one forward (one each when batch norm follows the batch).
-  std::map<int, torch::Tensor> pairs;
-  std::map<int, PoseParameters> params;
-  std::vector<int> todo;
+  std::vector<int> ids;
+  std::vector<torch::Tensor> pairs;
   for (const auto& [f, source] : sources) {
-    pairs[f] = ordered_pair(target, source, f);
-    const PoseParameters* known = memo ? memo->find(pairs[f]) : nullptr;
-    if (known) {
-      params[f] = *known;
-    } else {
-      todo.push_back(f);
-    }
+    ids.push_back(f);
+    pairs.push_back(ordered_pair(target, source, f));
   }
-  if (todo.size() > 1 && frames_independent(*this)) {
-    std::vector<torch::Tensor> batch;
-    for (int f : todo) batch.push_back(pairs[f]);
-    const PoseParameters all = predict(torch::cat(batch, 0));
+  auto predict_all = [&](const std::vector<torch::Tensor>& todo) {
+    std::vector<PoseParameters> r;
+    if (todo.size() < 2 || !frames_independent(*this)) {
+      for (const auto& pair : todo) r.push_back(predict(pair));
+      return r;
+    }
+    const PoseParameters all = predict(torch::cat(todo, 0));
     const int64_t b = target.size(0);
-    for (size_t k = 0; k < todo.size(); ++k) {
-      params[todo[k]] = {all.first.narrow(0, int64_t(k) * b, b),
-                         all.second.narrow(0, int64_t(k) * b, b)};
-    }
-  } else {
-    for (int f : todo) params[f] = predict(pairs[f]);
-  }
-  for (int f : todo) {
-    if (memo) memo->add(pairs[f], params[f]);
-  }
-  for (const auto& [f, p] : params) {
-    T[f] = transformation_from_parameters(p.first.select(1, 0), p.second.select(1, 0), f < 0);
+    for (int64_t k = 0; k < int64_t(todo.size()); ++k)
+      r.emplace_back(all.first.narrow(0, k * b, b), all.second.narrow(0, k * b, b));
+    return r;
+  };
+  const std::vector<PoseParameters> params = recall_or_compute(memo, pairs, predict_all);
+  std::map<int, torch::Tensor> T;
+  for (size_t k = 0; k < ids.size(); ++k) {
+    const PoseParameters& p = params[k];
+    T[ids[k]] =
+        transformation_from_parameters(p.first.select(1, 0), p.second.select(1, 0), ids[k] < 0);
   }
   return T;
 }
