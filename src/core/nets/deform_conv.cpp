@@ -103,9 +103,8 @@ torch::Tensor deform_conv2d_direct(const torch::Tensor& input, const torch::Tens
   torch::Tensor cols = torch::empty({B, Ho, Wo, K, C}, input.options());
   AT_DISPATCH_FLOATING_TYPES(input.scalar_type(), "deform_columns", [&] {
     const int64_t Cg = C / (offset.size(1) / (2 * K));
-    auto run = Cg == 8    ? deform_columns<scalar_t, 8>  // OffsetNet's f_dc: 64 channels, G = 8
-               : Cg == 16 ? deform_columns<scalar_t, 16>
-                          : deform_columns<scalar_t, 0>;
+    auto run = Cg == 8 ? deform_columns<scalar_t, 8>  // OffsetNet's f_dc: 64 channels, G = 8
+                       : deform_columns<scalar_t, 0>;
     run(x_cl, off_cl, &cols, weight.size(2), weight.size(3), stride, padding, dilation);
   });
   // A 1x1 convolution of the columns as a channels-last [B, K*C, Ho, Wo] map (oneDNN: the
