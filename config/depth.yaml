@@ -13,7 +13,7 @@ num_threads: 0         # LibTorch intra-op threads; 0 = hardware concurrency (se
                        # in launch/depth.launch: without it, shared cores make 2 threads slow)
 warm_up: true          # two forwards of a random image at the model's size before the first frame,
                        # so that frame does not pay each convolution's kernel choice (diagnostics:
-                       # "warm-up (ms)", "convolution sizes met since the warm-up")
+                       # "warm-up (ms)", "convolution sizes first met by frames")
 queue_size: 5          # subscriber queue (image + camera_info are paired from it: 1 loses pairs
                        # when the CPU is busy); the worker keeps only the newest frame anyway
 image_transport: raw   # transport of the input image (raw, compressed, ... if installed)
