@@ -138,12 +138,16 @@ struct Server {
     } else if (cmd == "kernels") {
       std::string which;
       in >> which;
-      if (which != "prepacked" && which != "onednn" && which != "libtorch")
-        throw std::runtime_error("kernels prepacked|onednn|libtorch");
-      // prepacked: the default (oneDNN with weights packed once per input size); onednn: one
-      // at::mkldnn_convolution call per convolution (before the prepacking); libtorch: conv2d.
+      if (which != "prepacked" && which != "heads_packed" && which != "onednn" &&
+          which != "libtorch")
+        throw std::runtime_error("kernels prepacked|heads_packed|onednn|libtorch");
+      // prepacked: the default (oneDNN with weights packed once per input size, the disparity
+      // heads by the one-channel kernel); heads_packed: the heads prepacked too (before the
+      // one-channel kernel); onednn: one at::mkldnn_convolution call per convolution (before
+      // the prepacking); libtorch: conv2d.
       onednn_inference_enabled() = which != "libtorch";
-      prepacked_inference_enabled() = which == "prepacked";
+      prepacked_inference_enabled() = which == "prepacked" || which == "heads_packed";
+      one_channel_kernel_enabled() = which == "prepacked";
       reply("\"ok\": true, \"kernels\": " + json_str(which));
     } else if (cmd == "parity") {
       int64_t w = 0, h = 0;

@@ -432,11 +432,12 @@ def main():
                 cpp("path", path)
                 parity(path)
             cpp("path", "fast")
-            for kernels in ("libtorch", "onednn"):
+            for kernels in ("libtorch", "onednn", "heads_packed"):
                 cpp("kernels", kernels)
                 parity(kernels)
             cpp("kernels", "prepacked")
-            entry.update(ours=[], ours_ref=[], ours_lt=[], ours_1dnn=[], ours_spin=[], torch=[],
+            entry.update(ours=[], ours_ref=[], ours_lt=[], ours_1dnn=[], ours_hp=[], ours_spin=[],
+                         torch=[],
                          ort=[], ours_cpu=[], ours_spin_cpu=[], ort_cpu=[], torch_cpu=[])
             if ort:
                 entry["ort_key"], entry["parity_ort"] = ort_prepare(ort, enc, dec, x, ref, w, h,
@@ -462,6 +463,8 @@ def main():
                 e["ours_lt"] += cpp("forward", w, h, a.reps)["ms"]
                 cpp("kernels", "onednn")
                 e["ours_1dnn"] += cpp("forward", w, h, a.reps)["ms"]
+                cpp("kernels", "heads_packed")
+                e["ours_hp"] += cpp("forward", w, h, a.reps)["ms"]
                 cpp("kernels", "prepacked")
                 cpp("path", "reference")
                 e["ours_ref"] += cpp("forward", w, h, a.reps)["ms"]
@@ -491,9 +494,11 @@ def main():
         for key, e in fwd.items():
             ours, ours_ref, theirs = median(e["ours"]), median(e["ours_ref"]), median(e["torch"])
             ours_lt, ours_1dnn = median(e["ours_lt"]), median(e["ours_1dnn"])
+            ours_hp = median(e["ours_hp"])
             theirs_dm = median(e["torch_default_malloc"]["ms"])
             e["median_ms"] = OrderedDict(ours=ours, ours_ref=ours_ref, ours_libtorch=ours_lt,
                                          ours_onednn_per_call=ours_1dnn,
+                                         ours_heads_packed=ours_hp,
                                          torch=theirs,
                                          torch_default_malloc=theirs_dm)
             gf = e["flops"] / 1e9
@@ -506,6 +511,10 @@ def main():
             rows.append(("forward", "  parity: max abs disp difference (4 scales, %d frames)"
                          % N_FRAMES, "%.1e" % e["parity_fast"], "",
                          "fast path off: %.1e" % e["parity_reference"]))
+            rows.append(("forward", "  ours with the disparity heads prepacked too (before the "
+                         "one-channel kernel; parity %.1e)" % e["parity_heads_packed"],
+                         "%.2f FPS (%s)" % (1e3 / ours_hp, fmt_ms(ours_hp)), "",
+                         "%.2fx (one-channel heads: %.2fx it)" % (theirs / ours_hp, ours_hp / ours)))
             rows.append(("forward", "  ours with one oneDNN call per convolution (its weight "
                          "packed on every call: before prepacking; parity %.1e)"
                          % e["parity_onednn"],

@@ -215,7 +215,7 @@ TEST(Adaptation, AcceptedStepsAreHandedOffAsAnInferenceCopy) {
     ours = a.trainer().depth().forward(frames[2].image).disp[0];
   }
   // It was handed over packed at the card's size: its first forward there meets no
-  // convolution size (without that forward in the hand-off: 34).
+  // convolution size (without that forward in the hand-off: 30, the packed convolutions).
   const int64_t sizes0 = PackedConv::sizes_met_on_this_thread();
   const torch::Tensor theirs = p.model->infer(frames[2].image).disp;
   EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes0, 0);

@@ -223,25 +223,34 @@ TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
     torch::manual_seed(11);
     const torch::Tensor x = torch::rand({1, 3, h, w});
     onednn_inference_enabled() = true;
-    // Always prepacked: every one of the 34 convolutions (ResNet-18: the stem, 16 in the
-    // blocks, 3 downsamples; the decoder's 10 and 4 disparity heads) runs packed, the first
-    // forward of a size packing them, the second reusing the packs.
+    // Always prepacked: the 30 convolutions of ResNet-18 (the stem, 16 in the blocks, 3
+    // downsamples) and the decoder's 10 run packed, the first forward of a size packing them,
+    // the second reusing the packs; the 4 disparity heads take the one-channel kernel.
     measured_kernel_choice() = false;
     for (int rep = 0; rep < 2; ++rep) {
       const int64_t runs = PackedConv::runs(), unpacked = PackedConv::unpacked_runs();
+      const int64_t heads = one_channel_kernel_runs();
       model.forward(x);
-      EXPECT_EQ(PackedConv::runs() - runs, 34) << w << "x" << h << " forward " << rep;
+      EXPECT_EQ(PackedConv::runs() - runs, 30) << w << "x" << h << " forward " << rep;
       EXPECT_EQ(PackedConv::unpacked_runs(), unpacked) << w << "x" << h;
+      EXPECT_EQ(one_channel_kernel_runs() - heads, 4) << w << "x" << h;
     }
     const DepthDecoderOutput fast = model.forward(x);
-    // The default: each convolution's kernel chosen by timing at this size; all 34 go through
+    // The heads through PackedConv too (before the one-channel kernel): all 34 packed.
+    one_channel_kernel_enabled() = false;
+    const int64_t runs_h = PackedConv::runs(), heads_h = one_channel_kernel_runs();
+    const DepthDecoderOutput heads_packed = model.forward(x);
+    EXPECT_EQ(PackedConv::runs() - runs_h, 34) << w << "x" << h;
+    EXPECT_EQ(one_channel_kernel_runs(), heads_h) << "one_channel_kernel_enabled() off";
+    one_channel_kernel_enabled() = true;
+    // The default: each convolution's kernel chosen by timing at this size; all 30 go through
     // one of the two, with the same outputs.
     measured_kernel_choice() = true;
     const int64_t runs0 = PackedConv::runs(), unpacked0 = PackedConv::unpacked_runs();
     const DepthDecoderOutput chosen = measured.forward(x);
-    EXPECT_EQ(PackedConv::runs() - runs0 + PackedConv::unpacked_runs() - unpacked0, 34)
+    EXPECT_EQ(PackedConv::runs() - runs0 + PackedConv::unpacked_runs() - unpacked0, 30)
         << w << "x" << h;
-    std::printf("%ldx%ld: %ld of 34 convolutions chose the prepacked kernel\n", long(w), long(h),
+    std::printf("%ldx%ld: %ld of 30 convolutions chose the prepacked kernel\n", long(w), long(h),
                 long(PackedConv::runs() - runs0));
     prepacked_inference_enabled() = false;  // one oneDNN call per convolution, packing each
     const int64_t runs = PackedConv::runs();
@@ -257,7 +266,7 @@ TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
     for (size_t s = 0; s < fast.disp.size(); ++s) {
       if (!fast.disp[s].defined()) continue;
       EXPECT_GT(fast.disp[s].std().item<double>(), 1e-4) << w << "x" << h << " degenerate";
-      for (const auto* other : {&unpacked, &before, &plain, &chosen}) {
+      for (const auto* other : {&unpacked, &before, &plain, &chosen, &heads_packed}) {
         EXPECT_LE((fast.disp[s] - other->disp[s]).abs().max().item<double>(), 1e-5)
             << w << "x" << h << " scale " << s;
       }
@@ -269,6 +278,46 @@ TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
           << w << "x" << h << " feature " << i;
     }
   }
+}
+
+// Issue 15: the disparity heads' one-channel kernel against the head module's own forward
+// (reflection pad, then LibTorch's conv2d on NCHW input: the training path), for each head's
+// channel count and two others, batch 2, widths that leave 0-3 pixels after the kernel's
+// groups of four, and maps down to 2 x 2. Channels not a multiple of 8 (12) and a padded
+// input in NCHW layout still give the same values (the first through PackedConv). The
+// machines this runs on have AVX2 and FMA: the kernel's run count is asserted, not assumed.
+TEST_F(NetsTest, OneChannelHeadsEqualTheModuleConvolution) {
+  torch::NoGradGuard no_grad;
+  double worst = 0;
+  int cases = 0;
+  for (int64_t c : {16, 32, 64, 128, 8, 24, 12}) {
+    for (auto [h, w] : std::vector<std::pair<int64_t, int64_t>>{
+             {96, 320}, {48, 161}, {5, 7}, {13, 10}, {2, 2}, {3, 1027}}) {
+      torch::manual_seed(c * 1000 + w);
+      Conv3x3 head(c, 1);
+      head->eval();
+      const torch::Tensor x = torch::randn({2, c, h, w});
+      const torch::Tensor ref = head->forward(x);
+      head->set_inference_weight(true);
+      for (bool cl : {true, false}) {
+        const torch::Tensor padded = torch::reflection_pad2d(x, {1, 1, 1, 1})
+                                         .contiguous(cl ? torch::MemoryFormat::ChannelsLast
+                                                        : torch::MemoryFormat::Contiguous);
+        const int64_t runs0 = one_channel_kernel_runs();
+        const torch::Tensor got = head->forward_padded(padded);
+        EXPECT_EQ(one_channel_kernel_runs() - runs0, c % 8 == 0 ? 1 : 0) << c << " " << h << "x" << w;
+        ASSERT_EQ(got.sizes(), ref.sizes());
+        const double scale = std::max(1.0, ref.abs().max().item<double>());
+        const double d = max_abs_diff(got, ref) / scale;
+        EXPECT_LE(d, 1e-5) << c << " channels, " << h << "x" << w << (cl ? " channels-last" : " NCHW");
+        worst = std::max(worst, d);
+        ++cases;
+      }
+    }
+  }
+  std::printf("one-channel heads: %d cases, worst difference to the module forward %.2g of the "
+              "output's range\n",
+              cases, worst);
 }
 
 // One model inferred on by several threads at once (a published model read by two depth
@@ -287,7 +336,10 @@ TEST_F(NetsTest, ThreadsSharingAModelMeetNewSizesAtOnce) {
       expected.push_back(ref.forward(inputs.back()).disp[0]);
     }
   }
-  const int64_t runs0 = PackedConv::runs() + PackedConv::unpacked_runs();
+  auto convolutions = [] {
+    return PackedConv::runs() + PackedConv::unpacked_runs() + one_channel_kernel_runs();
+  };
+  const int64_t runs0 = convolutions();
   std::vector<double> worst(4, 0.0);
   std::vector<std::thread> threads;
   for (int t = 0; t < 4; ++t) {
@@ -302,7 +354,7 @@ TEST_F(NetsTest, ThreadsSharingAModelMeetNewSizesAtOnce) {
   }
   for (auto& th : threads) th.join();
   for (int t = 0; t < 4; ++t) EXPECT_LE(worst[t], 1e-5) << "thread " << t;
-  EXPECT_EQ(PackedConv::runs() + PackedConv::unpacked_runs() - runs0, 4 * 3 * 34);
+  EXPECT_EQ(convolutions() - runs0, 4 * 3 * 34);
 }
 
 // Issue 15: the kernel choices are the process's, per layer shape and input size. A second
@@ -323,11 +375,12 @@ TEST_F(NetsTest, ASecondModelOfTheSameLayersTakesTheKernelChoicesMadeBefore) {
   const int64_t timings0 = PackedConv::kernel_timings();
   const int64_t sizes0 = PackedConv::sizes_met_on_this_thread();
   first.forward(x);
-  // 34 convolutions met the size, 29 layer shapes timed: layer1's two blocks are the same
-  // two convolutions (64 -> 64 with the ReLU fused, then without), and in layers 2-4 the
-  // second block repeats the first block's second convolution (3 of them).
-  EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes0, 34);
-  EXPECT_EQ(PackedConv::kernel_timings() - timings0, 29);
+  // 30 convolutions met the size (the 4 disparity heads take the one-channel kernel, which
+  // neither packs nor times), 25 layer shapes timed: layer1's two blocks are the same two
+  // convolutions (64 -> 64 with the ReLU fused, then without), and in layers 2-4 the second
+  // block repeats the first block's second convolution (3 of them).
+  EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes0, 30);
+  EXPECT_EQ(PackedConv::kernel_timings() - timings0, 25);
   int64_t packed = PackedConv::runs(), unpacked = PackedConv::unpacked_runs();
   const torch::Tensor d_first = first.forward(x).disp[0];
   const int64_t first_packed = PackedConv::runs() - packed;
@@ -339,14 +392,14 @@ TEST_F(NetsTest, ASecondModelOfTheSameLayersTakesTheKernelChoicesMadeBefore) {
   unpacked = PackedConv::unpacked_runs();
   const torch::Tensor d_second = second.forward(x).disp[0];
   EXPECT_EQ(PackedConv::kernel_timings() - timings1, 0);
-  EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes1, 34);  // its own packs
+  EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes1, 30);  // its own packs
   EXPECT_EQ(PackedConv::runs() - packed, first_packed);
   EXPECT_EQ(PackedConv::unpacked_runs() - unpacked, first_unpacked);
   second.set_fast_inference(false);
   const torch::Tensor plain = second.forward(x).disp[0];
   EXPECT_LE(max_abs_diff(d_second, plain), 1e-5);
   EXPECT_GT(max_abs_diff(d_second, d_first), 1e-4);  // not the first model's packs
-  std::printf("288x96: the first model timed 29 layer shapes (%ld prepacked, %ld one call), the "
+  std::printf("288x96: the first model timed 25 layer shapes (%ld prepacked, %ld one call), the "
               "second %ld; its disparity against its module forward %.2g\n",
               long(first_packed), long(first_unpacked),
               long(PackedConv::kernel_timings() - timings1), max_abs_diff(d_second, plain));

@@ -315,9 +315,12 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
     shared_forwards_enabled() = shared;
     torch::NoGradGuard no_grad;
     compute_objective(depth, pose, &offset, batch_, cfg);  // first sizes: packs, choices
-    const int64_t c0 = PackedConv::runs() + PackedConv::unpacked_runs();
+    auto convolutions = [] {
+      return PackedConv::runs() + PackedConv::unpacked_runs() + one_channel_kernel_runs();
+    };
+    const int64_t c0 = convolutions();
     LossTerms L = compute_objective(depth, pose, &offset, batch_, cfg);
-    const int64_t convs = PackedConv::runs() + PackedConv::unpacked_runs() - c0;
+    const int64_t convs = convolutions() - c0;
     shared_forwards_enabled() = true;
     return std::make_pair(L, convs);
   };
@@ -329,7 +332,8 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
       "shared, %ld one forward per frame\n",
       eval_worst, long(convs_shared), long(convs_own));
   EXPECT_LT(eval_worst, 1e-5);
-  // DepthNet 34 convolutions a forward (test_nets), PoseNet's encoder 20 and decoder 4,
+  // DepthNet 34 convolutions a forward (test_nets; its 4 disparity heads by the one-channel
+  // kernel), PoseNet's encoder 20 and decoder 4,
   // OffsetNet's extraction 4 and alignment 6 (its 1x1 of f_dc uncounted). Shared: one
   // forward of each, the reference's features extracted once. Own: three DepthNet
   // forwards, two PoseNet pairs, and per source both extractions and an alignment.

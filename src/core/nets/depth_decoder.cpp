@@ -1,6 +1,7 @@
 #include "rcvc_depth/core/nets/depth_decoder.h"
 
 #include <ATen/Parallel.h>
+#include <immintrin.h>
 
 #include <algorithm>
 #include <cmath>
@@ -85,6 +86,88 @@ torch::Tensor upsample_cat_padded(torch::Tensor y, const torch::Tensor& skip) {
   return gather_padded(y, true, skip);
 }
 
+// The one-channel head (one_channel_kernel_enabled()): out[r * W + x] = bias + the dot
+// product of the weight (channels-last [1, C, 3, 3]: per kernel row ky, 3 x C values in
+// (kx, c) order) with the padded input's rows y + ky at pixels x .. x + 2, which in a
+// channels-last [B, C, H + 2, W + 2] buffer are 3 x C contiguous values. Rows r0 .. r1 of
+// the B x H output rows; C a multiple of 8. Four pixels share each weight load.
+__attribute__((target("avx2,fma"))) void one_channel_rows(const float* in, const float* w,
+                                                           float bias, float* out, int64_t C,
+                                                           int64_t H, int64_t W, int64_t r0,
+                                                           int64_t r1) {
+  const int64_t Wp = W + 2, L = 3 * C;
+  for (int64_t r = r0; r < r1; ++r) {
+    const int64_t n = r / H, y = r % H;
+    const float* rows[3];
+    for (int k = 0; k < 3; ++k) rows[k] = in + (n * (H + 2) + y + k) * Wp * C;
+    float* o = out + r * W;
+    int64_t x = 0;
+    for (; x + 4 <= W; x += 4) {
+      __m256 a0 = _mm256_setzero_ps(), a1 = a0, a2 = a0, a3 = a0;
+      for (int k = 0; k < 3; ++k) {
+        const float* p = rows[k] + x * C;
+        const float* wk = w + k * L;
+        for (int64_t j = 0; j < L; j += 8) {
+          const __m256 wv = _mm256_loadu_ps(wk + j);
+          a0 = _mm256_fmadd_ps(_mm256_loadu_ps(p + j), wv, a0);
+          a1 = _mm256_fmadd_ps(_mm256_loadu_ps(p + C + j), wv, a1);
+          a2 = _mm256_fmadd_ps(_mm256_loadu_ps(p + 2 * C + j), wv, a2);
+          a3 = _mm256_fmadd_ps(_mm256_loadu_ps(p + 3 * C + j), wv, a3);
+        }
+      }
+      // Lane sums: hadd(hadd(a0, a1), hadd(a2, a3)) holds each pixel's sum of lanes 0-3 in
+      // its low half and of lanes 4-7 in its high half, in pixel order.
+      const __m256 s = _mm256_hadd_ps(_mm256_hadd_ps(a0, a1), _mm256_hadd_ps(a2, a3));
+      const __m128 t = _mm_add_ps(_mm256_castps256_ps128(s), _mm256_extractf128_ps(s, 1));
+      _mm_storeu_ps(o + x, _mm_add_ps(t, _mm_set1_ps(bias)));
+    }
+    for (; x < W; ++x) {  // the last W % 4 pixels
+      __m256 a = _mm256_setzero_ps();
+      for (int k = 0; k < 3; ++k) {
+        const float* p = rows[k] + x * C;
+        for (int64_t j = 0; j < L; j += 8)
+          a = _mm256_fmadd_ps(_mm256_loadu_ps(p + j), _mm256_loadu_ps(w + k * L + j), a);
+      }
+      const __m128 h = _mm_add_ps(_mm256_castps256_ps128(a), _mm256_extractf128_ps(a, 1));
+      const __m128 q = _mm_hadd_ps(h, h);
+      o[x] = bias + _mm_cvtss_f32(_mm_hadd_ps(q, q));
+    }
+  }
+}
+
+bool cpu_has_avx2_fma() {
+  static const bool ok = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return ok;
+}
+
+// The head's convolution by the one-channel kernel, when it applies (see the header); else
+// undefined (the caller convolves through PackedConv).
+torch::Tensor one_channel_conv(const torch::Tensor& padded, const torch::Tensor& weight_cl,
+                               const torch::Tensor& bias) {
+  if (!one_channel_kernel_enabled() || !onednn_inference_enabled() ||
+      torch::GradMode::is_enabled() || !cpu_has_avx2_fma() || !weight_cl.defined() ||
+      !bias.defined() || padded.dim() != 4 || !padded.device().is_cpu() ||
+      padded.scalar_type() != torch::kFloat || weight_cl.scalar_type() != torch::kFloat ||
+      bias.scalar_type() != torch::kFloat || weight_cl.size(0) != 1 ||
+      weight_cl.size(2) != 3 || weight_cl.size(3) != 3 || padded.size(1) % 8 != 0 ||
+      weight_cl.size(1) != padded.size(1) || padded.size(2) < 3 || padded.size(3) < 3 ||
+      !weight_cl.is_contiguous(kChannelsLast))
+    return torch::Tensor();
+  const torch::Tensor in = padded.contiguous(kChannelsLast);
+  const int64_t B = in.size(0), C = in.size(1), H = in.size(2) - 2, W = in.size(3) - 2;
+  torch::Tensor out = torch::empty({B, 1, H, W}, in.options());
+  const float* pin = in.data_ptr<float>();
+  const float* pw = weight_cl.data_ptr<float>();
+  const float b = bias.data_ptr<float>()[0];
+  float* pout = out.data_ptr<float>();
+  const int64_t grain = std::max<int64_t>(1, 65536 / (W * 9 * C));  // small maps: one thread
+  at::parallel_for(0, B * H, grain, [&](int64_t r0, int64_t r1) {
+    one_channel_rows(pin, pw, b, pout, C, H, W, r0, r1);
+  });
+  one_channel_kernel_runs().fetch_add(1, std::memory_order_relaxed);
+  return out;
+}
+
 }  // namespace
 
 Conv3x3Impl::Conv3x3Impl(int64_t in_channels, int64_t out_channels) {
@@ -95,6 +178,10 @@ Conv3x3Impl::Conv3x3Impl(int64_t in_channels, int64_t out_channels) {
 torch::Tensor Conv3x3Impl::forward(const torch::Tensor& x) { return conv_(pad_(x)); }
 
 torch::Tensor Conv3x3Impl::forward_padded(const torch::Tensor& padded) {
+  if (conv_->options.out_channels() == 1) {
+    torch::Tensor y = one_channel_conv(padded, weight_cl_, conv_->bias);
+    if (y.defined()) return y;
+  }
   // The same convolution as conv_ (stride 1, no padding): with a channels-last weight,
   // conv2d no longer converts the weight to the input's layout on every call.
   return inference_conv2d(padded, weight_cl_.defined() ? weight_cl_ : conv_->weight, conv_->bias, 1,
