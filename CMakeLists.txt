@@ -102,6 +102,18 @@ target_compile_options(rcvc_depth_core PUBLIC ${TORCH_CXX_FLAGS})
 # (Threads.ParallelForOfTheLibrarySplitsOverTheConfiguredThreads).
 find_package(OpenMP REQUIRED)
 target_link_libraries(rcvc_depth_core PRIVATE OpenMP::OpenMP_CXX)
+# oneDNN's own API (libdnnl-dev: the headers of the libdnnl.so.2 that LibTorch runs its
+# oneDNN calls on): PackedConv's Winograd kernel (layout.h). Without them it is left out.
+find_path(RCVC_DNNL_INCLUDE_DIR dnnl.hpp)
+find_library(RCVC_DNNL_LIBRARY NAMES dnnl)
+if(RCVC_DNNL_INCLUDE_DIR AND RCVC_DNNL_LIBRARY)
+  target_include_directories(rcvc_depth_core PRIVATE ${RCVC_DNNL_INCLUDE_DIR})
+  target_link_libraries(rcvc_depth_core PRIVATE ${RCVC_DNNL_LIBRARY})
+  set_property(SOURCE src/core/nets/layout.cpp APPEND PROPERTY COMPILE_DEFINITIONS
+               RCVC_HAVE_DNNL)
+else()
+  message(WARNING "oneDNN headers (libdnnl-dev) not found: no Winograd inference kernel")
+endif()
 
 # ---------------------------------------------------------------------------
 # rcvc_depth_ros: the ROS layer (messages, bags) over core.

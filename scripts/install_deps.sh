@@ -30,6 +30,8 @@ PACKAGES=(
   ros-std-srvs libstd-srvs-dev
   # core library: LibTorch, OpenCV, Eigen
   libtorch-dev libopencv-dev libeigen3-dev
+  # oneDNN's headers (the library LibTorch uses): the Winograd inference convolutions
+  libdnnl-dev
   # distributed training (c10d ProcessGroupGloo needs the gloo headers)
   libgloo-dev
   # tests: catkin_lint (test_install), gtest/gmock, the Python reference side (torch, torchvision, numpy)

@@ -244,14 +244,35 @@ TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
     EXPECT_EQ(one_channel_kernel_runs(), heads_h) << "one_channel_kernel_enabled() off";
     one_channel_kernel_enabled() = true;
     // The default: each convolution's kernel chosen by timing at this size; all 30 go through
-    // one of the two, with the same outputs.
+    // one of the three, with the same outputs.
     measured_kernel_choice() = true;
     const int64_t runs0 = PackedConv::runs(), unpacked0 = PackedConv::unpacked_runs();
+    const int64_t all0 = PackedConv::all_runs(), wino0 = PackedConv::winograd_runs();
     const DepthDecoderOutput chosen = measured.forward(x);
-    EXPECT_EQ(PackedConv::runs() - runs0 + PackedConv::unpacked_runs() - unpacked0, 30)
-        << w << "x" << h;
-    std::printf("%ldx%ld: %ld of 30 convolutions chose the prepacked kernel\n", long(w), long(h),
-                long(PackedConv::runs() - runs0));
+    EXPECT_EQ(PackedConv::all_runs() - all0, 30) << w << "x" << h;
+    std::printf("%ldx%ld: of 30 convolutions %ld chose the prepacked kernel, %ld one call, %ld "
+                "Winograd\n",
+                long(w), long(h), long(PackedConv::runs() - runs0),
+                long(PackedConv::unpacked_runs() - unpacked0),
+                long(PackedConv::winograd_runs() - wino0));
+    // Forced: every 3x3 stride-1 convolution by oneDNN's Winograd kernel where this CPU has
+    // one (the encoder's 13, the decoder's 10), the other 7 prepacked.
+    const bool wino_here = PackedConv::winograd_available({64, 64, 3, 3}, {1, 64, h / 4, w / 4},
+                                                          1, 1, true);
+    forced_conv_kernel() = static_cast<int>(ConvKernel::kWinograd);
+    const int64_t wino1 = PackedConv::winograd_runs(), packed1 = PackedConv::runs();
+    const DepthDecoderOutput winograd = measured.forward(x);
+    forced_conv_kernel() = -1;
+    EXPECT_EQ(PackedConv::winograd_runs() - wino1, wino_here ? 23 : 0) << w << "x" << h;
+    EXPECT_EQ(PackedConv::runs() - packed1, wino_here ? 7 : 30) << w << "x" << h;
+    double wino_worst = 0;
+    for (size_t s = 0; s < winograd.disp.size(); ++s) {
+      if (winograd.disp[s].defined())
+        wino_worst = std::max(wino_worst, max_abs_diff(winograd.disp[s], fast.disp[s]));
+    }
+    std::printf("%ldx%ld: Winograd wherever it applies (%s here): disparities against always "
+                "prepacked %.2g\n",
+                long(w), long(h), wino_here ? "offered" : "not offered", wino_worst);
     prepacked_inference_enabled() = false;  // one oneDNN call per convolution, packing each
     const int64_t runs = PackedConv::runs();
     const DepthDecoderOutput unpacked = model.forward(x);
@@ -266,16 +287,18 @@ TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
     for (size_t s = 0; s < fast.disp.size(); ++s) {
       if (!fast.disp[s].defined()) continue;
       EXPECT_GT(fast.disp[s].std().item<double>(), 1e-4) << w << "x" << h << " degenerate";
-      for (const auto* other : {&unpacked, &before, &plain, &chosen, &heads_packed}) {
+      for (const auto* other : {&unpacked, &before, &plain, &chosen, &heads_packed, &winograd}) {
         EXPECT_LE((fast.disp[s] - other->disp[s]).abs().max().item<double>(), 1e-5)
             << w << "x" << h << " scale " << s;
       }
     }
     for (size_t i = 0; i < fast.features.size(); ++i) {  // the decoder features DFA aligns
       const double range = unpacked.features[i].abs().max().item<double>();
-      EXPECT_LE((fast.features[i] - unpacked.features[i]).abs().max().item<double>(),
-                1e-5 * std::max(1.0, range))
-          << w << "x" << h << " feature " << i;
+      for (const auto* other : {&unpacked, &winograd}) {
+        EXPECT_LE((fast.features[i] - other->features[i]).abs().max().item<double>(),
+                  1e-5 * std::max(1.0, range))
+            << w << "x" << h << " feature " << i;
+      }
     }
   }
 }
@@ -336,9 +359,7 @@ TEST_F(NetsTest, ThreadsSharingAModelMeetNewSizesAtOnce) {
       expected.push_back(ref.forward(inputs.back()).disp[0]);
     }
   }
-  auto convolutions = [] {
-    return PackedConv::runs() + PackedConv::unpacked_runs() + one_channel_kernel_runs();
-  };
+  auto convolutions = [] { return PackedConv::all_runs() + one_channel_kernel_runs(); };
   const int64_t runs0 = convolutions();
   std::vector<double> worst(4, 0.0);
   std::vector<std::thread> threads;
@@ -382,26 +403,30 @@ TEST_F(NetsTest, ASecondModelOfTheSameLayersTakesTheKernelChoicesMadeBefore) {
   EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes0, 30);
   EXPECT_EQ(PackedConv::kernel_timings() - timings0, 25);
   int64_t packed = PackedConv::runs(), unpacked = PackedConv::unpacked_runs();
+  int64_t wino = PackedConv::winograd_runs();
   const torch::Tensor d_first = first.forward(x).disp[0];
   const int64_t first_packed = PackedConv::runs() - packed;
   const int64_t first_unpacked = PackedConv::unpacked_runs() - unpacked;
+  const int64_t first_wino = PackedConv::winograd_runs() - wino;
 
   const int64_t timings1 = PackedConv::kernel_timings();
   const int64_t sizes1 = PackedConv::sizes_met_on_this_thread();
   packed = PackedConv::runs();
   unpacked = PackedConv::unpacked_runs();
+  wino = PackedConv::winograd_runs();
   const torch::Tensor d_second = second.forward(x).disp[0];
   EXPECT_EQ(PackedConv::kernel_timings() - timings1, 0);
   EXPECT_EQ(PackedConv::sizes_met_on_this_thread() - sizes1, 30);  // its own packs
   EXPECT_EQ(PackedConv::runs() - packed, first_packed);
   EXPECT_EQ(PackedConv::unpacked_runs() - unpacked, first_unpacked);
+  EXPECT_EQ(PackedConv::winograd_runs() - wino, first_wino);
   second.set_fast_inference(false);
   const torch::Tensor plain = second.forward(x).disp[0];
   EXPECT_LE(max_abs_diff(d_second, plain), 1e-5);
   EXPECT_GT(max_abs_diff(d_second, d_first), 1e-4);  // not the first model's packs
-  std::printf("288x96: the first model timed 25 layer shapes (%ld prepacked, %ld one call), the "
-              "second %ld; its disparity against its module forward %.2g\n",
-              long(first_packed), long(first_unpacked),
+  std::printf("288x96: the first model timed 25 layer shapes (%ld prepacked, %ld one call, %ld "
+              "Winograd), the second %ld; its disparity against its module forward %.2g\n",
+              long(first_packed), long(first_unpacked), long(first_wino),
               long(PackedConv::kernel_timings() - timings1), max_abs_diff(d_second, plain));
 }
 

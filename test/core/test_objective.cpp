@@ -315,9 +315,7 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
     shared_forwards_enabled() = shared;
     torch::NoGradGuard no_grad;
     compute_objective(depth, pose, &offset, batch_, cfg);  // first sizes: packs, choices
-    auto convolutions = [] {
-      return PackedConv::runs() + PackedConv::unpacked_runs() + one_channel_kernel_runs();
-    };
+    auto convolutions = [] { return PackedConv::all_runs() + one_channel_kernel_runs(); };
     const int64_t c0 = convolutions();
     LossTerms L = compute_objective(depth, pose, &offset, batch_, cfg);
     const int64_t convs = convolutions() - c0;

@@ -2,6 +2,10 @@
 
 #include <ATen/core/dispatch/Dispatcher.h>
 
+#ifdef RCVC_HAVE_DNNL
+#include <dnnl.hpp>
+#endif
+
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -10,6 +14,7 @@
 #include <mutex>
 #include <string>
 #include <tuple>
+#include <unordered_map>
 
 namespace rcvc_depth {
 namespace core {
@@ -75,6 +80,148 @@ torch::Tensor run_unpacked(const torch::Tensor& x, const torch::Tensor& weight,
   return relu ? y.relu_() : y;
 }
 
+#ifdef RCVC_HAVE_DNNL
+// oneDNN's Winograd convolution for one layer shape and input size: the primitive (ReLU as a
+// post-op when fused), its weights reordered once into the primitive's layout, and the
+// reorders between our channels-last tensors and the primitive's blocked activations.
+struct Winograd {
+  dnnl::convolution_forward conv;
+  dnnl::memory::desc src_nhwc, src, dst, dst_nhwc, scratch;
+  dnnl::memory weights;
+  torch::Tensor bias;  // kept alive: the memory below points into it
+  dnnl::memory bias_mem;
+  bool has_bias = false;
+  std::array<int64_t, 4> out_size{};
+};
+
+const dnnl::engine& cpu_engine() {
+  static const dnnl::engine e(dnnl::engine::kind::cpu, 0);
+  return e;
+}
+
+dnnl::memory::desc nhwc_desc(const std::array<int64_t, 4>& s) {
+  return dnnl::memory::desc({s[0], s[1], s[2], s[3]}, dnnl::memory::data_type::f32,
+                            dnnl::memory::format_tag::nhwc);
+}
+
+// The primitive descriptor, or none where oneDNN has no Winograd implementation for it.
+c10::optional<dnnl::convolution_forward::primitive_desc> winograd_pd(
+    const std::array<int64_t, 4>& w, const std::array<int64_t, 4>& size, int64_t stride,
+    int64_t padding, bool bias, bool relu, std::array<int64_t, 4>* out_size) {
+  using dnnl::memory;
+  if (w[2] != 3 || w[3] != 3 || stride != 1 || w[1] != size[1]) return c10::nullopt;
+  const std::array<int64_t, 4> o{size[0], w[0], size[2] + 2 * padding - 2,
+                                 size[3] + 2 * padding - 2};
+  if (o[2] < 1 || o[3] < 1) return c10::nullopt;
+  const auto any = memory::format_tag::any;
+  const auto f32 = memory::data_type::f32;
+  const memory::desc src({size[0], size[1], size[2], size[3]}, f32, any);
+  const memory::desc wt({w[0], w[1], 3, 3}, f32, any);
+  const memory::desc dst({o[0], o[1], o[2], o[3]}, f32, any);
+  try {
+    const auto d = bias ? dnnl::convolution_forward::desc(
+                              dnnl::prop_kind::forward_inference,
+                              dnnl::algorithm::convolution_winograd, src, wt,
+                              memory::desc({w[0]}, f32, memory::format_tag::a), dst,
+                              {1, 1}, {padding, padding}, {padding, padding})
+                        : dnnl::convolution_forward::desc(
+                              dnnl::prop_kind::forward_inference,
+                              dnnl::algorithm::convolution_winograd, src, wt, dst, {1, 1},
+                              {padding, padding}, {padding, padding});
+    dnnl::primitive_attr attr;
+    attr.set_scratchpad_mode(dnnl::scratchpad_mode::user);
+    if (relu) {
+      dnnl::post_ops po;
+      po.append_eltwise(1.f, dnnl::algorithm::eltwise_relu, 0.f, 0.f);
+      attr.set_post_ops(po);
+    }
+    if (out_size) *out_size = o;
+    return dnnl::convolution_forward::primitive_desc(d, attr, cpu_engine());
+  } catch (const dnnl::error&) {
+    return c10::nullopt;  // not implemented here (oneDNN 2.6: AVX-512 CPUs only)
+  }
+}
+
+std::shared_ptr<void> make_winograd(const torch::Tensor& weight, const torch::Tensor& bias,
+                                    int64_t stride, int64_t padding,
+                                    const std::array<int64_t, 4>& size, bool relu) {
+  const std::array<int64_t, 4> w{weight.size(0), weight.size(1), weight.size(2),
+                                 weight.size(3)};
+  auto r = std::make_shared<Winograd>();
+  const auto pd = winograd_pd(w, size, stride, padding, bias.defined(), relu, &r->out_size);
+  if (!pd) return nullptr;
+  r->conv = dnnl::convolution_forward(*pd);
+  r->src_nhwc = nhwc_desc(size);
+  r->src = pd->src_desc();
+  r->dst = pd->dst_desc();
+  r->dst_nhwc = nhwc_desc(r->out_size);
+  r->scratch = pd->scratchpad_desc();
+  // The weight in OIHW order (oneDNN reorders into its Winograd layout from plain OIHW only,
+  // not from channels-last), reordered once.
+  const torch::Tensor wt = weight.detach().contiguous();
+  const dnnl::memory::desc user_w({w[0], w[1], w[2], w[3]}, dnnl::memory::data_type::f32,
+                                  dnnl::memory::format_tag::oihw);
+  dnnl::memory user(user_w, cpu_engine(), wt.data_ptr());
+  r->weights = dnnl::memory(pd->weights_desc(), cpu_engine());
+  dnnl::stream strm(cpu_engine());
+  dnnl::reorder(user, r->weights).execute(strm, user, r->weights);
+  strm.wait();
+  if (bias.defined()) {
+    r->bias = bias.detach().contiguous().clone();
+    r->bias_mem = dnnl::memory(pd->bias_desc(), cpu_engine(), r->bias.data_ptr());
+    r->has_bias = true;
+  }
+  return r;
+}
+
+// x: a channels-last (or any dense) float tensor of the primitive's input size.
+torch::Tensor run_winograd(const torch::Tensor& x_in, const std::shared_ptr<void>& h) {
+  const auto& r = *static_cast<const Winograd*>(h.get());
+  const torch::Tensor x = x_in.contiguous(torch::MemoryFormat::ChannelsLast);
+  const auto& o = r.out_size;
+  torch::Tensor y = torch::empty({o[0], o[1], o[2], o[3]},
+                                 x.options().memory_format(torch::MemoryFormat::ChannelsLast));
+  auto buffer = [&](const dnnl::memory::desc& d) {
+    return torch::empty({static_cast<int64_t>(d.get_size())}, x.options().dtype(torch::kByte));
+  };
+  const auto& eng = cpu_engine();
+  thread_local dnnl::stream strm(eng);
+  dnnl::memory user_src(r.src_nhwc, eng, x.data_ptr());
+  dnnl::memory user_dst(r.dst_nhwc, eng, y.data_ptr());
+  torch::Tensor src_buf, dst_buf;
+  dnnl::memory src = user_src, dst = user_dst;
+  if (r.src != r.src_nhwc) {
+    src_buf = buffer(r.src);
+    src = dnnl::memory(r.src, eng, src_buf.data_ptr());
+    dnnl::reorder(user_src, src).execute(strm, user_src, src);
+  }
+  if (r.dst != r.dst_nhwc) {
+    dst_buf = buffer(r.dst);
+    dst = dnnl::memory(r.dst, eng, dst_buf.data_ptr());
+  }
+  std::unordered_map<int, dnnl::memory> args{
+      {DNNL_ARG_SRC, src}, {DNNL_ARG_WEIGHTS, r.weights}, {DNNL_ARG_DST, dst}};
+  if (r.has_bias) args.emplace(DNNL_ARG_BIAS, r.bias_mem);
+  torch::Tensor scratch_buf;
+  if (r.scratch.get_size() > 0) {
+    scratch_buf = buffer(r.scratch);
+    args.emplace(DNNL_ARG_SCRATCHPAD, dnnl::memory(r.scratch, eng, scratch_buf.data_ptr()));
+  }
+  r.conv.execute(strm, args);
+  if (r.dst != r.dst_nhwc) dnnl::reorder(dst, user_dst).execute(strm, dst, user_dst);
+  strm.wait();
+  return y;
+}
+#else
+std::shared_ptr<void> make_winograd(const torch::Tensor&, const torch::Tensor&, int64_t, int64_t,
+                                    const std::array<int64_t, 4>&, bool) {
+  return nullptr;
+}
+torch::Tensor run_winograd(const torch::Tensor&, const std::shared_ptr<void>&) {
+  TORCH_CHECK(false, "PackedConv: built without oneDNN's headers (no Winograd kernel)");
+}
+#endif
+
 // A layer shape and input size: what a kernel choice is kept for, process-wide.
 struct ChoiceKey {
   std::array<int64_t, 4> weight, size;
@@ -95,10 +242,15 @@ std::mutex& bookkeeping_mutex() {
   return m;
 }
 
-// true: prepacked, false: one oneDNN call. Guarded by bookkeeping_mutex().
-std::map<ChoiceKey, bool>& kernel_choices() {
-  static std::map<ChoiceKey, bool> m;
+// Guarded by bookkeeping_mutex().
+std::map<ChoiceKey, ConvKernel>& kernel_choices() {
+  static std::map<ChoiceKey, ConvKernel> m;
   return m;
+}
+
+const char* kernel_name(ConvKernel k) {
+  return k == ConvKernel::kPrepacked ? "prepacked"
+                                     : (k == ConvKernel::kOneCall ? "one call" : "Winograd");
 }
 
 thread_local int64_t sizes_met_here = 0;
@@ -115,6 +267,23 @@ std::atomic<int64_t>& PackedConv::unpacked_runs() {
   return n;
 }
 
+std::atomic<int64_t>& PackedConv::winograd_runs() {
+  static std::atomic<int64_t> n{0};
+  return n;
+}
+
+bool PackedConv::winograd_available(const std::array<int64_t, 4>& weight,
+                                    const std::array<int64_t, 4>& size, int64_t stride,
+                                    int64_t padding, bool bias) {
+#ifdef RCVC_HAVE_DNNL
+  return winograd_inference_enabled() &&
+         winograd_pd(weight, size, stride, padding, bias, false, nullptr).has_value();
+#else
+  (void)weight, (void)size, (void)stride, (void)padding, (void)bias;
+  return false;
+#endif
+}
+
 std::atomic<int64_t>& PackedConv::sizes_met() {
   static std::atomic<int64_t> n{0};
   return n;
@@ -128,7 +297,10 @@ std::atomic<int64_t>& PackedConv::kernel_timings() {
 }
 
 void PackedConv::clear() {
-  for (auto& e : entries_) e.context = c10::IValue();
+  for (auto& e : entries_) {
+    e.context = c10::IValue();
+    e.winograd.reset();
+  }
   weight_ptr_ = nullptr;
 }
 
@@ -139,8 +311,9 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
       x.scalar_type() != torch::kFloat || weight.scalar_type() != torch::kFloat ||
       torch::GradMode::is_enabled() || !at::hasMKLDNN() || !pack_ops().available)
     return c10::nullopt;
-  bool prepacked = true;
+  ConvKernel kernel = ConvKernel::kPrepacked;
   c10::IValue pack;
+  std::shared_ptr<void> wino;
   {
     std::lock_guard<std::mutex> lock(bookkeeping_mutex());
     const void* wptr = weight.data_ptr();
@@ -155,9 +328,19 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
       relu_ = relu;
     }
     const std::array<int64_t, 4> size{x.size(0), x.size(1), x.size(2), x.size(3)};
+    const int forced = forced_conv_kernel();
     Entry* e = nullptr;
     for (auto& it : entries_) {
       if (it.size == size) e = &it;
+    }
+    if (e != nullptr && forced >= 0 && static_cast<int>(e->kernel) != forced) {
+      e->kernel = static_cast<ConvKernel>(forced);  // a test switched kernels
+      e->context = c10::IValue();
+      e->winograd.reset();
+      if (e->kernel == ConvKernel::kWinograd) {
+        e->winograd = make_winograd(weight, bias, stride, padding, size, relu);
+        if (!e->winograd) e->kernel = ConvKernel::kPrepacked;
+      }
     }
     if (e == nullptr) {  // the first input of this size: choose the kernel, make the pack
       sizes_met().fetch_add(1, std::memory_order_relaxed);
@@ -169,40 +352,69 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
                           padding,
                           bias.defined(),
                           relu};
-      const auto known = kernel_choices().find(key);
-      entries_.push_back({size, true, c10::IValue()});
+      entries_.push_back({size, ConvKernel::kPrepacked, c10::IValue(), nullptr});
       e = &entries_.back();
-      if (!measured_kernel_choice()) {
+      const auto known = kernel_choices().find(key);
+      if (forced >= 0) {
+        e->kernel = static_cast<ConvKernel>(forced);
+        if (e->kernel == ConvKernel::kWinograd) {
+          e->winograd = make_winograd(weight, bias, stride, padding, size, relu);
+          if (!e->winograd) e->kernel = ConvKernel::kPrepacked;
+        }
+      } else if (!measured_kernel_choice()) {
         // always prepacked (e->context is made below)
       } else if (known != kernel_choices().end()) {
-        e->prepacked = known->second;  // met before by a layer of the same shape: no timing
+        e->kernel = known->second;  // met before by a layer of the same shape: no timing
       } else {
         kernel_timings().fetch_add(1, std::memory_order_relaxed);
         const c10::IValue fresh = make_pack(weight, bias, stride, padding, size, relu);
         const double packed = best_time([&] { run_pack(x, fresh); });
         const double unpacked =
             best_time([&] { run_unpacked(x, weight, bias, stride, padding, relu); });
-        e->prepacked = packed <= unpacked;
-        if (e->prepacked) e->context = fresh;
-        kernel_choices()[key] = e->prepacked;
+        std::shared_ptr<void> w;
+        if (winograd_inference_enabled())
+          w = make_winograd(weight, bias, stride, padding, size, relu);
+        const double winograd = w ? best_time([&] { run_winograd(x, w); }) : 1e30;
+        e->kernel = ConvKernel::kPrepacked;
+        double best = packed;
+        if (unpacked < best) best = unpacked, e->kernel = ConvKernel::kOneCall;
+        if (winograd < best) best = winograd, e->kernel = ConvKernel::kWinograd;
+        if (e->kernel == ConvKernel::kPrepacked) e->context = fresh;
+        if (e->kernel == ConvKernel::kWinograd) e->winograd = w;
+        kernel_choices()[key] = e->kernel;
         static const bool log = std::getenv("RCVC_KERNEL_LOG") != nullptr;
         if (log)
           std::fprintf(stderr,
                        "rcvc kernel choice: [%ld, %ld, %ld, %ld] -> %ld, k%ld s%ld: prepacked "
-                       "%.3f ms, one call %.3f ms: %s\n",
+                       "%.3f ms, one call %.3f ms, Winograd %s: %s\n",
                        long(size[0]), long(size[1]), long(size[2]), long(size[3]),
                        long(weight.size(0)), long(weight.size(2)), long(stride), packed * 1e3,
-                       unpacked * 1e3, e->prepacked ? "prepacked" : "one call");
+                       unpacked * 1e3,
+                       w ? (std::to_string(winograd * 1e3).substr(0, 5) + " ms").c_str()
+                         : "n/a",
+                       kernel_name(e->kernel));
       }
     }
-    prepacked = e->prepacked;
-    if (prepacked && e->context.isNone())
+    kernel = e->kernel;
+    if (kernel == ConvKernel::kPrepacked && e->context.isNone())
       e->context = make_pack(weight, bias, stride, padding, size, relu);
-    pack = e->context;  // (a reference-counted handle: valid after the lock is released)
+    if (kernel == ConvKernel::kWinograd && !e->winograd) {
+      e->winograd = make_winograd(weight, bias, stride, padding, size, relu);
+      if (!e->winograd) {  // (cannot happen: the choice was made on this CPU)
+        kernel = e->kernel = ConvKernel::kPrepacked;
+        e->context = make_pack(weight, bias, stride, padding, size, relu);
+      }
+    }
+    pack = e->context;  // (reference-counted handles: valid after the lock is released)
+    wino = e->winograd;
   }
-  if (!prepacked) {
+  if (kernel == ConvKernel::kOneCall) {
     unpacked_runs().fetch_add(1, std::memory_order_relaxed);
     return run_unpacked(x, weight, bias, stride, padding, relu);
+  }
+  if (kernel == ConvKernel::kWinograd) {
+    winograd_runs().fetch_add(1, std::memory_order_relaxed);
+    return run_winograd(x, wino);
   }
   runs().fetch_add(1, std::memory_order_relaxed);
   return run_pack(x, pack);

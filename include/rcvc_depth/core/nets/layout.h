@@ -12,6 +12,7 @@
 #include <array>
 #include <atomic>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 namespace rcvc_depth {
@@ -68,18 +69,42 @@ inline std::atomic<bool>& prepacked_inference_enabled() {
   return on;
 }
 
-// On (the default): PackedConv times both kernels on the first input of a size and keeps the
-// faster. Off: always the prepacked one (tests that count it).
+// On (the default): PackedConv times its kernels on the first input of a size and keeps the
+// fastest. Off: always the prepacked one (tests that count it).
 inline std::atomic<bool>& measured_kernel_choice() {
   static std::atomic<bool> on{true};
   return on;
 }
 
+// A third kernel for 3x3 stride-1 convolutions: oneDNN's Winograd convolution (F(2x2, 3x3) or
+// F(4x4, 3x3): 2.25-4x fewer multiplications), called through oneDNN's own API (libdnnl, the
+// library LibTorch's oneDNN calls run on; LibTorch itself only asks oneDNN for the direct
+// algorithm). oneDNN 2.6 implements it on AVX-512 CPUs only; elsewhere, and in a build
+// without oneDNN's headers, it is never a candidate. Its outputs differ from the direct
+// kernels' by rounding (measured ~1e-6 of the output range per convolution). On (the
+// default): a candidate of the measured choice. Off: not (the benchmarks' "before").
+inline std::atomic<bool>& winograd_inference_enabled() {
+  static std::atomic<bool> on{true};
+  return on;
+}
+
+// PackedConv's kernels.
+enum class ConvKernel : int { kPrepacked = 0, kOneCall = 1, kWinograd = 2 };
+
+// Tests: -1 (the default) chooses as above; a ConvKernel value forces that kernel wherever
+// it applies (kWinograd elsewhere: the prepacked one), neither reading nor writing the
+// process's choices.
+inline std::atomic<int>& forced_conv_kernel() {
+  static std::atomic<int> k{-1};
+  return k;
+}
+
 // One convolution's inference kernels, per input size met (at most kMaxSizes; the oldest goes
-// first): which of the two is faster at that size (timed on the first input of that layer
-// shape and size in the process: the best of 2 runs of each after one untimed, the outputs
-// equal to rounding; later PackedConvs of the same shape take that choice) and, where that
-// is the prepacked one, its pack. The weight a pack was made from is remembered by storage
+// first): which of the kernels (prepacked, one oneDNN call, Winograd where oneDNN offers it)
+// is fastest at that size (timed on the first input of that layer shape and size in the
+// process: the best of 2 runs of each after one untimed, the outputs equal to rounding; later
+// PackedConvs of the same shape take that choice) and, where that is the prepacked or the
+// Winograd one, its pack. The weight a pack was made from is remembered by storage
 // and version counter: a changed weight (an optimiser step, a refold in place) repacks,
 // keeping the choices. Weights that are inference tensors have no version counter: whoever rewrites
 // them in place calls clear(). run() may be called from several threads at once (one lock
@@ -100,6 +125,15 @@ class PackedConv {
   // Convolutions run by each kernel through any PackedConv of this process (tests count them).
   static std::atomic<int64_t>& runs();           // prepacked
   static std::atomic<int64_t>& unpacked_runs();  // one at::mkldnn_convolution call
+  static std::atomic<int64_t>& winograd_runs();  // oneDNN's Winograd convolution
+  // All three.
+  static int64_t all_runs() { return runs() + unpacked_runs() + winograd_runs(); }
+  // Whether oneDNN offers its Winograd convolution for this layer shape and input size on
+  // this CPU (false without oneDNN's headers at build time, or winograd_inference_enabled()
+  // off).
+  static bool winograd_available(const std::array<int64_t, 4>& weight,
+                                 const std::array<int64_t, 4>& size, int64_t stride,
+                                 int64_t padding, bool bias);
   // First inputs of a size met by any PackedConv of this process: each made a pack (where
   // the choice is the prepacked kernel) and, for a layer shape and size no PackedConv had
   // met before, timed both kernels (kernel_timings()), several forwards' worth of a layer.
@@ -116,8 +150,9 @@ class PackedConv {
  private:
   struct Entry {
     std::array<int64_t, 4> size;
-    bool prepacked = true;
-    c10::IValue context;  // the pack (None until made, or when the choice is unpacked)
+    ConvKernel kernel = ConvKernel::kPrepacked;
+    c10::IValue context;              // the pack (None until made, or another kernel)
+    std::shared_ptr<void> winograd;   // the Winograd primitive and weights (layout.cpp)
   };
   std::vector<Entry> entries_;
   const void* weight_ptr_ = nullptr;
