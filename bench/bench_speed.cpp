@@ -346,6 +346,10 @@ int main(int argc, char** argv) {
     const std::string a = argv[i];
     if (a == "--threads" && i + 1 < argc) {
       threads = std::stoi(argv[++i]);
+    } else if (a == "--no-winograd") {
+      // Every convolution's kernel chosen without oneDNN's Winograd one (the choices are the
+      // process's, made on a size's first input: hence a flag of the process).
+      winograd_inference_enabled() = false;
     } else {
       args.push_back(a);
     }
@@ -364,7 +368,7 @@ int main(int argc, char** argv) {
     return 1;
   }
   std::fprintf(stderr,
-               "usage: bench_speed serve [--threads N]\n"
+               "usage: bench_speed serve [--threads N] [--no-winograd]\n"
                "       bench_speed vda fast|reference N REPS [--threads N]\n");
   return 2;
 }

@@ -71,8 +71,8 @@ def median(v):
 class Cpp:
     """``bench_speed serve``: one command a line, one JSON line back."""
 
-    def __init__(self, binary, threads, env=None):
-        self.p = subprocess.Popen([binary, "serve", "--threads", str(threads)],
+    def __init__(self, binary, threads, env=None, args=()):
+        self.p = subprocess.Popen([binary, "serve", "--threads", str(threads)] + list(args),
                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                   text=True, bufsize=1,
                                   env=dict(os.environ, **env) if env else None)
@@ -408,6 +408,13 @@ def main():
         spin = Cpp(a.bench, a.threads, env={"GOMP_SPINCOUNT": str(a.spin)})
         spin("load", a.model)
         spin("frames", frames_path)
+    # The same binary choosing its kernels without oneDNN's Winograd convolution (before it
+    # was a candidate; the choices are the process's, so another process).
+    nowino = None
+    if "forward" not in skip:
+        nowino = Cpp(a.bench, a.threads, args=["--no-winograd"])
+        nowino("load", a.model)
+        nowino("frames", frames_path)
     rows = []  # (section, what, ours, theirs, ratio / note)
 
     # -- 1. parity and forward speed --------------------------------------------------
@@ -437,8 +444,14 @@ def main():
                 parity(kernels)
             cpp("kernels", "prepacked")
             entry.update(ours=[], ours_ref=[], ours_lt=[], ours_1dnn=[], ours_hp=[], ours_spin=[],
-                         torch=[],
+                         ours_nowino=[], torch=[],
                          ort=[], ours_cpu=[], ours_spin_cpu=[], ort_cpu=[], torch_cpu=[])
+            if nowino:
+                out = os.path.join(tmp, "disp_nowino_%dx%d.rcvc" % (w, h))
+                nowino("parity", w, h, out)
+                got = [torch.from_numpy(read_checkpoint(out)[1]["disp_%d" % s]) for s in range(4)]
+                entry["parity_nowino"] = max(float((got[s] - ref[s]).abs().max())
+                                             for s in range(4))
             if ort:
                 entry["ort_key"], entry["parity_ort"] = ort_prepare(ort, enc, dec, x, ref, w, h,
                                                                     tmp)
@@ -459,6 +472,8 @@ def main():
                     r_ = spin("forward", w, h, a.reps)
                     e["ours_spin"] += r_["ms"]
                     e["ours_spin_cpu"].append(r_["cpu_ms"])
+                if nowino:
+                    e["ours_nowino"] += nowino("forward", w, h, a.reps)["ms"]
                 cpp("kernels", "libtorch")
                 e["ours_lt"] += cpp("forward", w, h, a.reps)["ms"]
                 cpp("kernels", "onednn")
@@ -511,6 +526,13 @@ def main():
             rows.append(("forward", "  parity: max abs disp difference (4 scales, %d frames)"
                          % N_FRAMES, "%.1e" % e["parity_fast"], "",
                          "fast path off: %.1e" % e["parity_reference"]))
+            if nowino:
+                nw = median(e["ours_nowino"])
+                e["median_ms"]["ours_no_winograd"] = nw
+                rows.append(("forward", "  ours choosing without oneDNN's Winograd kernel (before "
+                             "it was a candidate; parity %.1e)" % e["parity_nowino"],
+                             "%.2f FPS (%s)" % (1e3 / nw, fmt_ms(nw)), "",
+                             "%.2fx (Winograd a candidate: %.2fx it)" % (theirs / nw, nw / ours)))
             rows.append(("forward", "  ours with the disparity heads prepacked too (before the "
                          "one-channel kernel; parity %.1e)" % e["parity_heads_packed"],
                          "%.2f FPS (%s)" % (1e3 / ours_hp, fmt_ms(ours_hp)), "",
@@ -703,6 +725,8 @@ def main():
 
     if spin:
         spin.close()
+    if nowino:
+        nowino.close()
     shutil.rmtree(tmp, ignore_errors=True)
     results["loadavg_end"] = os.getloadavg()
     results["seconds"] = time.time() - t_start

@@ -104,6 +104,7 @@ TEST(ForwardMemo, RecognisesInputsByValueKeepsACopyAndTheNewestOnes) {
 // computes everything. After an optimiser step the memo holds nothing of the old weights.
 TEST(Adaptation, AStreamsNextWindowReusesTheSharedFramesOutputsAndKeepsTheTerms) {
   configure_threads(0);
+  const rcvc_test::OneConvKernel one_kernel;  // the memo compared, not the kernels
   AdaptationConfig c;
   c.model_path = kModel;
   c.use_given_poses = false;  // PoseNet's poses: its pairs are reused too

@@ -312,6 +312,7 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
   pose->eval();
   offset->eval();
   auto consistency = [&](bool shared) {
+    const rcvc_test::OneConvKernel one_kernel;  // the sharing compared, not the kernels
     shared_forwards_enabled() = shared;
     torch::NoGradGuard no_grad;
     compute_objective(depth, pose, &offset, batch_, cfg);  // first sizes: packs, choices

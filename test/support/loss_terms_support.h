@@ -4,9 +4,32 @@
 #include <algorithm>
 #include <cmath>
 
+#include "rcvc_depth/core/nets/layout.h"
 #include "rcvc_depth/core/objective.h"
 
 namespace rcvc_test {
+
+// Every inference convolution on one kernel (the prepacked one) while in scope. Tests that
+// compare two ways of computing the same terms (frames sharing a forward or each its own, a
+// memo or none) meet batch sizes and sizes in another order on each side, so the measured
+// choice may give one side a Winograd convolution and the other a direct one: their ~1e-6
+// rounding difference (test_nets) then grows to ~1e-5 in the smoothness and photometric
+// terms of an untrained network (measured: 5e-7, 1.6e-5, 8.7e-7 over three runs of
+// Objective.FramesOfAWindowShareForwardsAndKeepTheTerms). What such a test checks is the
+// sharing, with the kernels held equal.
+class OneConvKernel {
+ public:
+  OneConvKernel() : before_(rcvc_depth::core::forced_conv_kernel().load()) {
+    rcvc_depth::core::forced_conv_kernel() =
+        static_cast<int>(rcvc_depth::core::ConvKernel::kPrepacked);
+  }
+  ~OneConvKernel() { rcvc_depth::core::forced_conv_kernel() = before_; }
+  OneConvKernel(const OneConvKernel&) = delete;
+  OneConvKernel& operator=(const OneConvKernel&) = delete;
+
+ private:
+  int before_;
+};
 
 // The largest difference between a's and b's terms (total, L_ph, L_sm, L_RE, L_DF, L_VDA;
 // relative to b's) and their poses of frames -1 and 1 (absolute).
