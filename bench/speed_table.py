@@ -572,7 +572,8 @@ def main():
                          "%.2fx" % (theirs_dm / ours)))
             rows.append(("forward", "  page faults per forward (steady state, last turn)",
                          "%.0f" % e["ours_faults"][-1], "%.0f" % e["torch_faults"][-1], ""))
-            rows.append(("forward", "  achieved GFLOP/s (share of the roofline)",
+            rows.append(("forward", "  achieved GFLOP/s, a direct convolution's count (share of "
+                         "the roofline; Winograd convolutions multiply less, so ours can pass it)",
                          "%.0f (%.0f%%)" % (gf * 1e3 / ours, 100 * gf * 1e3 / ours / best),
                          "%.0f (%.0f%%)" % (gf * 1e3 / theirs, 100 * gf * 1e3 / theirs / best),
                          ""))
