@@ -118,6 +118,11 @@ class ToolOutputs : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
     configure_threads(0);
+    // The tools' outputs are compared with this process's to their printed digits: every
+    // convolution on one kernel in both (each process would otherwise time its own choice,
+    // and a Winograd convolution in one of them moves the depth by ~1e-6 of its value).
+    setenv("RCVC_CONV_KERNEL", "prepacked", 1);
+    forced_conv_kernel() = static_cast<int>(ConvKernel::kPrepacked);
     root_ = rcvc_test::fresh_dir("tool_outputs");
     synth::SequenceConfig cfg;
     cfg.width = kW;

@@ -255,6 +255,29 @@ const char* kernel_name(ConvKernel k) {
 
 thread_local int64_t sizes_met_here = 0;
 
+// RCVC_CONV_KERNEL in the environment (prepacked, one_call or winograd): the kernel every
+// PackedConv of the process takes wherever it applies, as forced_conv_kernel() does (which,
+// when set, wins). For processes whose outputs are compared value for value: each process
+// times its own kernel choices, and Winograd's rounding differs from the direct kernels'
+// by ~1e-6 of the output, so two processes may differ by that much. Unset: the measured
+// choice. Another value: said on stderr once, and the measured choice.
+int env_conv_kernel() {
+  static const int k = [] {
+    const char* v = std::getenv("RCVC_CONV_KERNEL");
+    if (v == nullptr || *v == '\0') return -1;
+    const std::string s(v);
+    if (s == "prepacked") return static_cast<int>(ConvKernel::kPrepacked);
+    if (s == "one_call") return static_cast<int>(ConvKernel::kOneCall);
+    if (s == "winograd") return static_cast<int>(ConvKernel::kWinograd);
+    std::fprintf(stderr,
+                 "rcvc: RCVC_CONV_KERNEL='%s' is not a kernel (prepacked, one_call, winograd): "
+                 "choosing each convolution's kernel by timing\n",
+                 v);
+    return -1;
+  }();
+  return k;
+}
+
 }  // namespace
 
 std::atomic<int64_t>& PackedConv::runs() {
@@ -328,7 +351,7 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
       relu_ = relu;
     }
     const std::array<int64_t, 4> size{x.size(0), x.size(1), x.size(2), x.size(3)};
-    const int forced = forced_conv_kernel();
+    const int forced = forced_conv_kernel() >= 0 ? forced_conv_kernel().load() : env_conv_kernel();
     Entry* e = nullptr;
     for (auto& it : entries_) {
       if (it.size == size) e = &it;
