@@ -526,29 +526,26 @@ def main():
             rows.append(("forward", "  parity: max abs disp difference (4 scales, %d frames)"
                          % N_FRAMES, "%.1e" % e["parity_fast"], "",
                          "fast path off: %.1e" % e["parity_reference"]))
+            def before_row(label, ms, what):  # a "before" of ours, against PyTorch and ours
+                rows.append(("forward", label, "%.2f FPS (%s)" % (1e3 / ms, fmt_ms(ms)), "",
+                             "%.2fx (%s: %.2fx it)" % (theirs / ms, what, ms / ours)))
+
             if nowino:
                 nw = median(e["ours_nowino"])
                 e["median_ms"]["ours_no_winograd"] = nw
-                rows.append(("forward", "  ours choosing without oneDNN's Winograd kernel (before "
-                             "it was a candidate; parity %.1e)" % e["parity_nowino"],
-                             "%.2f FPS (%s)" % (1e3 / nw, fmt_ms(nw)), "",
-                             "%.2fx (Winograd a candidate: %.2fx it)" % (theirs / nw, nw / ours)))
-            rows.append(("forward", "  ours with the disparity heads prepacked too (before the "
-                         "one-channel kernel; parity %.1e)" % e["parity_heads_packed"],
-                         "%.2f FPS (%s)" % (1e3 / ours_hp, fmt_ms(ours_hp)), "",
-                         "%.2fx (one-channel heads: %.2fx it)" % (theirs / ours_hp, ours_hp / ours)))
-            rows.append(("forward", "  ours with one oneDNN call per convolution (its weight "
-                         "packed on every call: before prepacking; parity %.1e)"
-                         % e["parity_onednn"],
-                         "%.2f FPS (%s)" % (1e3 / ours_1dnn, fmt_ms(ours_1dnn)), "",
-                         "%.2fx (prepacked: %.2fx it)" % (theirs / ours_1dnn, ours_1dnn / ours)))
-            rows.append(("forward", "  ours with LibTorch's own convolution choice (before "
-                         "issue 15; parity %.1e)" % e["parity_libtorch"],
-                         "%.2f FPS (%s)" % (1e3 / ours_lt, fmt_ms(ours_lt)), "",
-                         "%.2fx (oneDNN kernels: %.2fx it)" % (theirs / ours_lt, ours_lt / ours)))
-            rows.append(("forward", "  ours without the fast path (the folded forward before)",
-                         "%.2f FPS (%s)" % (1e3 / ours_ref, fmt_ms(ours_ref)), "",
-                         "%.2fx (fast path: %.2fx it)" % (theirs / ours_ref, ours_ref / ours)))
+                before_row("  ours choosing without oneDNN's Winograd kernel (before it was a "
+                           "candidate; parity %.1e)" % e["parity_nowino"], nw,
+                           "Winograd a candidate")
+            before_row("  ours with the disparity heads prepacked too (before the one-channel "
+                       "kernel; parity %.1e)" % e["parity_heads_packed"], ours_hp,
+                       "one-channel heads")
+            before_row("  ours with one oneDNN call per convolution (its weight packed on every "
+                       "call: before prepacking; parity %.1e)" % e["parity_onednn"], ours_1dnn,
+                       "prepacked")
+            before_row("  ours with LibTorch's own convolution choice (before issue 15; parity "
+                       "%.1e)" % e["parity_libtorch"], ours_lt, "oneDNN kernels")
+            before_row("  ours without the fast path (the folded forward before)", ours_ref,
+                       "fast path")
             if ort:
                 ort_ms = median(e["ort"])
                 e["median_ms"]["onnxruntime"] = ort_ms
