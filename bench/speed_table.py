@@ -427,9 +427,9 @@ def main():
             ref = [torch.cat([r[("disp", s)] for r in ref], 0) for s in range(4)]
             entry = OrderedDict(flops=conv_flops(enc, dec, w, h))
 
-            def parity(name):  # the C++ side's disparities as set now, against PyTorch's
+            def parity(name, server=cpp):  # a C++ side's disparities as set now, against PyTorch's
                 out = os.path.join(tmp, "disp_%s_%dx%d.rcvc" % (name, w, h))
-                cpp("parity", w, h, out)
+                server("parity", w, h, out)
                 got = [torch.from_numpy(read_checkpoint(out)[1]["disp_%d" % s]) for s in range(4)]
                 entry["parity_" + name] = max(float((got[s] - ref[s]).abs().max())
                                               for s in range(4))
@@ -447,11 +447,7 @@ def main():
                          ours_nowino=[], torch=[],
                          ort=[], ours_cpu=[], ours_spin_cpu=[], ort_cpu=[], torch_cpu=[])
             if nowino:
-                out = os.path.join(tmp, "disp_nowino_%dx%d.rcvc" % (w, h))
-                nowino("parity", w, h, out)
-                got = [torch.from_numpy(read_checkpoint(out)[1]["disp_%d" % s]) for s in range(4)]
-                entry["parity_nowino"] = max(float((got[s] - ref[s]).abs().max())
-                                             for s in range(4))
+                parity("nowino", nowino)
             if ort:
                 entry["ort_key"], entry["parity_ort"] = ort_prepare(ort, enc, dec, x, ref, w, h,
                                                                     tmp)

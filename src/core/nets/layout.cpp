@@ -360,10 +360,6 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
       e->kernel = static_cast<ConvKernel>(forced);  // a test switched kernels
       e->context = c10::IValue();
       e->winograd.reset();
-      if (e->kernel == ConvKernel::kWinograd) {
-        e->winograd = make_winograd(weight, bias, stride, padding, size, relu);
-        if (!e->winograd) e->kernel = ConvKernel::kPrepacked;
-      }
     }
     if (e == nullptr) {  // the first input of this size: choose the kernel, make the pack
       sizes_met().fetch_add(1, std::memory_order_relaxed);
@@ -380,10 +376,6 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
       const auto known = kernel_choices().find(key);
       if (forced >= 0) {
         e->kernel = static_cast<ConvKernel>(forced);
-        if (e->kernel == ConvKernel::kWinograd) {
-          e->winograd = make_winograd(weight, bias, stride, padding, size, relu);
-          if (!e->winograd) e->kernel = ConvKernel::kPrepacked;
-        }
       } else if (!measured_kernel_choice()) {
         // always prepacked (e->context is made below)
       } else if (known != kernel_choices().end()) {
@@ -406,6 +398,8 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
         if (e->kernel == ConvKernel::kWinograd) e->winograd = w;
         kernel_choices()[key] = e->kernel;
         static const bool log = std::getenv("RCVC_KERNEL_LOG") != nullptr;
+        char wino_ms[32];
+        std::snprintf(wino_ms, sizeof wino_ms, "%.3f ms", winograd * 1e3);
         if (log)
           std::fprintf(stderr,
                        "rcvc kernel choice: [%ld, %ld, %ld, %ld] -> %ld, k%ld s%ld: prepacked "
@@ -413,21 +407,19 @@ c10::optional<torch::Tensor> PackedConv::run(const torch::Tensor& x, const torch
                        long(size[0]), long(size[1]), long(size[2]), long(size[3]),
                        long(weight.size(0)), long(weight.size(2)), long(stride), packed * 1e3,
                        unpacked * 1e3,
-                       w ? (std::to_string(winograd * 1e3).substr(0, 5) + " ms").c_str()
-                         : "n/a",
-                       kernel_name(e->kernel));
+                       w ? wino_ms : "n/a", kernel_name(e->kernel));
       }
     }
+    // The kernel's pack, made on its first use (after a choice, a clear() or a forced switch).
+    // A Winograd entry whose primitive oneDNN cannot make (forced where it does not apply:
+    // another kernel size or stride, a CPU without AVX-512) runs the prepacked kernel, and
+    // tries again only after clear(): its prepacked pack marks it.
     kernel = e->kernel;
+    if (kernel == ConvKernel::kWinograd && !e->winograd && e->context.isNone())
+      e->winograd = make_winograd(weight, bias, stride, padding, size, relu);
+    if (kernel == ConvKernel::kWinograd && !e->winograd) kernel = ConvKernel::kPrepacked;
     if (kernel == ConvKernel::kPrepacked && e->context.isNone())
       e->context = make_pack(weight, bias, stride, padding, size, relu);
-    if (kernel == ConvKernel::kWinograd && !e->winograd) {
-      e->winograd = make_winograd(weight, bias, stride, padding, size, relu);
-      if (!e->winograd) {  // (cannot happen: the choice was made on this CPU)
-        kernel = e->kernel = ConvKernel::kPrepacked;
-        e->context = make_pack(weight, bias, stride, padding, size, relu);
-      }
-    }
     pack = e->context;  // (reference-counted handles: valid after the lock is released)
     wino = e->winograd;
   }
