@@ -49,23 +49,11 @@ warmup="${RCVC_ABLATION_WARMUP:-600}"
 df_switch="${RCVC_ABLATION_DF_SWITCH:-836}"
 mkdir -p "$abl"
 
+source scripts/train_lib.sh
 frozen="$abl/bin"
-if [ ! -x "$frozen/rcvc_train" ]; then
-  rm -rf "$frozen.tmp" && mkdir -p "$frozen.tmp/lib"
-  cp "$RCVC_WS/devel/lib/rcvc_depth/"{rcvc_train,rcvc_eval,rcvc_synth,rcvc_info} "$frozen.tmp/"
-  cp "$RCVC_WS/devel/lib/"librcvc_depth_{core,cloud,ros}.so "$frozen.tmp/lib/"  # what they link
-  mv "$frozen.tmp" "$frozen"
-fi
-export LD_LIBRARY_PATH="$RCVC_ROOT/$frozen/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+freeze_binaries "$frozen"
 
-synth() {  # out, flags... (the towns of scripts/train_default.sh)
-  local out="$1"
-  shift
-  [ -f "$out/splits/synthetic/test_files.txt" ] || "$frozen/rcvc_synth" --out "$out" "$@"
-}
-synth build/data/synth --drives 14 --test-drives 2 --frames 200 --seed 1
-synth build/data/val --drives 1 --test-drives 1 --frames 60 --seed 7
-synth build/data/unseen --drives 2 --test-drives 2 --frames 100 --seed 11
+render_towns
 
 progress() { echo "$(date -u +%FT%TZ) $*" | tee -a "$abl/progress.log"; }
 

@@ -18,24 +18,10 @@ set -euo pipefail
 source "$(dirname "$0")/env.sh"
 cd "$RCVC_ROOT"
 threads="${RCVC_TRAIN_THREADS:-0}"
+source scripts/train_lib.sh
 frozen=build/frozen
-if [ ! -x "$frozen/rcvc_train" ]; then
-  mkdir -p "$frozen.tmp"
-  cp "$RCVC_WS/devel/lib/rcvc_depth/"{rcvc_train,rcvc_eval,rcvc_synth} "$frozen.tmp/"
-  mkdir -p "$frozen.tmp/lib" && cp "$RCVC_WS/devel/lib/"librcvc_depth_{core,cloud,ros}.so "$frozen.tmp/lib/"
-  rm -rf "$frozen" && mv "$frozen.tmp" "$frozen"
-fi
-export RCVC_BIN="$RCVC_ROOT/$frozen"
-# The frozen tools load the frozen core library (their RUNPATH yields to LD_LIBRARY_PATH).
-export LD_LIBRARY_PATH="$RCVC_ROOT/$frozen/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
-synth() {  # out, flags...
-  local out="$1"
-  shift
-  [ -f "$out/splits/synthetic/test_files.txt" ] || "$frozen/rcvc_synth" --out "$out" "$@"
-}
-synth build/data/synth --drives 14 --test-drives 2 --frames 200 --seed 1
-synth build/data/val --drives 1 --test-drives 1 --frames 60 --seed 7
-synth build/data/unseen --drives 2 --test-drives 2 --frames 100 --seed 11
+freeze_binaries "$frozen"
+render_towns
 
 best_of() {  # run dir, val.csv column: the kept checkpoint with the lowest value
   awk -F, -v c="$2" 'NR > 1 && (best == "" || $c < best) {best = $c; step = $1}

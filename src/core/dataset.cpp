@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <numeric>
 #include <opencv2/imgcodecs.hpp>
@@ -19,13 +20,16 @@ namespace {
 
 using synth::Rng;
 
+namespace fs = std::filesystem;
+
 struct Jitter {
-  bool on = false, flip = false;
+  bool on = false, flip = false, gray = false;
   float brightness = 1, contrast = 1, saturation = 1, hue = 0;
 };
 
 // Monodepth2: ColorJitter(0.2, 0.2, 0.2, 0.1) with probability 0.5, flip with 0.5.
-Jitter draw_jitter(uint64_t seed, int epoch, size_t index, bool augment) {
+// Gray inputs with probability `gray` (drawn last: the other draws are as before).
+Jitter draw_jitter(uint64_t seed, int epoch, size_t index, bool augment, double gray) {
   Jitter j;
   if (!augment) return j;
   Rng rng(seed * 1000003ull + uint64_t(epoch) * 7919ull + index * 104729ull + 1);
@@ -35,7 +39,15 @@ Jitter draw_jitter(uint64_t seed, int epoch, size_t index, bool augment) {
   j.contrast = float(rng.uniform(0.8, 1.2));
   j.saturation = float(rng.uniform(0.8, 1.2));
   j.hue = float(rng.uniform(-0.1, 0.1));
+  if (gray > 0) j.gray = rng.chance(gray);
   return j;
+}
+
+cv::Mat to_gray3(const cv::Mat& rgb) {  // CV_32FC3 -> the same with R = G = B = luma
+  cv::Mat gray, out;
+  cv::cvtColor(rgb, gray, cv::COLOR_RGB2GRAY);
+  cv::cvtColor(gray, out, cv::COLOR_GRAY2RGB);
+  return out;
 }
 
 cv::Mat apply_jitter(const cv::Mat& rgb, const Jitter& j) {  // CV_32FC3 in [0, 1]
@@ -165,19 +177,174 @@ torch::Tensor relative_pose(const torch::Tensor& T_world_target,
   return T.to(torch::kFloat32);
 }
 
-KittiDataset::KittiDataset(const DatasetConfig& config)
-    : config_(config), entries_(read_split(config.split_file)) {}
+DataLayout detect_layout(const std::string& root) {
+  const fs::path r(root);
+  if (fs::is_directory(r / "velodyne") && fs::is_directory(r / "image_2")) {
+    throw std::invalid_argument(root +
+                                ": the KITTI object layout (frames with LiDAR) is for "
+                                "evaluation only, never for training");
+  }
+  if (fs::is_regular_file(r / "calib.txt") && fs::is_directory(r / "image_0"))
+    return DataLayout::kOdometry;
+  if (fs::is_directory(r)) return DataLayout::kRaw;
+  throw std::runtime_error(root + ": no such dataset folder");
+}
+
+torch::Tensor read_odometry_intrinsics(const std::string& calib_file, int width, int height) {
+  std::vector<double> P;
+  for_each_line(calib_file, "odometry calibration", [&](std::istringstream& is,
+                                                        const std::string&, int) {
+    std::string key;
+    is >> key;
+    if (key != "P0:") return;
+    double x;
+    while (is >> x) P.push_back(x);
+  });
+  if (P.size() != 12 || width <= 0 || height <= 0 || !(P[0] > 0) || !(P[5] > 0)) {
+    throw std::runtime_error(calib_file + ": no valid P0 (12 numbers) for a " +
+                             std::to_string(width) + "x" + std::to_string(height) + " image");
+  }
+  torch::Tensor K = torch::eye(4);
+  K[0][0] = P[0] / width;
+  K[0][2] = P[2] / width;
+  K[1][1] = P[5] / height;
+  K[1][2] = P[6] / height;
+  return K;
+}
+
+std::vector<DataSource> parse_data_sources(const std::string& text,
+                                           const std::string& default_split) {
+  std::vector<DataSource> out;
+  size_t begin = 0;
+  while (begin <= text.size()) {
+    const size_t comma = std::min(text.find(',', begin), text.size());
+    std::string item = text.substr(begin, comma - begin);
+    begin = comma + 1;
+    auto trim = [](std::string t) {
+      t.erase(0, t.find_first_not_of(" \t"));
+      t.erase(t.find_last_not_of(" \t") + 1);
+      return t;
+    };
+    item = trim(item);
+    if (item.empty()) continue;
+    DataSource s;
+    if (const size_t eq = item.rfind('='); eq != std::string::npos) {
+      const std::string w = trim(item.substr(eq + 1));
+      size_t used = 0;
+      try {
+        s.weight = std::stod(w, &used);
+      } catch (const std::exception&) {
+        used = 0;
+      }
+      if (used != w.size() || !(s.weight > 0) || !std::isfinite(s.weight))
+        throw std::invalid_argument("'" + item + "': the weight after '=' must be a number > 0");
+      item = trim(item.substr(0, eq));
+    }
+    std::string split = default_split;
+    if (const size_t hash = item.find('#'); hash != std::string::npos) {
+      split = trim(item.substr(hash + 1));
+      item = trim(item.substr(0, hash));
+    }
+    s.root = item;
+    s.split_file = fs::path(split).is_absolute() ? split : item + "/" + split;
+    out.push_back(s);
+  }
+  if (out.empty()) throw std::invalid_argument("no dataset given");
+  return out;
+}
+
+namespace {
+
+// Every frame of an odometry sequence with both neighbours (the poses say how many).
+std::vector<SplitEntry> odometry_entries(const std::string& root, int source) {
+  const size_t n = read_poses(root + "/poses.txt").size();
+  std::vector<SplitEntry> out;
+  for (size_t i = 1; i + 1 < n; ++i) {
+    SplitEntry e;
+    e.folder = ".";
+    e.frame = int(i);
+    e.source = source;
+    out.push_back(e);
+  }
+  if (out.empty()) throw std::runtime_error(root + "/poses.txt: fewer than 3 frames");
+  return out;
+}
+
+}  // namespace
+
+KittiDataset::KittiDataset(const DatasetConfig& config) : config_(config) {
+  sources_ = config.sources;
+  if (sources_.empty()) sources_.push_back({config.root, config.split_file, 0});
+  std::vector<std::vector<SplitEntry>> lists;
+  double weights = 0;
+  for (size_t i = 0; i < sources_.size(); ++i) {
+    layouts_.push_back(detect_layout(sources_[i].root));
+    std::vector<SplitEntry> list = layouts_.back() == DataLayout::kOdometry
+                                       ? odometry_entries(sources_[i].root, int(i))
+                                       : read_split(sources_[i].split_file);
+    for (auto& e : list) e.source = int(i);
+    lists.push_back(std::move(list));
+    weights += sources_[i].weight;
+  }
+  // With weights: the epoch is the smallest in which every source has its share and
+  // none is cut; a source's snippets repeat in order to fill its share.
+  double epoch = 0;
+  for (size_t i = 0; i < lists.size() && weights > 0; ++i) {
+    if (!(sources_[i].weight > 0))
+      throw std::invalid_argument(sources_[i].root + ": give every mixed dataset a weight > 0");
+    epoch = std::max(epoch, double(lists[i].size()) * weights / sources_[i].weight);
+  }
+  for (size_t i = 0; i < lists.size(); ++i) {
+    const size_t count = weights > 0
+                             ? size_t(std::llround(epoch * sources_[i].weight / weights))
+                             : lists[i].size();
+    for (size_t k = 0; k < std::max(count, lists[i].size()); ++k)
+      entries_.push_back(lists[i][k % lists[i].size()]);
+  }
+}
+
+std::vector<size_t> KittiDataset::source_counts() const {
+  std::vector<size_t> n(sources_.size(), 0);
+  for (const auto& e : entries_) ++n.at(size_t(e.source));
+  return n;
+}
 
 std::string KittiDataset::image_path(const SplitEntry& e, int frame) const {
   char name[32];
+  if (layout(e.source) == DataLayout::kOdometry) {
+    std::snprintf(name, sizeof(name), "%06d.png", frame);
+    return root_of(e) + "/image_0/" + name;
+  }
   std::snprintf(name, sizeof(name), "%010d.png", frame);
-  return config_.root + "/" + e.folder + (e.side == 'r' ? "/image_03/data/" : "/image_02/data/") +
+  return root_of(e) + "/" + e.folder + (e.side == 'r' ? "/image_03/data/" : "/image_02/data/") +
          name;
+}
+
+torch::Tensor KittiDataset::normalised_intrinsics(const SplitEntry& e) const {
+  const bool odometry = layout(e.source) == DataLayout::kOdometry;
+  const std::string date = odometry ? "." : e.folder.substr(0, e.folder.find('/'));
+  const std::string key = std::to_string(e.source) + "/" + date + "/" + e.side;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = intrinsics_.find(key);
+    if (it != intrinsics_.end()) return it->second.clone();
+  }
+  torch::Tensor K;
+  if (odometry) {
+    const cv::Mat first = cv::imread(image_path(e, e.frame), cv::IMREAD_UNCHANGED);
+    if (first.empty()) throw std::runtime_error(image_path(e, e.frame) + ": cannot read image");
+    K = read_odometry_intrinsics(root_of(e) + "/calib.txt", first.cols, first.rows);
+  } else {
+    K = read_normalised_intrinsics(root_of(e) + "/" + date + "/calib_cam_to_cam.txt", e.side);
+  }
+  std::lock_guard<std::mutex> lock(mutex_);
+  return intrinsics_.emplace(key, K).first->second.clone();
 }
 
 Sample KittiDataset::get(size_t index, int epoch) const {
   const SplitEntry& e = entries_.at(index);
-  const Jitter j = draw_jitter(config_.seed, epoch, index, config_.augment);
+  const Jitter j =
+      draw_jitter(config_.seed, epoch, index, config_.augment, config_.gray_probability);
   Sample s;
   s.entry = e;
   for (int f : config_.frame_ids) {
@@ -190,39 +357,32 @@ Sample KittiDataset::get(size_t index, int epoch) const {
     small.convertTo(img, CV_32FC3, 1.0 / 255.0);
     if (j.flip) cv::flip(img, img, 1);
     s.images[f] = to_chw(img);
-    s.inputs[f] = j.on ? to_chw(apply_jitter(img, j)) : s.images[f];
-  }
-  const std::string date = e.folder.substr(0, e.folder.find('/'));
-  torch::Tensor Kn;
-  {
-    std::lock_guard<std::mutex> lock(mutex_);
-    auto it = intrinsics_.find(date);
-    if (it == intrinsics_.end()) {
-      it = intrinsics_
-               .emplace(date, read_normalised_intrinsics(
-                                  config_.root + "/" + date + "/calib_cam_to_cam.txt", e.side))
-               .first;
+    if (j.on || j.gray) {
+      cv::Mat in = j.on ? apply_jitter(img, j) : img;
+      s.inputs[f] = to_chw(j.gray ? to_gray3(in) : in);
+    } else {
+      s.inputs[f] = s.images[f];
     }
-    Kn = it->second.clone();
   }
+  torch::Tensor Kn = normalised_intrinsics(e);
   Kn[0] *= double(config_.width);
   Kn[1] *= double(config_.height);
   s.K = Kn;
   if (config_.load_poses) {
     const std::vector<torch::Tensor>* drive = nullptr;
+    const std::string poses_file = root_of(e) + "/" + e.folder + "/poses.txt";
     {
       std::lock_guard<std::mutex> lock(mutex_);
-      auto it = poses_.find(e.folder);
-      if (it == poses_.end())
-        it = poses_.emplace(e.folder, read_poses(config_.root + "/" + e.folder + "/poses.txt"))
-                 .first;
+      const std::string key = std::to_string(e.source) + "/" + e.folder;
+      auto it = poses_.find(key);
+      if (it == poses_.end()) it = poses_.emplace(key, read_poses(poses_file)).first;
       drive = &it->second;  // map nodes are stable; entries are never erased
     }
     for (int f : config_.frame_ids) {
       if (f == 0) continue;
       const int a = e.frame, b = e.frame + f;
       if (a < 0 || b < 0 || size_t(std::max(a, b)) >= drive->size()) {
-        throw std::runtime_error(config_.root + "/" + e.folder + "/poses.txt: no pose for frame " +
+        throw std::runtime_error(poses_file + ": no pose for frame " +
                                  std::to_string(std::max(a, b)) + " (" +
                                  std::to_string(drive->size()) + " poses)");
       }
@@ -232,9 +392,9 @@ Sample KittiDataset::get(size_t index, int epoch) const {
   if (config_.ground_truth_stats) {
     char name[32];
     std::snprintf(name, sizeof(name), "%010d.png", e.frame);
-    const std::string gt = config_.root + "/" + e.folder + "/proj_depth/groundtruth/" +
+    const std::string gt = root_of(e) + "/" + e.folder + "/proj_depth/groundtruth/" +
                            (e.side == 'r' ? "image_03/" : "image_02/") + name;
-    const cv::Mat d = cv::imread(gt, cv::IMREAD_ANYDEPTH);
+    const cv::Mat d = fs::exists(gt) ? cv::imread(gt, cv::IMREAD_ANYDEPTH) : cv::Mat();
     if (!d.empty() && d.type() == CV_16U) s.gt_ratio = depth_spread(d);
   }
   return s;

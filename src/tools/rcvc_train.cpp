@@ -52,14 +52,18 @@ struct Settings {
   std::string init;                     // checkpoint to start from (fine-tuning)
   std::string init_pose;                // PoseNet from this checkpoint instead
   std::string train_parts;              // comma list; empty: every network
+  double gray_probability = 0;
 };
 
 // The option table (--help is generated from it; every option can be a config line).
 void add_options(cli::Parser& p, Settings& s) {
   auto& t = s.trainer;
   auto& o = t.objective;
-  p.text("data", &s.data, "dataset root in KITTI raw layout (required)")
-      .text("split", &s.split, "split file, relative to --data or absolute")
+  p.text("data", &s.data, "dataset root, KITTI raw or odometry layout (required); several mixed: "
+       "\"ROOT[#SPLIT][=WEIGHT], ...\" (WEIGHT: share of each epoch's snippets)")
+      .text("split", &s.split, "split file of raw-layout roots, relative to the root or absolute")
+      .number("gray", &s.gray_probability, "probability that an augmented input is gray (a gray "
+       "camera; the losses keep the recorded frames)")
       .text("out", &s.out, "output folder: checkpoints, log.csv, losses.png")
       .number("width", &t.card.width, "training width (multiple of 32, >= 64)")
       .number("height", &t.card.height, "training height (multiple of 32, >= 64)")
@@ -300,22 +304,31 @@ int main(int argc, char** argv) {
     card.trained_on =
         s.trained_on.empty() ? ("self-supervised on " + s.data + " " + s.split) : s.trained_on;
     DatasetConfig dc;
-    dc.root = s.data;
-    dc.split_file = fs::path(s.split).is_absolute() ? s.split : s.data + "/" + s.split;
+    dc.sources = parse_data_sources(s.data, s.split);
     dc.width = card.width;
     dc.height = card.height;
     dc.seed = s.trainer.seed;
+    dc.gray_probability = s.gray_probability;
     dc.ground_truth_stats = true;
     // Known poses warp; otherwise they are read (when every drive has them) only to log
     // PoseNet's translation against the true one.
     dc.load_poses = known_poses;
     if (!known_poses) {
       bool all = true;
-      for (const auto& e : read_split(dc.split_file))
-        all = all && fs::exists(s.data + "/" + e.folder + "/poses.txt");
+      for (const auto& src : dc.sources) {
+        if (detect_layout(src.root) == DataLayout::kOdometry) continue;  // has poses.txt
+        for (const auto& e : read_split(src.split_file))
+          all = all && fs::exists(src.root + "/" + e.folder + "/poses.txt");
+      }
       dc.load_poses = all;
     }
     const KittiDataset dataset(dc);
+    if (dc.sources.size() > 1) {
+      const std::vector<size_t> counts = dataset.source_counts();
+      for (size_t i = 0; i < counts.size(); ++i)
+        std::printf("rcvc_train: %zu snippets an epoch from %s\n", counts[i],
+                    dc.sources[i].root.c_str());
+    }
     // Ranks join first: a bad address or a missing peer fails before any work.
     std::unique_ptr<Distributed> dist;
     if (s.dist.world_size > 1) dist = std::make_unique<Distributed>(s.dist, s.trainer.device);

@@ -435,3 +435,70 @@ TEST_F(TrainerTest, FrozenPartsKeepWeightsAndBatchNormStatistics) {
   EXPECT_EQ(max_change(*trainer.offset(), off), 0.0);
   EXPECT_GT(max_change(*trainer.pose(), pose), 1e-6);
 }
+
+// Real drives beside synthetic ones: the two shared KITTI odometry clips read in their own
+// layout (image_0, calib.txt's P0, poses.txt), each with its own intrinsics, mixed with
+// the synthetic drive by weight; kitti_object is refused (evaluation only).
+TEST_F(TrainerTest, MixesRealOdometryClipsWithSyntheticDrivesByWeight) {
+  const std::string real = std::string(RCVC_SOURCE_DIR) + "/../shared/data/real";
+  RCVC_REQUIRE_DATA(real + "/kitti_odometry_clip1/poses.txt");
+  RCVC_REQUIRE_DATA(real + "/kitti_odometry_clip2/poses.txt");
+  RCVC_REQUIRE_DATA(real + "/kitti_object/velodyne");
+  DatasetConfig d = data();
+  d.sources = parse_data_sources(root_ + "=0.5, " + real + "/kitti_odometry_clip1=0.25," + real +
+                                     "/kitti_odometry_clip2 = 0.25",
+                                 "splits/tiny/train_files.txt");
+  ASSERT_EQ(d.sources.size(), 3u);
+  EXPECT_EQ(d.sources[0].split_file, root_ + "/splits/tiny/train_files.txt");
+  EXPECT_DOUBLE_EQ(d.sources[2].weight, 0.25);
+  d.augment = false;
+  d.load_poses = true;
+  const KittiDataset ds(d);
+  EXPECT_EQ(ds.layout(0), DataLayout::kRaw);
+  EXPECT_EQ(ds.layout(1), DataLayout::kOdometry);
+  // 49 snippets a clip (frames 1..49 of 51) fill a quarter each: an epoch of 196, the
+  // 4 synthetic snippets repeated to its half.
+  EXPECT_EQ(ds.source_counts(), (std::vector<size_t>{98, 49, 49}));
+  ASSERT_EQ(ds.size(), 196u);
+  const Sample synth = ds.get(0);
+  const Sample c1 = ds.get(98), c2 = ds.get(98 + 49);
+  EXPECT_EQ(c1.entry.frame, 1);
+  EXPECT_EQ(c1.images.at(0).sizes(), (std::vector<int64_t>{3, 64, 96}));
+  // Each clip's own calibration at 96 x 64: clip1 1226 x 370, fx 707.0912, cy 183.1104;
+  // clip2 1241 x 376, fx 718.856.
+  EXPECT_NEAR(c1.K[0][0].item<double>(), 707.0912 / 1226 * 96, 1e-3);
+  EXPECT_NEAR(c1.K[1][2].item<double>(), 183.1104 / 370 * 64, 1e-3);
+  EXPECT_NEAR(c2.K[0][0].item<double>(), 718.856 / 1241 * 96, 1e-3);
+  EXPECT_NEAR(synth.K[0][0].item<double>(), 0.58 * 96, 1e-4);
+  // Frame 1's source -1 is frame 0 (the identity): T = T_w_1, 1.199 m forward.
+  EXPECT_NEAR(c1.poses.at(-1)[2][3].item<double>(), 1.198998, 1e-5);
+  EXPECT_NEAR(c1.poses.at(1)[2][3].item<double>(), -1.19, 0.1);  // the next frame, ahead
+  // Gray frames replicated to three channels.
+  EXPECT_EQ((c1.images.at(0)[0] - c1.images.at(0)[1]).abs().max().item<double>(), 0.0);
+  EXPECT_GT(c1.images.at(0).std().item<double>(), 0.05);
+  DatasetConfig bad = d;
+  bad.sources = parse_data_sources(real + "/kitti_object", "");
+  EXPECT_THROW(KittiDataset{bad}, std::invalid_argument);
+  bad.sources = parse_data_sources(root_ + "=0.5," + real + "/kitti_odometry_clip1", "splits/tiny/train_files.txt");
+  EXPECT_THROW(KittiDataset{bad}, std::invalid_argument);  // a weight for one, none for the other
+  EXPECT_THROW(parse_data_sources(root_ + "=-1", ""), std::invalid_argument);
+  EXPECT_THROW(parse_data_sources(root_ + "=x", ""), std::invalid_argument);
+  EXPECT_THROW(parse_data_sources(" , ", ""), std::invalid_argument);
+}
+
+// Gray inputs: with gray_probability 1 every augmented input has R = G = B (the loss images
+// keep their colour); with 0 the inputs are as before.
+TEST_F(TrainerTest, GrayAugmentationTurnsTheInputsGrayAndKeepsTheLossImages) {
+  DatasetConfig d = data();
+  d.gray_probability = 1;
+  const KittiDataset gray(d);
+  d.gray_probability = 0;
+  const KittiDataset colour(d);
+  for (size_t i = 0; i < gray.size(); ++i) {
+    const Sample g = gray.get(i, 1), c = colour.get(i, 1);
+    EXPECT_EQ((g.inputs.at(0)[0] - g.inputs.at(0)[2]).abs().max().item<double>(), 0.0);
+    EXPECT_GT((g.images.at(0)[0] - g.images.at(0)[2]).abs().max().item<double>(), 0.05);
+    EXPECT_EQ((g.images.at(0) - c.images.at(0)).abs().max().item<double>(), 0.0);
+    EXPECT_GT((c.inputs.at(0)[0] - c.inputs.at(0)[2]).abs().max().item<double>(), 0.05);
+  }
+}

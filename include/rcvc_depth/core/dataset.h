@@ -1,6 +1,8 @@
-// A reader for the KITTI raw layout (real KITTI drives and our synthetic ones):
-// snippets of frames (0, -1, +1) from Monodepth2-style split files, intrinsics from
-// calib_cam_to_cam.txt, Monodepth2's augmentation, and a multi-threaded loader.
+// A reader for the KITTI raw layout (real KITTI drives and our synthetic ones) and the
+// KITTI odometry layout (a sequence folder: image_0/%06d.png, calib.txt, poses.txt):
+// snippets of frames (0, -1, +1) from Monodepth2-style split files (odometry: every
+// frame with both neighbours), intrinsics per drive, several datasets mixed by weight,
+// Monodepth2's augmentation (plus gray inputs), and a multi-threaded loader.
 #pragma once
 
 #include <torch/torch.h>
@@ -17,10 +19,11 @@ namespace rcvc_depth {
 namespace core {
 
 struct SplitEntry {
-  std::string folder;  // "<date>/<drive>"
+  std::string folder;  // "<date>/<drive>" (odometry layout: ".")
   int frame = 0;
   char side = 'l';  // l: image_02, r: image_03
   std::string tag;  // optional 4th column, e.g. motion / static
+  int source = 0;   // index into the dataset's sources
 };
 
 // Reads "<folder> <frame> <l|r> [tag]" lines; throws std::runtime_error naming the file
@@ -31,12 +34,47 @@ std::vector<SplitEntry> read_split(const std::string& path);
 // divided by the image width, row 1 by the height), Monodepth2's convention.
 torch::Tensor read_normalised_intrinsics(const std::string& calib_file, char side = 'l');
 
+// How a dataset folder is laid out.
+enum class DataLayout {
+  kRaw,       // KITTI raw: <date>/calib_cam_to_cam.txt, <date>/<drive>/image_02/data/
+  kOdometry,  // KITTI odometry sequence: calib.txt (P0), image_0/%06d.png, poses.txt
+};
+
+// The layout of `root`. The KITTI object layout (calib/, image_2/, velodyne/: frames with
+// LiDAR that score models) is refused with std::invalid_argument: evaluation only, never
+// training. A folder of neither layout is a std::runtime_error naming what is missing.
+DataLayout detect_layout(const std::string& root);
+
+// Intrinsics of an odometry sequence from its calib.txt (P0) and image size, as a
+// normalised 4x4 matrix like read_normalised_intrinsics'.
+torch::Tensor read_odometry_intrinsics(const std::string& calib_file, int width, int height);
+
+// One dataset of a training mix.
+struct DataSource {
+  std::string root;
+  std::string split_file;  // raw layout: the split list; odometry layout: unused
+  // Share of each epoch's samples drawn from this source (weights are normalised over the
+  // sources; 0 for all: each source its natural size). A source smaller than its share
+  // repeats its snippets (each repeat has its own augmentation); no source is cut.
+  double weight = 0;
+};
+
+// "ROOT[#SPLIT][=WEIGHT], ..." -> sources (a SPLIT relative to its ROOT; default_split
+// for raw-layout roots without one). Throws std::invalid_argument on a bad weight.
+std::vector<DataSource> parse_data_sources(const std::string& text,
+                                           const std::string& default_split);
+
 struct DatasetConfig {
   std::string root;               // folder holding <date>/... and splits/
   std::string split_file;         // path of the split list
+  // Several datasets mixed (they replace root / split_file when given).
+  std::vector<DataSource> sources;
   int width = 640, height = 192;  // training resolution
   std::vector<int> frame_ids{0, -1, 1};
   bool augment = true;  // colour jitter (p = 0.5) and horizontal flip (p = 0.5)
+  // With augment: the networks' inputs turned gray (replicated to three channels) with
+  // this probability, as a gray camera sees (the losses keep the frames as recorded).
+  double gray_probability = 0;
   uint64_t seed = 0;
   // Known poses: read each drive's poses.txt (camera-to-world 3x4 per line, line i =
   // frame i, the KITTI raw layout rcvc_synth writes) and give every sample the relative
@@ -74,15 +112,25 @@ class KittiDataset {
 
   size_t size() const { return entries_.size(); }
   const std::vector<SplitEntry>& entries() const { return entries_; }
+  const std::vector<DataSource>& sources() const { return sources_; }
+  DataLayout layout(int source) const { return layouts_.at(size_t(source)); }
+  // Snippets of each source in one epoch (after the mixing weights).
+  std::vector<size_t> source_counts() const;
   // Deterministic: the augmentation depends only on (seed, epoch, index).
   Sample get(size_t index, int epoch = 0) const;
   std::string image_path(const SplitEntry& e, int frame) const;
 
  private:
+  std::string root_of(const SplitEntry& e) const { return sources_.at(size_t(e.source)).root; }
+  torch::Tensor normalised_intrinsics(const SplitEntry& e) const;
+
   DatasetConfig config_;
+  std::vector<DataSource> sources_;
+  std::vector<DataLayout> layouts_;
   std::vector<SplitEntry> entries_;
-  mutable std::map<std::string, torch::Tensor> intrinsics_;          // per date folder
-  mutable std::map<std::string, std::vector<torch::Tensor>> poses_;  // per drive folder
+  // Keyed by "<source>/<date folder>" and "<source>/<drive folder>".
+  mutable std::map<std::string, torch::Tensor> intrinsics_;
+  mutable std::map<std::string, std::vector<torch::Tensor>> poses_;
   mutable std::mutex mutex_;
 };
 
