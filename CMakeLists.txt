@@ -14,7 +14,7 @@ add_compile_options(-Wall -Wextra)
 
 set(RCVC_CATKIN_COMPONENTS
   roscpp rosbag sensor_msgs geometry_msgs tf2_msgs std_msgs
-  nodelet pluginlib image_transport cv_bridge tf2 tf2_ros tf2_eigen tf2_sensor_msgs
+  nodelet pluginlib image_transport tf2 tf2_ros tf2_eigen tf2_sensor_msgs
   pcl_conversions diagnostic_updater dynamic_reconfigure std_srvs roslib)
 find_package(catkin REQUIRED COMPONENTS ${RCVC_CATKIN_COMPONENTS} message_generation)
 find_package(PCL REQUIRED COMPONENTS common filters sample_consensus segmentation io)
@@ -43,35 +43,42 @@ catkin_package(
 # rcvc_depth_core: networks, geometry, checkpoints. LibTorch, OpenCV, Eigen;
 # no ROS include path and no ROS library (target-scoped includes only).
 add_library(rcvc_depth_core
-  src/core/camera.cpp
-  src/core/pose.cpp
   src/core/threads.cpp
-  src/core/checkpoint.cpp
-  src/core/depth_model.cpp
-  src/core/pil_resize.cpp
-  src/core/area_resize.cpp
-  src/core/nets/layout.cpp
-  src/core/nets/resnet_encoder.cpp
-  src/core/nets/depth_decoder.cpp
-  src/core/nets/pose_decoder.cpp
+  src/core/switches.cpp
+  src/core/cli.cpp
+  src/core/geometry/camera.cpp
+  src/core/geometry/pose.cpp
+  src/core/kitti/calibration.cpp
+  src/core/kitti/files.cpp
+  src/core/kitti/lidar.cpp
+  src/core/nets/checkpoint.cpp
+  src/core/nets/conv_kernels.cpp
   src/core/nets/deform_conv.cpp
+  src/core/nets/depth_decoder.cpp
   src/core/nets/offset_net.cpp
+  src/core/nets/pose_decoder.cpp
   src/core/nets/pose_net.cpp
+  src/core/nets/resnet_encoder.cpp
   src/core/losses/photometric.cpp
   src/core/losses/vda_loss.cpp
-  src/core/objective.cpp
-  src/core/dataset.cpp
-  src/core/trainer.cpp
-  src/core/model_registry.cpp
-  src/core/adaptation.cpp
-  src/core/distributed.cpp
-  src/core/metrics.cpp
+  src/core/infer/area_resize.cpp
+  src/core/infer/depth_model.cpp
+  src/core/infer/pil_resize.cpp
+  src/core/train/dataset.cpp
+  src/core/train/loss_plot.cpp
+  src/core/train/distributed.cpp
+  src/core/train/objective.cpp
+  src/core/train/trainer.cpp
+  src/core/train/training_loop.cpp
+  src/core/adapt/adaptation.cpp
+  src/core/adapt/model_registry.cpp
+  src/core/adapt/window_builder.cpp
+  src/core/eval/metrics.cpp
+  src/core/synth/drive_writer.cpp
   src/core/synth/noise.cpp
-  src/core/synth/scene.cpp
   src/core/synth/renderer.cpp
+  src/core/synth/scene.cpp
   src/core/synth/sequence.cpp
-  src/core/synth/kitti_writer.cpp
-  src/core/cli.cpp
 )
 # PUBLIC on purpose: the core headers include OpenCV and Eigen; target-scoped, so core
 # stays free of ROS include paths.
@@ -92,7 +99,7 @@ if(TORCH_CUDA_LIBRARIES AND RCVC_NCCL_LIBRARY)
   list(APPEND rcvc_c10d_defs USE_C10D_NCCL RCVC_WITH_NCCL)
   target_link_libraries(rcvc_depth_core PRIVATE ${RCVC_NCCL_LIBRARY})
 endif()
-set_source_files_properties(src/core/distributed.cpp PROPERTIES
+set_source_files_properties(src/core/train/distributed.cpp PROPERTIES
   COMPILE_DEFINITIONS "${rcvc_c10d_defs}")
 target_compile_options(rcvc_depth_core PUBLIC ${TORCH_CXX_FLAGS})
 # at::parallel_for is inline in ATen's headers: its `#pragma omp parallel` splits a range
@@ -109,7 +116,7 @@ find_library(RCVC_DNNL_LIBRARY NAMES dnnl)
 if(RCVC_DNNL_INCLUDE_DIR AND RCVC_DNNL_LIBRARY)
   target_include_directories(rcvc_depth_core PRIVATE ${RCVC_DNNL_INCLUDE_DIR})
   target_link_libraries(rcvc_depth_core PRIVATE ${RCVC_DNNL_LIBRARY})
-  set_property(SOURCE src/core/nets/layout.cpp APPEND PROPERTY COMPILE_DEFINITIONS
+  set_property(SOURCE src/core/nets/conv_kernels.cpp APPEND PROPERTY COMPILE_DEFINITIONS
                RCVC_HAVE_DNNL)
 else()
   message(WARNING "oneDNN headers (libdnnl-dev) not found: no Winograd inference kernel")
@@ -121,6 +128,7 @@ add_library(rcvc_depth_ros
   src/ros/synth_bag_writer.cpp
   src/ros/image_conversions.cpp
   src/ros/bag_extract.cpp
+  src/ros/bag_calibration.cpp
 )
 #catkin_lint: ignore_once external_interface_path
 target_include_directories(rcvc_depth_ros PUBLIC ${catkin_INCLUDE_DIRS})  # its headers use ROS
@@ -214,6 +222,7 @@ if(CATKIN_ENABLE_TESTING)
   rcvc_test(test_core_distributed test/core/test_distributed.cpp LIBS rcvc_depth_core
     TOOLS rcvc_train rcvc_synth)
   rcvc_test(test_core_adaptation test/core/test_adaptation.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_window_builder test/core/test_window_builder.cpp LIBS rcvc_depth_core)
   rcvc_test(test_core_train_resume test/core/test_train_resume.cpp LIBS rcvc_depth_core
     TOOLS rcvc_train rcvc_synth)  # rcvc_train --resume after kill -9 and Ctrl-C
   rcvc_test(test_core_synth test/core/test_synth.cpp LIBS rcvc_depth_core)

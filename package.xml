@@ -29,7 +29,6 @@
   <depend>nodelet</depend>
   <depend>pluginlib</depend>
   <depend>image_transport</depend>
-  <depend>cv_bridge</depend>
   <depend>tf2</depend>
   <depend>tf2_ros</depend>
   <depend>tf2_eigen</depend>

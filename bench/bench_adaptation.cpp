@@ -4,14 +4,14 @@
 // over repeated windows of a synthetic drive after warm-up.
 // Each measurement alternates, in this one process, the inference path (oneDNN
 // convolutions, folded batch norm: DepthNet, PoseNet and OffsetNet) with the "before"
-// (onednn_inference_enabled() off: LibTorch's own convolution choice, module forwards),
+// (switches().onednn_inference off: LibTorch's own convolution choice, module forwards),
 // and so do the parts of the consistency (one DepthNet forward, one PoseNet pair, one
 // OffsetNet DFA term); ratios are of medians from the same run.
 // The frames of a window share each network's forward (compute_objective); the line
 // "one forward per frame -> shared" compares the two, and --own-forwards 1 runs the parts
 // and the fine-tuning windows with one forward per frame (before/after in two runs).
 // The lines "f_dc: grid_sample -> one-pass columns" compare deform_conv2d's two column
-// builders without autograd (direct_deform_enabled()); "a lone window -> the next of a
+// builders without autograd (switches().direct_deform); "a lone window -> the next of a
 // stream" a window computing all its forwards against the next window of a stream, which
 // reuses those on the two frames it shares with the last (OnlineAdapter's forward memo).
 // The other consistency lines are of lone windows.
@@ -23,9 +23,10 @@
 #include <string>
 
 #include "bench_util.h"
-#include "rcvc_depth/core/adaptation.h"
+#include "rcvc_depth/core/adapt/adaptation.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
 #include "rcvc_depth/core/nets/deform_conv.h"
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/switches.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
 
@@ -45,7 +46,7 @@ struct Paired {
   double before, after;
 };
 Paired paired(int repeats, const std::function<void()>& f,
-              std::atomic<bool>& on_switch = onednn_inference_enabled()) {
+              std::atomic<bool>& on_switch = switches().onednn_inference) {
   std::vector<double> t[2];
   for (int i = 0; i < 2 * repeats; ++i) {
     const bool on = i % 2 == 1;
@@ -104,14 +105,14 @@ int main(int argc, char** argv) {
   }
   // Warm-up of both paths (first-call allocations, the first fold).
   for (bool on : {false, true}) {
-    onednn_inference_enabled() = on;
+    switches().onednn_inference = on;
     a.evaluate(frames[0], frames[1], frames[2]);
   }
   // The consistency alone (fine_tune off: the weights never change) and its parts.
   // --own-forwards 1: everything but the line comparing the two (the consistency, the
   // parts, the fine-tuning windows) one forward per frame, as before they were shared.
   // A lone window: nothing kept from an earlier one (the memo cleared before each).
-  shared_forwards_enabled() = !own_forwards;
+  switches().shared_forwards = !own_forwards;
   auto lone = [&] {
     a.forward_memo().clear();
     a.evaluate(frames[1], frames[2], frames[3]);
@@ -119,10 +120,10 @@ int main(int argc, char** argv) {
   const Paired eval = paired(repeats, lone);
   // Both on the inference path: one forward per frame ("before") against the window's
   // frames sharing each network's forward.
-  const Paired shared = paired(repeats, lone, shared_forwards_enabled());
-  shared_forwards_enabled() = !own_forwards;  // (paired() left it on)
+  const Paired shared = paired(repeats, lone, switches().shared_forwards);
+  switches().shared_forwards = !own_forwards;  // (paired() left it on)
   // f_dc without autograd: grid_sample's columns ("before") against the one-pass columns.
-  const Paired direct = paired(repeats, lone, direct_deform_enabled());
+  const Paired direct = paired(repeats, lone, switches().direct_deform);
   // Successive windows of a stream, (k, k+1, k+2) then (k+1, k+2, k+3): a lone window
   // ("before": the memo cleared) against the next window, which finds the outputs on the
   // two frames it shares with the last one in the memo (AdaptationConfig::reuse_forwards).
@@ -154,7 +155,7 @@ int main(int argc, char** argv) {
     const torch::Tensor f1 = t.depth().forward(x1).features.at(level);
     dfa = paired(repeats, [&] { t.offset()->dfa_loss(x0, x1, f0, f1); });
     dfa_direct = paired(
-        repeats, [&] { t.offset()->dfa_loss(x0, x1, f0, f1); }, direct_deform_enabled());
+        repeats, [&] { t.offset()->dfa_loss(x0, x1, f0, f1); }, switches().direct_deform);
   }
 
   // Fine-tuning windows, alternating too: each window's consistency follows the previous
@@ -164,14 +165,14 @@ int main(int argc, char** argv) {
   a.process(frames[1], frames[2], frames[3]);  // warm-up step
   for (int i = 2; i + 2 < repeats + 4; ++i) {
     for (bool on : {false, true}) {
-      onednn_inference_enabled() = on;
+      switches().onednn_inference = on;
       const WindowResult w = a.process(frames[i], frames[i + 1], frames[i + 2]);
       consistency[on].push_back(w.eval_ms);
       update[on].push_back(w.update_ms);
       step_ms[on].push_back(w.step_ms);
     }
   }
-  onednn_inference_enabled() = true;
+  switches().onednn_inference = true;
   using rcvc_bench::median;
   std::printf(
       "bench_adaptation: %s at %dx%d, %d threads, %zu windows (PoseNet, DFA + VDA)%s\n"
@@ -182,7 +183,7 @@ int main(int argc, char** argv) {
       model.c_str(), a.card().width, a.card().height, threads, consistency[1].size(),
       own_forwards ? ", one forward per frame" : "", eval.after, median(update[1]),
       median(step_ms[1]), median(consistency[1]) + median(update[1]));
-  std::printf("before (onednn_inference_enabled() off), alternating in this process, %d each:\n",
+  std::printf("before (switches().onednn_inference off), alternating in this process, %d each:\n",
               repeats);
   print_paired("consistency (fine_tune off)", eval);
   print_paired("  one forward per frame -> shared", shared);

@@ -6,7 +6,7 @@
 
 #include <torch/torch.h>
 
-#include "rcvc_depth/core/dataset.h"
+#include "rcvc_depth/core/train/dataset.h"
 
 namespace rcvc_bench {
 

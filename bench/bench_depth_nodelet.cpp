@@ -19,12 +19,11 @@
 #include <cstdio>
 #include <map>
 #include <mutex>
+#include <opencv2/imgproc.hpp>
 #include <string>
 #include <vector>
 
-#include <opencv2/imgproc.hpp>
-
-#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/image_conversions.h"
 
@@ -146,8 +145,7 @@ int main(int argc, char** argv) {
     cv::Mat mat, small;
     core::ColorOrder order;
     rcvc_depth::ros_layer::image_to_mat(images[k % n], &mat, &order);
-    cv::resize(mat, small, cv::Size(model.card().width, model.card().height), 0, 0,
-               cv::INTER_AREA);
+    cv::resize(mat, small, cv::Size(model.card().width, model.card().height), 0, 0, cv::INTER_AREA);
     c10::InferenceMode guard;
     const auto t0 = std::chrono::steady_clock::now();
     model.infer(small, order, false);

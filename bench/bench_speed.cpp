@@ -41,13 +41,14 @@
 
 #include "bench_batch.h"
 #include "bench_util.h"
-#include "rcvc_depth/core/checkpoint.h"
-#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/core/losses/vda_loss.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
 #include "rcvc_depth/core/nets/deform_conv.h"
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/switches.h"
 #include "rcvc_depth/core/threads.h"
-#include "rcvc_depth/core/trainer.h"
+#include "rcvc_depth/core/train/trainer.h"
 
 using namespace rcvc_depth::core;
 
@@ -145,9 +146,9 @@ struct Server {
       // heads by the one-channel kernel); heads_packed: the heads prepacked too (before the
       // one-channel kernel); onednn: one at::mkldnn_convolution call per convolution (before
       // the prepacking); libtorch: conv2d.
-      onednn_inference_enabled() = which != "libtorch";
-      prepacked_inference_enabled() = which == "prepacked" || which == "heads_packed";
-      one_channel_kernel_enabled() = which == "prepacked";
+      switches().onednn_inference = which != "libtorch";
+      switches().prepacked_inference = which == "prepacked" || which == "heads_packed";
+      switches().one_channel_kernel = which == "prepacked";
       reply("\"ok\": true, \"kernels\": " + json_str(which));
     } else if (cmd == "parity") {
       int64_t w = 0, h = 0;
@@ -207,9 +208,8 @@ struct Server {
       } else {
         int reps = 0;
         in >> reps;
-        const auto ms = time_ms(reps, [&](int i) {
-          model->infer(cams[i % cams.size()], ColorOrder::kRGB, false);
-        });
+        const auto ms = time_ms(
+            reps, [&](int i) { model->infer(cams[i % cams.size()], ColorOrder::kRGB, false); });
         reply("\"ms\": " + json_list(ms));
       }
     } else if (cmd == "profile") {
@@ -349,7 +349,7 @@ int main(int argc, char** argv) {
     } else if (a == "--no-winograd") {
       // Every convolution's kernel chosen without oneDNN's Winograd one (the choices are the
       // process's, made on a size's first input: hence a flag of the process).
-      winograd_inference_enabled() = false;
+      switches().winograd_inference = false;
     } else {
       args.push_back(a);
     }

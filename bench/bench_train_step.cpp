@@ -8,7 +8,7 @@
 //   bench_train_step [--data ROOT] [--width 320 --height 96 --batch 4] [--reps 5]
 //                    [--threads 2] [--profile-steps 3] [--known-poses] [--nchw]
 //                    [--freeze-bn [--own-forwards]]
-// --nchw: every training convolution input NCHW (core/nets/layout.h off), for before/after.
+// --nchw: every training convolution input NCHW (core/nets/conv_kernels.h off), for before/after.
 // --freeze-bn: batch norm on its running statistics (the online fine-tuning's step: compare
 // bench_adaptation's optimiser step with --batch 1); the frames then share each network's
 // forward, which --own-forwards turns off (before/after).
@@ -25,9 +25,10 @@
 
 #include "bench_batch.h"
 #include "bench_util.h"
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
+#include "rcvc_depth/core/switches.h"
 #include "rcvc_depth/core/threads.h"
-#include "rcvc_depth/core/trainer.h"
+#include "rcvc_depth/core/train/trainer.h"
 
 using namespace rcvc_depth::core;
 namespace prof = torch::autograd::profiler;
@@ -83,9 +84,9 @@ int main(int argc, char** argv) {
     else if (a == "--freeze-bn")
       freeze_bn = true;  // batch norm on its running statistics, as online fine-tuning
     else if (a == "--own-forwards")
-      shared_forwards_enabled() = false;  // one forward per frame (OffsetNet's too)
+      switches().shared_forwards = false;  // one forward per frame (OffsetNet's too)
     else if (a == "--nchw")
-      training_layouts_enabled() = false;  // before/after of the layouts
+      switches().training_layouts = false;  // before/after of the layouts
     else {
       std::fprintf(stderr, "bench_train_step: unknown option '%s'\n", a.c_str());
       return 2;
@@ -138,7 +139,7 @@ int main(int argc, char** argv) {
       "bench_train_step: Trainer::step, DFA + VDA, %s poses%s%s, batch %d at %dx%d, %d threads: "
       "median %.1f ms (%d steps; min %.1f, max %.1f); CPU time %.1f ms per step\n",
       known_poses ? "known" : "PoseNet", freeze_bn ? ", frozen batch norm" : "",
-      shared_forwards_enabled() ? "" : ", own forwards", batch_size, width, height, threads,
+      switches().shared_forwards ? "" : ", own forwards", batch_size, width, height, threads,
       rcvc_bench::median(ms), reps, *std::min_element(ms.begin(), ms.end()),
       *std::max_element(ms.begin(), ms.end()), rcvc_bench::median(cpu));
   if (load_ms >= 0)

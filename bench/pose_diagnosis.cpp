@@ -16,12 +16,12 @@
 #include <cstdio>
 #include <string>
 
-#include "rcvc_depth/core/camera.h"
-#include "rcvc_depth/core/checkpoint.h"
+#include "rcvc_depth/core/geometry/camera.h"
+#include "rcvc_depth/core/geometry/pose.h"
 #include "rcvc_depth/core/losses/photometric.h"
-#include "rcvc_depth/core/pose.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
 #include "rcvc_depth/core/threads.h"
-#include "rcvc_depth/core/trainer.h"
+#include "rcvc_depth/core/train/trainer.h"
 
 using namespace rcvc_depth::core;
 

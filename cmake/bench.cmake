@@ -1,4 +1,4 @@
-# Speed benchmarks (issue 8): the side-by-side speed table. Included from CMakeLists.txt.
+# Speed benchmarks: the side-by-side speed table. Included from CMakeLists.txt.
 # bench_speed: the C++ side of the table (bench/speed_table.sh runs it through
 # bench/speed_table.py; docs/speed.md).
 #catkin_lint: ignore uninstalled_target

@@ -1,4 +1,4 @@
-# The depth nodelet (issue 5): core depth-image helpers, the nodelet plugin, depth_node,
+# The depth nodelet: core depth-image helpers, the nodelet plugin, depth_node,
 # the demo recorder, the benchmark, dynamic_reconfigure, tests and install rules.
 # Included from CMakeLists.txt after rcvc_depth_ros is defined.
 
@@ -13,8 +13,10 @@ set(${PROJECT_NAME}_CATKIN_PACKAGE ${_rcvc_catkin_package_called})
 # scale (PCL RANSAC). Core code (no ROS), a library of its own so rcvc_depth_core
 # stays free of PCL.
 add_library(rcvc_depth_cloud
-  src/core/depth_image.cpp
-  src/core/camera_height_scale.cpp
+  src/core/geometry/depth_image.cpp
+  src/core/geometry/camera_height_scale.cpp
+  src/core/eval/depth_evaluation.cpp
+  src/core/infer/depth_pipeline.cpp
 )
 #catkin_lint: ignore_once external_interface_path
 target_include_directories(rcvc_depth_cloud PUBLIC ${PCL_INCLUDE_DIRS})  # its headers use PCL
@@ -54,7 +56,7 @@ install(TARGETS rcvc_depth_cloud rcvc_depth_nodelet depth_node depth_recorder be
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
 install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
 # models/: the launch files' default $(find rcvc_depth)/models/... must exist in an install
-# space too (issue 16).
+# space too.
 # "dir/": the contents, also where dir is a link (build/ws/src/rcvc_depth is links).
 foreach(dir launch config rviz models)
   install(DIRECTORY ${dir}/ DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}/${dir})
@@ -64,6 +66,7 @@ if(CATKIN_ENABLE_TESTING)
   # Core helpers without ROS: intrinsics, back-projection, camera-height scale
   # (synthetic ground truth and real KITTI LiDAR depth).
   rcvc_test(test_depth_image test/ros/test_depth_image.cpp LIBS rcvc_depth_cloud)
+  rcvc_test(test_core_depth_pipeline test/core/test_depth_pipeline.cpp LIBS rcvc_depth_cloud)
   # Message conversions without a master.
   rcvc_test(test_depth_conversions test/ros/test_depth_conversions.cpp LIBS rcvc_depth_nodelet)
   # The workspace (roslaunch / rosrun by package name, catkin_lint), downstream builds

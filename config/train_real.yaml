@@ -14,10 +14,15 @@ learning_rate: 1e-4
 lr_step_epochs: 100
 lr_decay: 0.1
 epochs: 40
-max_steps: 20000
+max_steps: 1000
 pose_source: dataset
 pose_supervision: 1
 pose_rotation_weight: 10   # as the PoseNet stage of the metric model (docs/training.md)
+# L_ph + L_sm only in this stage (the shipped model's was run so): with DFA + VDA a step
+# took twice as long, and the ablation has not yet shown them to help (docs/training.md).
+# no_dfa / no_vda false in a copy of this file bring the cross-view terms back (weights below).
+no_dfa: true
+no_vda: true
 cross_view_warmup: 0       # the networks start trained
 dfa_weight: 0.05           # beta, on L_RE
 df_weight: -1              # L_DF at beta (the paper's)

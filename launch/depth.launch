@@ -26,8 +26,8 @@
   <arg name="rviz_config" default="$(find rcvc_depth)/rviz/depth.rviz"/>
 
   <!-- LibTorch's OpenMP threads spin at every barrier by default; when the cores are
-       shared with other work (any ROS graph) that made inference 3-6x slower here
-       (measured: 2 threads, 640x192, 200 ms passive vs 530-1340 ms spinning). -->
+       shared with other work (any ROS graph) that makes inference several times slower
+       (docs/speed.md). -->
   <env name="OMP_WAIT_POLICY" value="PASSIVE"/>
 
   <group ns="$(arg camera)" unless="$(arg standalone)">

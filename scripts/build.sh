@@ -16,6 +16,9 @@ done
 for f in "$RCVC_ROOT"/*; do
   [ "$(basename "$f")" = build ] || ln -sfn "$f" "$pkg/$(basename "$f")"
 done
+# One build at a time in the workspace: a second catkin_make waits for the first.
+exec 9> "$RCVC_WS/.build.lock"
+flock 9
 jobs="${RCVC_JOBS:-$(nproc)}"
 catkin_make -C "$RCVC_WS" -j"$jobs" \
   -DPYTHON_EXECUTABLE=/usr/bin/python3 \

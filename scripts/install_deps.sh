@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs every Debian package rcvc_depth needs to build, test and run.
 # Idempotent: packages already present are skipped, so a second run is quick.
+# RCVC_WITH_RVIZ=1 also installs rviz (for the launch files' rviz:=true).
 set -euo pipefail
 
 PACKAGES=(
@@ -19,7 +20,7 @@ PACKAGES=(
   python3-sensor-msgs python3-rosgraph-msgs python3-std-msgs
   # nodelets, plugins, image transport, conversions
   libnodelet-dev libnodeletlib-dev libnodeletlib-tools pluginlib-dev libclass-loader-dev libbondcpp-dev
-  libimage-transport-dev libcv-bridge-dev libcamera-info-manager-dev
+  libimage-transport-dev libcamera-info-manager-dev
   libpcl-conversions-dev libpcl-dev ros-pcl-msgs libpcl-msgs-dev
   libtf2-dev libtf2-ros-dev libtf2-eigen-dev libtf2-sensor-msgs-dev
   libtf2-geometry-msgs-dev libtf2-msgs-dev ros-tf2-msgs
@@ -37,6 +38,7 @@ PACKAGES=(
   # tests: catkin_lint (test_install), gtest/gmock, the Python reference side (torch, torchvision, numpy)
   catkin-lint googletest libgtest-dev libgmock-dev python3-torch python3-torchvision python3-numpy
 )
+if [ "${RCVC_WITH_RVIZ:-0}" = 1 ]; then PACKAGES+=(rviz); fi
 
 missing=()
 for p in "${PACKAGES[@]}"; do

@@ -5,7 +5,7 @@
 # RCVC_REAL_KEEP steps (default 250) and scores each on the validation town and on the KITTI
 # frames with LiDAR (scripts/val_curve.sh: <run>/val.csv). Resumable.
 #   scripts/train_real.sh [RUN_DIR [rcvc_train flags...]]
-# Steps: RCVC_REAL_STEPS (default 1500). Threads: RCVC_TRAIN_THREADS (default all cores).
+# Steps: RCVC_REAL_STEPS (default 1000). Threads: RCVC_TRAIN_THREADS (default all cores).
 set -euo pipefail
 source "$(dirname "$0")/env.sh"
 cd "$RCVC_ROOT"
@@ -15,6 +15,6 @@ render_towns
 run="${1:-build/train/real}"
 [ $# -gt 0 ] && shift
 "$RCVC_BIN/rcvc_train" --config config/train_real.yaml --init "${RCVC_REAL_INIT:-models/default_metric.rcvc}" \
-  --threads "${RCVC_TRAIN_THREADS:-0}" --resume --max-steps "${RCVC_REAL_STEPS:-1500}" \
+  --threads "${RCVC_TRAIN_THREADS:-0}" --resume --max-steps "${RCVC_REAL_STEPS:-1000}" \
   --keep-every "${RCVC_REAL_KEEP:-250}" --out "$run" "$@"
 scripts/val_curve.sh "$run" build/data/val

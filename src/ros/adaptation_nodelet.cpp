@@ -7,9 +7,9 @@
 #include <sstream>
 
 #include "rcvc_depth/Consistency.h"
-#include "rcvc_depth/core/adaptation.h"
+#include "rcvc_depth/core/adapt/adaptation.h"
 #include "rcvc_depth/core/cli.h"
-#include "rcvc_depth/core/tensor_image.h"
+#include "rcvc_depth/core/infer/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/camera_subscription.h"
 #include "rcvc_depth/ros/default_model.h"
@@ -17,6 +17,15 @@
 
 namespace rcvc_depth {
 namespace ros_layer {
+
+namespace {
+
+// The image message a window's frame came from (the camera callback's frame source).
+const sensor_msgs::Image& image_of(const core::AcceptedFrame& frame) {
+  return *std::any_cast<const sensor_msgs::ImageConstPtr&>(frame.source());
+}
+
+}  // namespace
 
 AdaptationNodelet::~AdaptationNodelet() {
   worker_.stop();
@@ -68,6 +77,7 @@ void AdaptationNodelet::onInit() {
   pnh.param("warn_windows", warn_windows_, 5);
   pnh.param("save_on_shutdown", save_on_shutdown_, true);
   stride_frames_ = std::max(1, stride_frames_);
+  builder_ = core::WindowBuilder({stride_frames_, stride_metres_});
 
   cfg.use_given_poses = use_tf_poses_;
   pnh.param("pose_scale", cfg.pose_scale, 0.0);
@@ -131,7 +141,7 @@ void AdaptationNodelet::onInit() {
   worker_.start([this] { core::configure_threads(num_threads_); },
                 [this](Window& w) { process(w); },
                 [this](Window& w, const std::exception& e) {
-                  reject(std::string("adaptation failed: ") + e.what(), w[1].image->header);
+                  reject(std::string("adaptation failed: ") + e.what(), image_of(w[1]).header);
                 });
   // A monitor, not an on-demand output: it always listens.
   std::string note;
@@ -161,40 +171,32 @@ void AdaptationNodelet::camera_cb(const sensor_msgs::ImageConstPtr& image,
     std::lock_guard<std::mutex> lock(stats_mutex_);
     ++stats_.frames;
   }
-  cv::Mat mat;
-  core::ColorOrder order;
-  std::string err = image_to_mat(*image, &mat, &order);
+  core::StreamFrame frame;
+  std::string err = image_to_mat(*image, &frame.image, &frame.order);
   if (err.empty()) err = check_camera_info(*info, *image);
   if (err.empty() && !std::isfinite(image->header.stamp.toSec())) err = "stamp is not finite";
   if (!err.empty()) return reject(err, image->header);
 
-  std::optional<Window> window;
+  // The image is converted once: the window that first needs the frame prepares it from
+  // this view of the message's pixels, and the message stays with the frame.
+  const core::PinholeIntrinsics K = intrinsics_from(*info);
+  frame.fx = K.fx;
+  frame.fy = K.fy;
+  frame.cx = K.cx;
+  frame.cy = K.cy;
+  frame.stamp = image->header.stamp.toSec();
+  frame.width = static_cast<int>(image->width);
+  frame.height = static_cast<int>(image->height);
+  frame.source = image;
+  if (use_tf_poses_ || stride_metres_ > 0)
+    frame.pose = [this, &image] { return lookup_pose(image->header); };
+  core::WindowBuilder::Added added;
   {
     std::lock_guard<std::mutex> lock(frames_mutex_);
-    if (!accepted_.empty()) {
-      const Frame& last = accepted_.back();
-      if (image->header.stamp <= last.image->header.stamp) {
-        // A bag restarted or time jumped back: start a new window sequence.
-        accepted_.clear();
-        since_accepted_ = 0;
-      } else if (image->width != last.image->width || image->height != last.image->height) {
-        accepted_.clear();  // a size change: frames of different cameras do not pair
-        since_accepted_ = 0;
-      }
-    }
-    ++since_accepted_;
-    if (!accepted_.empty() && since_accepted_ < stride_frames_) return;
-    Frame f{image, info, std::nullopt};
-    if (use_tf_poses_ || stride_metres_ > 0) f.pose = lookup_pose(image->header);
-    if (!accepted_.empty() && stride_metres_ > 0 && f.pose && accepted_.back().pose &&
-        (f.pose->translation() - accepted_.back().pose->translation()).norm() < stride_metres_)
-      return;  // standing still: the same view again teaches nothing
-    since_accepted_ = 0;
-    accepted_.push_back(f);
-    if (accepted_.size() > 3) accepted_.pop_front();
-    if (accepted_.size() == 3) window = Window{accepted_[0], accepted_[1], accepted_[2]};
+    added = builder_.add(std::move(frame));
   }
-  const bool skipped = window && worker_.offer(*window);
+  if (!added.accepted) return;
+  const bool skipped = added.window && worker_.offer(*added.window);
   std::lock_guard<std::mutex> lock(stats_mutex_);
   ++stats_.accepted;
   if (skipped) ++stats_.skipped;
@@ -205,23 +207,14 @@ void AdaptationNodelet::process(const Window& w) {
   core::WindowResult r;
   {
     std::lock_guard<std::mutex> lock(adapter_mutex_);
-    std::array<core::AdaptFrame, 3> f;
-    for (int i = 0; i < 3; ++i) {
-      cv::Mat mat;
-      core::ColorOrder order;
-      image_to_mat(*w[i].image, &mat, &order);  // checked in the callback
-      const core::PinholeIntrinsics K = intrinsics_from(*w[i].info);
-      f[i] = adapter_->prepare(mat, order, K.fx, K.fy, K.cx, K.cy, w[i].image->header.stamp.toSec(),
-                               w[i].pose);
-    }
-    r = adapter_->process(f[0], f[1], f[2]);
+    r = core::process_window(*adapter_, w);  // each frame prepared once, by its first window
   }
   const double step_s = (ros::WallTime::now() - t0).toSec();
 
   rcvc_depth::ConsistencyPtr msg(new rcvc_depth::Consistency);
-  msg->header = w[1].image->header;
-  msg->previous_stamp = w[0].image->header.stamp;
-  msg->next_stamp = w[2].image->header.stamp;
+  msg->header = image_of(w[1]).header;
+  msg->previous_stamp = image_of(w[0]).header.stamp;
+  msg->next_stamp = image_of(w[2]).header.stamp;
   msg->pose_source = r.pose_source == "given" ? "tf" : "posenet";
   msg->photometric = r.terms.photometric.item<float>();
   msg->smoothness = r.terms.smoothness.item<float>();
@@ -238,16 +231,18 @@ void AdaptationNodelet::process(const Window& w) {
   msg->step_time = static_cast<float>(step_s);
   pub_consistency_.publish(msg);
   if (publish_error_image_ && pub_error_.getNumSubscribers() > 0)
-    pub_error_.publish(depth_image_msg(w[1].image->header, core::tensor_to_mat(r.terms.error_map)));
+    pub_error_.publish(
+        depth_image_msg(image_of(w[1]).header, core::tensor_to_mat(r.terms.error_map)));
 
   // use_tf_poses, yet PoseNet's poses were used: say so (a window without TF for a frame, or
   // TF that shows no motion, so the translation's scale cannot come from it).
   std::string fallback;
   if (use_tf_poses_ && r.pose_source != "given") {
-    fallback = (w[0].pose && w[1].pose && w[2].pose)
+    fallback = (w[0].pose() && w[1].pose() && w[2].pose())
                    ? "TF shows no motion across the window: PoseNet's poses used instead"
-                   : "no TF " + odom_frame_ + " -> camera for a frame of the window: PoseNet's "
-                                              "poses used instead";
+                   : "no TF " + odom_frame_ +
+                         " -> camera for a frame of the window: PoseNet's "
+                         "poses used instead";
   }
   if (r.rolled_back) NODELET_WARN("adaptation: %s", r.note.c_str());
   if (r.snapshot)

@@ -18,11 +18,11 @@
 #include <limits>
 #include <map>
 #include <memory>
-#include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
 #include <sstream>
 
-#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/kitti/files.h"
+#include "rcvc_depth/ros/bag_calibration.h"
 #include "rcvc_depth/ros/image_conversions.h"
 
 namespace rcvc_depth {
@@ -30,7 +30,7 @@ namespace ros_layer {
 namespace {
 
 namespace fs = std::filesystem;
-namespace synth = core::synth;
+namespace kitti = core::kitti;
 
 std::string stamp_text(const ros::Time& t) {
   char buf[40];
@@ -65,65 +65,6 @@ std::unique_ptr<rosbag::Bag> open_bag(const std::string& path) {
   return bag;
 }
 
-// The camera model of the written images: intrinsics after rectification, and the
-// rectification maps when the camera is distorted.
-struct Calibration {
-  core::PinholeIntrinsics camera;
-  cv::Mat map1, map2;  // empty: the images are written as they are
-};
-
-bool same_info(const sensor_msgs::CameraInfo& a, const sensor_msgs::CameraInfo& b) {
-  return a.width == b.width && a.height == b.height && a.distortion_model == b.distortion_model &&
-         a.D == b.D && a.K == b.K && a.R == b.R && a.P == b.P;
-}
-
-Calibration calibration_from(const sensor_msgs::CameraInfo& info, const sensor_msgs::Image& img,
-                             bool allow_rectify, const std::string& where) {
-  if (info.binning_x > 1 || info.binning_y > 1 ||
-      (info.roi.width > 0 && (info.roi.x_offset || info.roi.y_offset ||
-                              info.roi.width != img.width || info.roi.height != img.height))) {
-    throw BagExtractError("camera_info on " + where +
-                          ": binning or a region of interest is set; only full images are "
-                          "supported (record the camera without binning / ROI)");
-  }
-  // The written camera: P's intrinsics when P is set, else K's (image_geometry's rule, as
-  // the depth nodelet reads camera_info); for a distorted camera, what it is rectified onto.
-  Calibration c;
-  c.camera = intrinsics_from(info);
-  c.camera.width = int(img.width);
-  c.camera.height = int(img.height);
-  const bool distorted =
-      std::any_of(info.D.begin(), info.D.end(), [](double d) { return d != 0.0; });
-  if (!distorted) return c;
-  std::ostringstream d;
-  for (size_t i = 0; i < info.D.size(); ++i) d << (i ? ", " : "") << info.D[i];
-  const std::string what = "camera_info on " + where + ": the camera is distorted (model '" +
-                           info.distortion_model + "', D = [" + d.str() + "])";
-  if (!allow_rectify) throw BagExtractError(what + " and --no-rectify refuses distorted cameras");
-  cv::Mat K(3, 3, CV_64F, const_cast<double*>(info.K.data()));
-  cv::Mat D(1, int(info.D.size()), CV_64F, const_cast<double*>(info.D.data()));
-  cv::Mat R = cv::Mat::eye(3, 3, CV_64F);
-  if (std::any_of(info.R.begin(), info.R.end(), [](double r) { return r != 0.0; }))
-    R = cv::Mat(3, 3, CV_64F, const_cast<double*>(info.R.data())).clone();
-  const core::PinholeIntrinsics& k = c.camera;
-  const cv::Mat P = (cv::Mat_<double>(3, 3) << k.fx, 0, k.cx, 0, k.fy, k.cy, 0, 0, 1);
-  const cv::Size size(k.width, k.height);
-  const std::string& m = info.distortion_model;
-  if ((m == "plumb_bob" || m == "rational_polynomial") &&
-      (info.D.size() == 4 || info.D.size() == 5 || info.D.size() == 8 || info.D.size() == 12 ||
-       info.D.size() == 14)) {
-    cv::initUndistortRectifyMap(K, D, R, P, size, CV_32FC1, c.map1, c.map2);
-  } else if (m == "equidistant" && info.D.size() == 4) {
-    cv::fisheye::initUndistortRectifyMap(K, D, R, P, size, CV_32FC1, c.map1, c.map2);
-  } else {
-    throw BagExtractError(what +
-                          " and this model cannot be rectified here (plumb_bob and "
-                          "rational_polynomial with 4, 5, 8, 12 or 14 coefficients, equidistant "
-                          "with 4)");
-  }
-  return c;
-}
-
 // Every message of `topics` in `bag`, in time order; BagException (a damaged chunk)
 // becomes a named error.
 template <typename Fn>
@@ -154,18 +95,18 @@ class Writer {
 
   void add(const cv::Mat& bgr, const ros::Time& stamp, const Eigen::Isometry3d* T_world_cam) {
     if (folder_.empty()) {
-      folder_ = synth::kitti_drive_folder(s_->date, s_->drives + 1);
+      folder_ = kitti::kitti_drive_folder(s_->date, s_->drives + 1);
       fs::create_directories(fs::path(root_) / folder_ / "image_02/data");
     }
     const int index = int(stamps_.size());
-    synth::write_png_atomic(
-        (fs::path(root_) / folder_ / "image_02/data" / synth::kitti_frame_name(index)).string(),
+    kitti::write_png_atomic(
+        (fs::path(root_) / folder_ / "image_02/data" / kitti::kitti_frame_name(index)).string(),
         bgr);
     double sod = 0;
     const std::string date = utc_date(stamp, &sod);
-    stamps_.push_back(synth::kitti_timestamp(date, sod));
+    stamps_.push_back(kitti::kitti_timestamp(date, sod));
     if (T_world_cam) {
-      poses_.push_back(synth::kitti_pose_line(*T_world_cam));
+      poses_.push_back(kitti::kitti_pose_line(*T_world_cam));
       last_position_ = T_world_cam->translation();
     }
   }
@@ -187,8 +128,8 @@ class Writer {
       std::string stamps, poses;
       for (const auto& t : stamps_) stamps += t + "\n";
       for (const auto& p : poses_) poses += p + "\n";
-      synth::write_text_atomic((dir / "image_02/timestamps.txt").string(), stamps);
-      if (!poses_.empty()) synth::write_text_atomic((dir / "poses.txt").string(), poses);
+      kitti::write_text_atomic((dir / "image_02/timestamps.txt").string(), stamps);
+      if (!poses_.empty()) kitti::write_text_atomic((dir / "poses.txt").string(), poses);
       // The last share of the drive is held out; each part lists only frames whose
       // neighbours are in the same part.
       int n_val = int(std::lround(n * o_.val_fraction));
@@ -211,8 +152,8 @@ class Writer {
     fs::create_directories(dir);
     s_->train_split = "splits/" + o_.split + "/train_files.txt";
     s_->val_split = "splits/" + o_.split + "/val_files.txt";
-    synth::write_text_atomic((fs::path(root_) / s_->train_split).string(), train_.str());
-    synth::write_text_atomic((fs::path(root_) / s_->val_split).string(), val_.str());
+    kitti::write_text_atomic((fs::path(root_) / s_->train_split).string(), train_.str());
+    kitti::write_text_atomic((fs::path(root_) / s_->val_split).string(), val_.str());
   }
 
  private:
@@ -279,7 +220,8 @@ BagExtractSummary extract_into(const BagExtractOptions& o, const std::string& ro
       });
     }
     for_each_message(*bag, {info_topic}, [&](const rosbag::MessageInstance& m) {
-      if (const auto msg = m.instantiate<sensor_msgs::CameraInfo>()) infos[msg->header.stamp] = *msg;
+      if (const auto msg = m.instantiate<sensor_msgs::CameraInfo>())
+        infos[msg->header.stamp] = *msg;
     });
     {
       rosbag::View view(*bag, rosbag::TopicQuery(o.image_topic));
@@ -381,9 +323,11 @@ BagExtractSummary extract_into(const BagExtractOptions& o, const std::string& ro
       const sensor_msgs::CameraInfo* info = info_for(infos, stamp);
       const std::string info_bad = check_camera_info(*info, *img);
       if (!info_bad.empty())
-        throw BagExtractError("camera_info on " + at(info_topic, info->header.stamp) + ": " + info_bad);
+        throw BagExtractError("camera_info on " + at(info_topic, info->header.stamp) + ": " +
+                              info_bad);
       if (!calibrated_info || !same_info(*info, *calibrated_info)) {
-        const Calibration c = calibration_from(*info, *img, o.rectify, at(info_topic, info->header.stamp));
+        const Calibration c =
+            calibration_from(*info, *img, o.rectify, at(info_topic, info->header.stamp));
         const core::PinholeIntrinsics& a = cam;
         const core::PinholeIntrinsics& n = c.camera;
         if (calibrated_info && (a.fx != n.fx || a.fy != n.fy || a.cx != n.cx || a.cy != n.cy)) {
@@ -444,10 +388,10 @@ BagExtractSummary extract_into(const BagExtractOptions& o, const std::string& ro
         << s.gap << " s)";
     throw BagExtractError(msg.str());
   }
-  synth::write_text_atomic((fs::path(root) / s.date / "calib_cam_to_cam.txt").string(),
-                           synth::kitti_calib_text(s.date, s.camera,
-                                                   s.rectified ? "from camera_info, rectified"
-                                                               : "from camera_info"));
+  kitti::write_text_atomic(
+      (fs::path(root) / s.date / "calib_cam_to_cam.txt").string(),
+      kitti::kitti_calib_text(s.date, s.camera,
+                              s.rectified ? "from camera_info, rectified" : "from camera_info"));
   writer.finish_splits();
   return s;
 }
@@ -458,11 +402,13 @@ BagExtractSummary extract_bags(const BagExtractOptions& o) {
   if (o.bags.empty()) throw BagExtractError("no bags given");
   if (o.out.empty()) throw BagExtractError("no output folder given");
   if (o.every < 1) throw BagExtractError("--every must be >= 1");
-  if (o.val_fraction < 0 || o.val_fraction >= 1) throw BagExtractError("--val-fraction must be in [0, 1)");
+  if (o.val_fraction < 0 || o.val_fraction >= 1)
+    throw BagExtractError("--val-fraction must be in [0, 1)");
   const fs::path out = fs::absolute(o.out);
   if (fs::exists(out)) {
-    throw BagExtractError(out.string() + " exists: choose a new output folder (nothing is "
-                                         "written over an existing dataset)");
+    throw BagExtractError(out.string() +
+                          " exists: choose a new output folder (nothing is "
+                          "written over an existing dataset)");
   }
   fs::create_directories(out.parent_path());
   const fs::path tmp = out.string() + ".partial-" + std::to_string(::getpid());

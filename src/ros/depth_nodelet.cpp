@@ -13,9 +13,9 @@
 #include <opencv2/imgproc.hpp>
 #include <pluginlib/class_list_macros.hpp>
 
-#include "rcvc_depth/core/model_registry.h"
-#include "rcvc_depth/core/nets/layout.h"
-#include "rcvc_depth/core/tensor_image.h"
+#include "rcvc_depth/core/adapt/model_registry.h"
+#include "rcvc_depth/core/infer/tensor_image.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/camera_subscription.h"
 #include "rcvc_depth/ros/cloud_conversions.h"
@@ -60,19 +60,18 @@ void DepthNodelet::onInit() {
   pnh.param<std::string>("target_frame", target_frame_, "");
   pnh.param("tf_timeout", tf_timeout_, 0.1);
   const std::string mode = pnh.param<std::string>("scale_mode", "none");
+  core::GroundPlaneConfig g;
   if (mode == "none") {
     scale_mode_ = ScaleMode::kNone;
   } else if (mode == "fixed") {
     scale_mode_ = ScaleMode::kFixed;
   } else if (mode == "camera_height") {
     scale_mode_ = ScaleMode::kCameraHeight;
-    core::GroundPlaneConfig g;
     pnh.param("ground_roi_top", g.roi_top, g.roi_top);
     pnh.param("ground_max_tilt_deg", g.max_tilt_deg, g.max_tilt_deg);
     pnh.param("ground_window", g.window, g.window);
     pnh.param("ground_min_inlier_ratio", g.min_inlier_ratio, g.min_inlier_ratio);
     pnh.param("ground_min_texture", g.min_texture, g.min_texture);
-    height_scale_ = std::make_unique<core::CameraHeightScale>(g);
     // A frame without a ground plane is normal here (the fit says why, in diagnostics);
     // PCL would print its RANSAC failures on every such frame.
     pcl::console::setVerbosityLevel(pcl::console::L_ALWAYS);
@@ -82,6 +81,7 @@ void DepthNodelet::onInit() {
   }
 
   load_model(pnh);
+  pipeline_ = std::make_unique<core::DepthPipeline>(model_, scale_mode_, g);
 
   reconfigure_server_ =
       std::make_unique<dynamic_reconfigure::Server<DepthConfig>>(reconfigure_mutex_, pnh);
@@ -245,20 +245,8 @@ void DepthNodelet::reject(const std::string& what, const std_msgs::Header& heade
                   header.frame_id.c_str(), what.c_str());
 }
 
-bool DepthNodelet::has_metric_scale(const core::ModelCard& card, bool scale_valid) const {
-  return scale_mode_ == ScaleMode::kFixed || (scale_mode_ == ScaleMode::kNone && card.metric) ||
-         (scale_mode_ == ScaleMode::kCameraHeight && scale_valid);
-}
-
 std::string DepthNodelet::withheld_reason() const {
-  if (scale_mode_ == ScaleMode::kCameraHeight)
-    return "camera_height: no valid ground fit yet, so no metric scale: depth/image and "
-           "depth/points wait for one (last fit: " +
-           scale_note_ + ")";
-  return "model '" + model_path_ +
-         "' gives relative depth (its card says not metric) and scale_mode is none: "
-         "depth/image and depth/points (metres) are not published; set scale_mode to "
-         "camera_height or fixed, or publish_relative: true for depth_relative/image";
+  return core::withheld_reason(scale_mode_, model_path_, scale_note_);
 }
 
 void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
@@ -270,7 +258,7 @@ void DepthNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
   const long out = s.out - p.out;
   auto rate = [dt](long n) { return dt > 0.0 ? n / dt : 0.0; };
   const core::ModelCard& card = card_;
-  const bool metric = has_metric_scale(card, scale_valid_);
+  const bool metric = core::has_metric_scale(scale_mode_, card.metric, scale_valid_);
   std::string mode;
   switch (scale_mode_) {
     case ScaleMode::kNone:

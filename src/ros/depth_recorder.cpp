@@ -23,7 +23,7 @@
 #include <sstream>
 #include <vector>
 
-#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/kitti/files.h"
 #include "rcvc_depth/ros/image_conversions.h"
 
 namespace fs = std::filesystem;
@@ -127,7 +127,7 @@ class Recorder {
     char name[32];
     std::snprintf(name, sizeof name, "%010d.png", index);
     const cv::Mat png = cv::imread((fs::path(gt_dir_) / name).string(), cv::IMREAD_UNCHANGED);
-    return png.empty() ? cv::Mat() : rcvc_depth::core::synth::kitti_png_to_depth(png);
+    return png.empty() ? cv::Mat() : rcvc_depth::core::kitti::kitti_png_to_depth(png);
   }
 
   int index(const ros::Time& stamp) const {
@@ -148,8 +148,8 @@ class Recorder {
     std::snprintf(name, sizeof name, "%010d.png", std::max(i, 0));
     cv::Mat finite = depth.clone();
     finite.setTo(0.0f, finite != finite);  // NaN -> 0 = no value
-    rcvc_depth::core::synth::write_png_atomic((fs::path(out_dir_) / "depth" / name).string(),
-                                              rcvc_depth::core::synth::depth_to_kitti_png(finite));
+    rcvc_depth::core::kitti::write_png_atomic((fs::path(out_dir_) / "depth" / name).string(),
+                                              rcvc_depth::core::kitti::depth_to_kitti_png(finite));
     cv::Mat gt = groundtruth(i);
     if (gt.empty()) return;
     if (gt.size() != depth.size()) cv::resize(gt, gt, depth.size(), 0, 0, cv::INTER_NEAREST);

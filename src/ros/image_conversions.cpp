@@ -1,10 +1,19 @@
+// Images are converted here by hand, not with cv_bridge (dropped from package.xml and
+// CMakeLists.txt, where it was declared and never used): what the nodelet accepts and how
+// it refuses is part of its behaviour (test_depth_conversions). It takes exactly the 8- and
+// 16-bit rgb/bgr/rgba/bgra/mono encodings as a view of the message (no copy) plus their
+// channel order for DepthModel, and drops any other frame with a message naming the
+// encoding, sizes, step or byte count. cv_bridge would accept more (bayer, yuv422, float
+// images) and throw its own texts, so it would need these checks in front of it anyway;
+// the outputs are two plain encodings (32FC1, bgr8) written in a few lines.
 #include "rcvc_depth/ros/image_conversions.h"
 
 #include <sensor_msgs/image_encodings.h>
 
 #include <boost/make_shared.hpp>
 #include <cstring>
-#include <opencv2/imgproc.hpp>
+
+#include "rcvc_depth/core/infer/depth_pipeline.h"
 
 namespace rcvc_depth {
 namespace ros_layer {
@@ -61,27 +70,7 @@ std::string image_to_mat(const sensor_msgs::Image& msg, cv::Mat* mat, core::Colo
 }
 
 cv::Mat to_bgr8(const cv::Mat& image, core::ColorOrder order) {
-  cv::Mat eight;
-  if (image.depth() == CV_16U)
-    image.convertTo(eight, CV_8U, 1.0 / 257.0);
-  else
-    eight = image;
-  cv::Mat bgr;
-  const bool is_bgr = order == core::ColorOrder::kBGR;
-  switch (eight.channels()) {
-    case 1:
-      cv::cvtColor(eight, bgr, cv::COLOR_GRAY2BGR);
-      break;
-    case 3:
-      if (is_bgr)
-        bgr = eight.clone();
-      else
-        cv::cvtColor(eight, bgr, cv::COLOR_RGB2BGR);
-      break;
-    default:
-      cv::cvtColor(eight, bgr, is_bgr ? cv::COLOR_BGRA2BGR : cv::COLOR_RGBA2BGR);
-  }
-  return bgr;
+  return core::to_bgr8(image, order);  // the cloud's colours: core/infer/depth_pipeline
 }
 
 std::string check_camera_info(const sensor_msgs::CameraInfo& info,

@@ -1,7 +1,10 @@
 // rcvc_adapt: online adaptation over a recorded drive, offline. Feeds the frames of a
-// KITTI-layout drive folder in order, as the adaptation nodelet sees a camera stream
-// (windows t-1, t, t+1 every `stride` frames), through the same OnlineAdapter: the
-// consistency of every window, guarded fine-tuning, and the adapted model exported.
+// KITTI-layout drive folder in order, as the adaptation nodelet sees a camera stream,
+// through the nodelet's window builder (core/adapt/window_builder.h: a frame accepted
+// every `stride` frames and, with --stride-metres, after that much travel by the drive's
+// poses; windows of three successive accepted frames, each frame prepared once) and the
+// same OnlineAdapter: the consistency of every window, guarded fine-tuning, and the
+// adapted model exported. Each pass restarts the windows (its stamps go back).
 
 #include <algorithm>
 #include <cstdio>
@@ -11,10 +14,11 @@
 #include <opencv2/imgcodecs.hpp>
 #include <string>
 
-#include "rcvc_depth/core/adaptation.h"
+#include "rcvc_depth/core/adapt/adaptation.h"
+#include "rcvc_depth/core/adapt/window_builder.h"
 #include "rcvc_depth/core/cli.h"
-#include "rcvc_depth/core/dataset.h"
 #include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/core/train/dataset.h"
 
 using namespace rcvc_depth::core;
 namespace fs = std::filesystem;
@@ -26,6 +30,7 @@ struct Options {
   std::string drive;
   std::string calib;  // default <drive>/../calib_cam_to_cam.txt
   int first = 0, last = -1, stride = 1, passes = 1, threads = 0;
+  double stride_metres = 0.0;
   bool gt_poses = false;
   std::string export_path;
 };
@@ -35,19 +40,29 @@ void add_options(cli::Parser& p, Options* o) {
   AdaptationConfig& a = o->adapt;
   p.text("model", &a.model_path,
          "checkpoint to start from (DepthNet; PoseNet, OffsetNet if present) [required]", "FILE")
-      .text("drive", &o->drive, "a drive folder of KITTI raw layout (image_02/data/*.png) [required]",
-            "DIR")
-      .text("calib", &o->calib, "calib_cam_to_cam.txt (default DIR/../calib_cam_to_cam.txt)", "FILE")
+      .text("drive", &o->drive,
+            "a drive folder of KITTI raw layout (image_02/data/*.png) [required]", "DIR")
+      .text("calib", &o->calib, "calib_cam_to_cam.txt (default DIR/../calib_cam_to_cam.txt)",
+            "FILE")
       .custom("frames", "A:B", "frame range, B inclusive", "all",
               [o](const std::string& v) {
                 const size_t c = v.find(':');
-                if (c == std::string::npos) throw std::invalid_argument("wants A:B, not '" + v + "'");
+                if (c == std::string::npos)
+                  throw std::invalid_argument("wants A:B, not '" + v + "'");
                 o->first = std::stoi(v.substr(0, c));
                 o->last = std::stoi(v.substr(c + 1));
               })
-      .number("stride", &o->stride, "frames between window members")
+      .number("stride", &o->stride,
+              "frames between window members: a frame is accepted every S frames (the "
+              "adaptation nodelet's stride_frames)",
+              "S")
+      .number("stride-metres", &o->stride_metres,
+              "and after this much travel by DIR/poses.txt (the nodelet's stride_metres; 0: "
+              "none)",
+              "M")
       .number("passes", &o->passes, "feed the frames P times, as a longer stream", "P")
-      .flag("gt-poses", &o->gt_poses, "poses from DIR/poses.txt (camera to world) instead of PoseNet")
+      .flag("gt-poses", &o->gt_poses,
+            "poses from DIR/poses.txt (camera to world) instead of PoseNet")
       .flag("fine-tune", &a.fine_tune, "take optimiser steps (otherwise consistency only)")
       .number("lr", &a.learning_rate, "learning rate")
       .custom("train-parts", "LIST", "comma list of encoder,decoder,pose,offset",
@@ -58,7 +73,8 @@ void add_options(cli::Parser& p, Options* o) {
       .number("guard", &a.guard_threshold, "relative worsening that rolls back")
       .text("checkpoint-dir", &a.checkpoint_dir,
             "checkpoints (with --checkpoint-every N steps, and at the end)", "DIR")
-      .number("checkpoint-every", &a.checkpoint_every, "accepted steps between checkpoints (0: only at the end)")
+      .number("checkpoint-every", &a.checkpoint_every,
+              "accepted steps between checkpoints (0: only at the end)")
       .text("export", &o->export_path, "write the adapted DepthNet (fp16) here at the end", "FILE")
       .number("threads", &o->threads, "torch threads (0: all cores)");
 }
@@ -66,7 +82,7 @@ void add_options(cli::Parser& p, Options* o) {
 // The drive's camera-to-world poses (core::read_poses, one reader for training and here).
 std::vector<Eigen::Isometry3d> read_isometries(const std::string& file) {
   std::vector<Eigen::Isometry3d> out;
-  for (const torch::Tensor& T : read_poses(file)) {
+  for (const torch::Tensor& T : kitti::read_poses(file)) {
     Eigen::Matrix4d m;
     auto a = T.accessor<double, 2>();
     for (int r = 0; r < 4; ++r)
@@ -75,6 +91,51 @@ std::vector<Eigen::Isometry3d> read_isometries(const std::string& file) {
   }
   return out;
 }
+
+// The drive's frames, each as the adaptation nodelet's camera callback hands a frame to
+// the window builder: stamp 0.1 i, the intrinsics at the image's size, and with --gt-poses
+// or --stride-metres its camera pose from poses.txt (a position for the stride, as the
+// nodelet's TF; the warps' poses with --gt-poses).
+struct Drive {
+  std::vector<std::string> files;
+  int last = -1;  // the last frame fed
+  torch::Tensor Kn;
+  std::vector<Eigen::Isometry3d> poses;
+
+  explicit Drive(const Options& opt) {
+    const fs::path images = fs::path(opt.drive) / "image_02" / "data";
+    for (const auto& e : fs::directory_iterator(images)) {
+      if (e.path().extension() == ".png") files.push_back(e.path().string());
+    }
+    std::sort(files.begin(), files.end());
+    last = opt.last < 0 ? int(files.size()) - 1 : std::min(opt.last, int(files.size()) - 1);
+    if (files.empty() || last - opt.first + 1 < 1 + 2 * opt.stride)
+      throw std::runtime_error(images.string() + ": not enough frames for one window");
+    const std::string calib =
+        opt.calib.empty() ? (fs::path(opt.drive).parent_path() / "calib_cam_to_cam.txt").string()
+                          : opt.calib;
+    Kn = kitti::read_normalised_intrinsics(calib);
+    if (opt.gt_poses || opt.stride_metres > 0)
+      poses = read_isometries((fs::path(opt.drive) / "poses.txt").string());
+  }
+
+  StreamFrame frame(int i) const {
+    StreamFrame f;
+    f.image = cv::imread(files.at(i), cv::IMREAD_COLOR);
+    if (f.image.empty()) throw std::runtime_error(files.at(i) + ": cannot read");
+    f.order = ColorOrder::kBGR;
+    f.width = f.image.cols;
+    f.height = f.image.rows;
+    f.fx = Kn[0][0].item<double>() * f.image.cols;
+    f.fy = Kn[1][1].item<double>() * f.image.rows;
+    f.cx = Kn[0][2].item<double>() * f.image.cols;
+    f.cy = Kn[1][2].item<double>() * f.image.rows;
+    f.stamp = 0.1 * i;
+    if (!poses.empty()) f.pose = [this, i] { return std::optional(poses.at(i)); };
+    f.source = i;  // the frame's number in the drive
+    return f;
+  }
+};
 
 double median(std::vector<double> v) {
   if (v.empty()) return 0.0;
@@ -94,25 +155,12 @@ int main(int argc, char** argv) {
   if (const int rc = cli.parse(argc, argv); rc >= 0) return rc;
   if (opt.adapt.model_path.empty() || opt.drive.empty())
     return cli.usage_error("--model and --drive are required");
-  if (opt.stride < 1 || opt.passes < 1) return cli.usage_error("--stride and --passes must be >= 1");
+  if (opt.stride < 1 || opt.passes < 1)
+    return cli.usage_error("--stride and --passes must be >= 1");
   try {
     configure_threads(opt.threads);
-    const fs::path images = fs::path(opt.drive) / "image_02" / "data";
-    std::vector<std::string> files;
-    for (const auto& e : fs::directory_iterator(images)) {
-      if (e.path().extension() == ".png") files.push_back(e.path().string());
-    }
-    std::sort(files.begin(), files.end());
-    const int last =
-        opt.last < 0 ? int(files.size()) - 1 : std::min(opt.last, int(files.size()) - 1);
-    if (files.empty() || last - opt.first + 1 < 1 + 2 * opt.stride)
-      throw std::runtime_error(images.string() + ": not enough frames for one window");
-    const std::string calib =
-        opt.calib.empty() ? (fs::path(opt.drive).parent_path() / "calib_cam_to_cam.txt").string()
-                          : opt.calib;
-    const torch::Tensor Kn = read_normalised_intrinsics(calib);
-    std::vector<Eigen::Isometry3d> poses;
-    if (opt.gt_poses) poses = read_isometries((fs::path(opt.drive) / "poses.txt").string());
+    const Drive drive(opt);
+    const int last = drive.last;
     opt.adapt.use_given_poses = opt.gt_poses;
 
     OnlineAdapter adapter(opt.adapt);
@@ -120,20 +168,15 @@ int main(int argc, char** argv) {
                 opt.adapt.model_path.c_str(), adapter.card().width, adapter.card().height,
                 opt.first, last, opt.stride, opt.passes, opt.gt_poses ? "true poses" : "PoseNet",
                 opt.adapt.fine_tune ? "on" : "off");
-    auto load = [&](int i) {
-      const cv::Mat img = cv::imread(files.at(i), cv::IMREAD_COLOR);
-      if (img.empty()) throw std::runtime_error(files.at(i) + ": cannot read");
-      std::optional<Eigen::Isometry3d> pose;
-      if (opt.gt_poses) pose = poses.at(i);
-      return adapter.prepare(img, ColorOrder::kBGR, Kn[0][0].item<double>() * img.cols,
-                             Kn[1][1].item<double>() * img.rows, Kn[0][2].item<double>() * img.cols,
-                             Kn[1][2].item<double>() * img.rows, 0.1 * i, pose);
-    };
+    WindowBuilder builder({opt.stride, opt.stride_metres});
     std::vector<double> totals, eval_ms, update_ms;
     long windows = 0, updates = 0, rollbacks = 0, held = 0;
     for (int pass = 0; pass < opt.passes; ++pass) {
-      for (int t = opt.first + opt.stride; t + opt.stride <= last; ++t) {
-        const WindowResult r = adapter.process(load(t - opt.stride), load(t), load(t + opt.stride));
+      for (int i = opt.first; i <= last; ++i) {
+        const WindowBuilder::Added added = builder.add(drive.frame(i));
+        if (!added.window) continue;
+        const WindowResult r = process_window(adapter, *added.window);
+        const int t = std::any_cast<int>((*added.window)[1].source());
         ++windows;
         totals.push_back(r.terms.total.item<double>());
         eval_ms.push_back(r.eval_ms);
@@ -148,6 +191,7 @@ int main(int argc, char** argv) {
         std::fflush(stdout);
       }
     }
+    if (windows == 0) throw std::runtime_error("no window formed (see --stride-metres)");
     const size_t n = totals.size(), k = std::max<size_t>(1, n / 10);
     const double first = std::accumulate(totals.begin(), totals.begin() + k, 0.0) / k;
     const double final = std::accumulate(totals.end() - k, totals.end(), 0.0) / k;

@@ -1,209 +1,55 @@
 // rcvc_eval: the field's seven depth metrics over a split, as Monodepth2 computes them,
-// for all frames and for the motion / static subsets. Markdown table on stdout, JSON file.
-
-#include <algorithm>
-#include <cmath>
+// for all frames and for the motion / static subsets (core/eval/depth_evaluation.h), or
+// PoseNet's poses against the drive's (--poses). Markdown table on stdout, JSON file.
 #include <cstdio>
-#include <cstdlib>
 #include <filesystem>
-#include <fstream>
-#include <map>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
-#include <sstream>
 #include <string>
 
-#include "rcvc_depth/core/camera.h"
-#include "rcvc_depth/core/camera_height_scale.h"
 #include "rcvc_depth/core/cli.h"
-#include "rcvc_depth/core/dataset.h"
-#include "rcvc_depth/core/depth_image.h"
-#include "rcvc_depth/core/depth_model.h"
-#include "rcvc_depth/core/losses/photometric.h"
-#include "rcvc_depth/core/metrics.h"
-#include "rcvc_depth/core/nets/pose_net.h"
-#include "rcvc_depth/core/pose.h"
-#include "rcvc_depth/core/synth/kitti_writer.h"
-#include "rcvc_depth/core/tensor_image.h"
+#include "rcvc_depth/core/eval/depth_evaluation.h"
 #include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
 namespace fs = std::filesystem;
 
-namespace {
-
-std::string frame_file(int frame, const char* ext) {
-  char name[32];
-  std::snprintf(name, sizeof(name), "%010d.%s", frame, ext);
-  return name;
-}
-
-// Raw KITTI: calib_velo_to_cam.txt (R, T) and calib_cam_to_cam.txt (R_rect_00, P_rect_02).
-VelodyneCalib raw_calib(const std::string& date_dir) {
-  VelodyneCalib c;
-  auto values = [](const std::string& file, const std::string& key) {
-    std::ifstream in(file);
-    if (!in) throw std::runtime_error(file + ": cannot open");
-    std::string line;
-    while (std::getline(in, line)) {
-      if (line.rfind(key + ":", 0) == 0) {
-        std::istringstream is(line.substr(key.size() + 1));
-        std::vector<double> v;
-        double x;
-        while (is >> x) v.push_back(x);
-        return v;
-      }
-    }
-    throw std::runtime_error(file + ": no " + key);
-  };
-  const auto R = values(date_dir + "/calib_velo_to_cam.txt", "R");
-  const auto T = values(date_dir + "/calib_velo_to_cam.txt", "T");
-  const auto R0 = values(date_dir + "/calib_cam_to_cam.txt", "R_rect_00");
-  const auto P = values(date_dir + "/calib_cam_to_cam.txt", "P_rect_02");
-  for (int k = 0; k < 9; ++k) {
-    c.velo_to_cam(k / 3, k % 3) = R.at(k);
-    c.R0(k / 3, k % 3) = R0.at(k);
-  }
-  for (int k = 0; k < 3; ++k) c.velo_to_cam(k, 3) = T.at(k);
-  for (int k = 0; k < 12; ++k) c.P2(k / 4, k % 4) = P.at(k);
-  return c;
-}
-
-// --poses: PoseNet (of a checkpoint written with --export-all) on the pair (frame, frame + 1)
-// of every split entry, against the relative pose of the drive's poses.txt. Beside it the
-// errors of a guess that knows no image: no rotation, and the split's mean translation.
-int evaluate_poses(const std::string& model_path, const std::string& root,
-                   const std::string& split_file, const std::string& json_path) {
-  const Checkpoint ckpt = Checkpoint::load(model_path);
-  if (!ckpt.has_component("pose_encoder") || !ckpt.has_component("pose"))
-    throw std::runtime_error(model_path +
-                             ": no PoseNet in this checkpoint (export with --export-all)");
-  PoseNet pose(ckpt.card.num_layers);
-  load_module_state(*pose->encoder, ckpt, "pose_encoder");
-  load_module_state(*pose->decoder, ckpt, "pose");
-  pose->eval();
-  DatasetConfig dc;
-  dc.root = root;
-  dc.split_file = split_file;
-  dc.width = ckpt.card.width;
-  dc.height = ckpt.card.height;
-  dc.frame_ids = {0, 1};
-  dc.augment = false;
-  dc.load_poses = true;
-  const KittiDataset ds(dc);
-  DepthModel depth = DepthModel::load(model_path);
-  torch::NoGradGuard no_grad;
-  std::vector<torch::Tensor> est, truth;
-  std::vector<Sample> samples;
-  std::vector<torch::Tensor> depths;
-  for (size_t i = 0; i < ds.size(); ++i) {
-    Sample s = ds.get(i);
-    const torch::Tensor target = s.images.at(0).unsqueeze(0), source = s.images.at(1).unsqueeze(0);
-    est.push_back(pose->transform(target, source, 1)[0]);
-    truth.push_back(s.poses.at(1));
-    depths.push_back(disp_to_depth(depth.forward(target).disp.at(0), depth.card().min_depth,
-                                   depth.card().max_depth)
-                         .second);
-    samples.push_back(std::move(s));
-    std::fprintf(stderr, "\r%zu/%zu", i + 1, ds.size());
-  }
-  std::fprintf(stderr, "\n");
-  if (est.empty()) throw std::runtime_error(split_file + ": no frames");
-  const PoseErrors e = pose_errors(torch::stack(est), torch::stack(truth));
-  // The photometric loss (SSIM + L1, auto-masked, as training) of frame + 1 warped onto the
-  // frame with the model's own depth and PoseNet's pose, the true pose (its translation in
-  // the depth's units: times |t| ratio for a relative model) and no motion: how far
-  // PoseNet's poses are from what training with them needs.
-  double ph_posenet = 0, ph_true = 0, ph_still = 0;
-  const double gauge = depth.card().metric ? 1.0 : e.t_ratio;
-  for (size_t i = 0; i < samples.size(); ++i) {
-    const torch::Tensor target = samples[i].images.at(0).unsqueeze(0);
-    const torch::Tensor source = samples[i].images.at(1).unsqueeze(0);
-    const torch::Tensor K = samples[i].K.unsqueeze(0);
-    auto ph = [&](const torch::Tensor& T) {
-      const torch::Tensor w = warp_to_target(source, depths[i], K, T.unsqueeze(0));
-      return photometric_loss(target, {w}, {source}).loss.item<double>();
-    };
-    torch::Tensor G = truth[i].clone();
-    G.slice(0, 0, 3).select(1, 3).mul_(gauge);
-    ph_posenet += ph(est[i]) / double(samples.size());
-    ph_true += ph(G) / double(samples.size());
-    ph_still += ph(torch::eye(4)) / double(samples.size());
-  }
-  std::printf("rcvc_eval: PoseNet of %s on %s (%zu frame pairs, frame -> frame + 1)\n\n",
-              model_path.c_str(), split_file.c_str(), e.pairs);
-  std::printf(
-      "| | rotation error (deg) | translation error (m) | translation error, |t| rescaled "
-      "(m) |\n|---|---|---|---|\n");
-  std::printf("| PoseNet | %.4f | %.4f | %.4f |\n", e.rotation_deg, e.translation_m,
-              e.translation_scaled_m);
-  std::printf("| no rotation, mean translation | %.4f | %.4f | %.4f |\n\n", e.constant_rotation_deg,
-              e.constant_translation_m, e.constant_translation_m);
-  std::printf("|t_PoseNet| / |t_true|: median %.3f; true motion per frame: %.3f m, %.3f deg\n",
-              e.t_ratio, e.true_translation_m, e.constant_rotation_deg);
-  std::printf(
-      "photometric loss of the pair with the model's depth: PoseNet's pose %.4f, the true pose "
-      "%.4f, no motion %.4f\n",
-      ph_posenet, ph_true, ph_still);
-  if (!json_path.empty()) {
-    std::ostringstream json;
-    json << "{\n  \"model\": \"" << model_path << "\",\n  \"split\": \"" << split_file
-         << "\",\n  \"pairs\": " << e.pairs << ",\n  \"rotation_error_deg\": " << e.rotation_deg
-         << ",\n  \"translation_error_m\": " << e.translation_m
-         << ",\n  \"translation_error_scaled_m\": " << e.translation_scaled_m
-         << ",\n  \"t_ratio\": " << e.t_ratio
-         << ",\n  \"constant_rotation_error_deg\": " << e.constant_rotation_deg
-         << ",\n  \"constant_translation_error_m\": " << e.constant_translation_m
-         << ",\n  \"photometric_posenet\": " << ph_posenet
-         << ",\n  \"photometric_true_pose\": " << ph_true
-         << ",\n  \"photometric_no_motion\": " << ph_still << "\n}\n";
-    synth::write_text_atomic(json_path, json.str());
-  }
-  return 0;
-}
-
-}  // namespace
-
 int main(int argc, char** argv) {
   prepare_process(argv);
-  std::string model_path, root, split = "splits/synthetic/test_files.txt", gt_kind = "png";
-  std::string median = "auto", crop = "auto", protocol = "plain", json_path, save_dir;
-  std::string preprocess = "default";
-  double scale = 1.0, camera_height = 0.0;
+  DepthEvalConfig c;
   int threads = 0;
-  bool constant = false, per_frame = false, poses = false;
-  cli::Parser cli("rcvc_eval", "(--model FILE.rcvc | --constant) --data ROOT [options]",
-                  "The seven depth metrics over a split, as Monodepth2 computes them (all / motion / "
-                  "static).");
-  cli.text("model", &model_path, "checkpoint to evaluate", "FILE")
-      .flag("constant", &constant, "score a constant-depth predictor instead (a floor to beat)")
-      .text("data", &root, "dataset root in KITTI raw layout [required]", "ROOT")
-      .text("split", &split, "split list, relative to ROOT or absolute", "FILE")
-      .choice("gt", &gt_kind, {"png", "velodyne", "kitti-object"},
+  bool poses = false;
+  cli::Parser cli(
+      "rcvc_eval", "(--model FILE.rcvc | --constant) --data ROOT [options]",
+      "The seven depth metrics over a split, as Monodepth2 computes them (all / motion / "
+      "static).");
+  cli.text("model", &c.model_path, "checkpoint to evaluate", "FILE")
+      .flag("constant", &c.constant, "score a constant-depth predictor instead (a floor to beat)")
+      .text("data", &c.root, "dataset root in KITTI raw layout [required]", "ROOT")
+      .text("split", &c.split, "split list, relative to ROOT or absolute", "FILE")
+      .choice("gt", &c.gt_kind, {"png", "velodyne", "kitti-object"},
               "ground truth: proj_depth/groundtruth PNGs (ours, KITTI depth), Velodyne scans "
               "projected through the raw calibration, or a KITTI object folder as ROOT (image_2/, "
               "velodyne/, calib/: every image, no split)")
-      .flag("per-frame", &per_frame, "also print abs_rel and a1 of every frame")
-      .choice("median-scaling", &median, {"auto", "on", "off"},
+      .flag("per-frame", &c.per_frame, "also print abs_rel and a1 of every frame")
+      .choice("median-scaling", &c.median, {"auto", "on", "off"},
               "auto: on unless the model card says metric")
-      .number("scale", &scale, "fixed factor on predictions before scaling", "S")
-      .choice("crop", &crop, {"auto", "garg", "none"},
+      .number("scale", &c.scale, "fixed factor on predictions before scaling", "S")
+      .choice("crop", &c.crop, {"auto", "garg", "none"},
               "auto: Garg crop for KITTI-size (>= 1000 px wide) ground truth")
-      .number("camera-height", &camera_height,
+      .number("camera-height", &c.camera_height,
               "also run the nodelet's scale_mode camera_height (camera H m above the road, default "
               "ground-fit settings) on every frame's depth: fits accepted and the scale against "
               "the true one (0: off)",
               "H")
-      .choice("protocol", &protocol, {"plain", "eigen", "kitti-depth"},
+      .choice("protocol", &c.protocol, {"plain", "eigen", "kitti-depth"},
               "which pixels count, by Monodepth2's rules: eigen (gt in 1e-3..80 m, Garg crop on "
               "every frame), kitti-depth (its other splits: gt > 0, no crop), plain (gt in "
               "1e-3..80 m, --crop)")
-      .choice("preprocess", &preprocess, {"default", "monodepth2"},
+      .choice("preprocess", &c.preprocess, {"default", "monodepth2"},
               "how images reach the model's size: default (to float, OpenCV area / linear resize: "
               "faster) or monodepth2 (Monodepth2's test_simple for parity with it: 8-bit RGB, "
               "Pillow's LANCZOS resize byte for byte, / 255)")
-      .text("json", &json_path, "write the results as JSON", "FILE")
-      .text("save-images", &save_dir, "write colour depth next to each input image", "DIR")
+      .text("json", &c.json_path, "write the results as JSON", "FILE")
+      .text("save-images", &c.save_dir, "write colour depth next to each input image", "DIR")
       .number("threads", &threads, "torch threads (0: all cores)")
       .flag("poses", &poses,
             "instead of depth: PoseNet's motion from each split frame to the next against the "
@@ -211,233 +57,27 @@ int main(int argc, char** argv) {
             "constant-motion guess)");
   if (const int rc = cli.parse(argc, argv); rc >= 0) return rc;
   try {
-    if (root.empty() || (model_path.empty() && !constant)) {
+    if (c.root.empty() || (c.model_path.empty() && !c.constant)) {
       throw std::invalid_argument("need --data and --model (or --constant)");
     }
-    if (poses && (constant || model_path.empty()))
+    if (poses && (c.constant || c.model_path.empty()))
       throw std::invalid_argument("--poses needs --model (a checkpoint with PoseNet)");
-    if (poses && preprocess != "default")
+    if (poses && c.preprocess != "default")
       throw std::invalid_argument("--preprocess applies to the depth inference, not to --poses");
-    if (protocol != "plain" && crop != "auto")
-      throw std::invalid_argument("--crop is --protocol plain's; " + protocol + " sets its own");
+    if (c.protocol != "plain" && c.crop != "auto")
+      throw std::invalid_argument("--crop is --protocol plain's; " + c.protocol + " sets its own");
   } catch (const std::exception& e) {
     return cli.usage_error(e.what());
   }
   try {
     configure_threads(threads);
-    const bool object = gt_kind == "kitti-object";
-    std::string split_file = fs::path(split).is_absolute() ? split : root + "/" + split;
-    if (poses) return evaluate_poses(model_path, root, split_file, json_path);
-    std::vector<SplitEntry> entries;
-    if (object) {  // every image of image_2/, named by its id
-      split_file = root + "/image_2";
-      std::vector<std::string> ids;
-      for (const auto& f : fs::directory_iterator(split_file)) {
-        if (f.path().extension() == ".png") ids.push_back(f.path().stem().string());
-      }
-      std::sort(ids.begin(), ids.end());
-      for (const auto& id : ids) {
-        SplitEntry e;
-        e.folder = id;
-        entries.push_back(e);
-      }
-      if (entries.empty()) throw std::runtime_error(split_file + ": no PNG images");
+    if (poses) {
+      const std::string split_file =
+          fs::path(c.split).is_absolute() ? c.split : c.root + "/" + c.split;
+      evaluate_poses(c.model_path, c.root, split_file, c.json_path);
     } else {
-      entries = read_split(split_file);
+      run_depth_evaluation(c);
     }
-    std::unique_ptr<DepthModel> model;
-    EvalOptions opt;
-    opt.scale = scale;
-    opt.median_scaling = true;
-    if (!constant) {
-      model = std::make_unique<DepthModel>(DepthModel::load(model_path));
-      model->set_resize_mode(parse_resize(preprocess));
-      if (median == "auto") opt.median_scaling = !model->card().metric;
-    }
-    if (median == "on") opt.median_scaling = true;
-    if (median == "off") opt.median_scaling = false;
-    if (!save_dir.empty()) fs::create_directories(save_dir);
-
-    std::unique_ptr<CameraHeightScale> height;
-    PinholeIntrinsics height_K;
-    if (camera_height > 0) {
-      if (object) throw std::invalid_argument("--camera-height needs a KITTI raw layout (--data)");
-      GroundPlaneConfig g;
-      g.camera_height = camera_height;
-      height = std::make_unique<CameraHeightScale>(g);
-    }
-    std::map<std::string, std::vector<ImageEval>> groups;
-    std::string frame_lines;
-    bool any_garg = false;
-    std::vector<double> ratios;
-    // Saturation of the sigmoid: predicted pixels within 1 % of the depth floor/ceiling,
-    // and the 95th / 5th percentile ratio of predicted and of true depth (per frame).
-    double floor_px = 0, ceiling_px = 0, all_px = 0, spread_pred = 0, spread_gt = 0;
-    int spread_n = 0;
-    for (size_t k = 0; k < entries.size(); ++k) {
-      const SplitEntry& e = entries[k];
-      const std::string drive = root + "/" + e.folder;
-      const std::string cam = e.side == 'r' ? "image_03" : "image_02";
-      cv::Mat gt;
-      if (gt_kind == "png") {
-        const std::string p =
-            drive + "/proj_depth/groundtruth/" + cam + "/" + frame_file(e.frame, "png");
-        const cv::Mat png = cv::imread(p, cv::IMREAD_UNCHANGED);
-        if (png.empty() || png.type() != CV_16UC1)
-          throw std::runtime_error(p + ": missing or not a 16-bit depth PNG");
-        gt = synth::kitti_png_to_depth(png);
-      }
-      const std::string img_path = object
-                                       ? root + "/image_2/" + e.folder + ".png"
-                                       : drive + "/" + cam + "/data/" + frame_file(e.frame, "png");
-      const cv::Mat image = cv::imread(img_path, cv::IMREAD_COLOR);
-      if (image.empty()) throw std::runtime_error(img_path + ": cannot read image");
-      if (object) {
-        gt = velodyne_depth(read_velodyne(root + "/velodyne/" + e.folder + ".bin"),
-                            read_kitti_object_calib(root + "/calib/" + e.folder + ".txt"),
-                            image.cols, image.rows);
-      } else if (gt_kind == "velodyne") {
-        const std::string date = e.folder.substr(0, e.folder.find('/'));
-        gt = velodyne_depth(
-            read_velodyne(drive + "/velodyne_points/data/" + frame_file(e.frame, "bin")),
-            raw_calib(root + "/" + date), image.cols, image.rows);
-      }
-      // Per image: a KITTI-size frame does not turn the crop on for the frames after it.
-      if (protocol == "eigen") {  // Monodepth2's eigen split: 1e-3..80 m and the Garg crop
-        opt.garg_crop = true;
-      } else if (protocol == "kitti-depth") {  // its other splits: gt > 0, no crop
-        opt.garg_crop = false;
-        opt.range_mask = false;
-      } else {
-        opt.garg_crop = crop == "garg" || (crop == "auto" && gt.cols >= 1000);
-      }
-      any_garg = any_garg || opt.garg_crop;
-      cv::Mat pred;
-      if (constant) {
-        pred = cv::Mat(gt.size(), CV_32FC1, cv::Scalar(1.0f));
-      } else {
-        const DepthOutput out = model->infer(image, ColorOrder::kBGR);
-        pred = tensor_to_mat(out.depth[0][0]);
-        const ModelCard& card = model->card();
-        floor_px += cv::countNonZero(pred < float(card.min_depth * 1.01));
-        ceiling_px += cv::countNonZero(pred > float(card.max_depth * 0.99));
-        all_px += double(pred.total());
-        const double sp = depth_spread(pred), sg = depth_spread(gt);
-        if (sp > 0 && sg > 0) {
-          spread_pred += sp;
-          spread_gt += sg;
-          ++spread_n;
-        }
-      }
-      if (height && !constant) {  // the model's own depth, at its size, as the nodelet fits it
-        if (!height_K.valid()) {
-          const std::string date = e.folder.substr(0, e.folder.find('/'));
-          const torch::Tensor Kn = read_normalised_intrinsics(
-              root + "/" + date + "/calib_cam_to_cam.txt", e.side == 'r' ? 'r' : 'l');
-          height_K.width = pred.cols;
-          height_K.height = pred.rows;
-          height_K.fx = Kn[0][0].item<double>() * pred.cols;
-          height_K.cx = Kn[0][2].item<double>() * pred.cols;
-          height_K.fy = Kn[1][1].item<double>() * pred.rows;
-          height_K.cy = Kn[1][2].item<double>() * pred.rows;
-        }
-        height->update(pred, height_K, image);
-      }
-      const ImageEval r = evaluate_image(gt, pred, opt);
-      groups["all"].push_back(r);
-      if (!e.tag.empty()) groups[e.tag].push_back(r);
-      ratios.push_back(r.ratio);
-      if (per_frame) {
-        frame_lines += "| " + (object ? e.folder : e.folder + " " + std::to_string(e.frame)) +
-                       " | " + std::to_string(r.metrics.abs_rel) + " | " +
-                       std::to_string(r.metrics.a1) + " | " + std::to_string(r.ratio) + " |\n";
-      }
-      if (!save_dir.empty() && !constant) {
-        cv::Mat big;
-        cv::resize(pred, big, image.size(), 0, 0, cv::INTER_LINEAR);
-        const cv::Mat colour = colorize_inverse_depth(big, 0, 0, true);  // the nodelet's view
-        cv::Mat both;
-        cv::vconcat(image, colour, both);
-        synth::write_png_atomic(save_dir + "/" + std::to_string(k) + ".png", both);
-      }
-      std::fprintf(stderr, "\r%zu/%zu", k + 1, entries.size());
-    }
-    std::fprintf(stderr, "\n");
-    const std::string what = constant ? std::string("constant depth") : model_path;
-    const char* crop_note = protocol == "eigen" || crop == "garg"
-                                ? "garg"
-                                : (any_garg ? "garg (KITTI-size frames)" : "none");
-    const char* mask_note = protocol == "kitti-depth" ? "gt > 0" : "gt in (1e-3, 80) m";
-    // Monodepth2's preprocessing is named; the default's line is as it always was.
-    const std::string pre_note =
-        !constant && preprocess != "default" ? ", preprocess " + preprocess : "";
-    std::printf(
-        "rcvc_eval: %s on %s (%zu frames), median scaling %s, protocol %s (%s, crop %s)%s\n\n",
-        what.c_str(), split_file.c_str(), entries.size(), opt.median_scaling ? "on" : "off",
-        protocol.c_str(), mask_note, crop_note, pre_note.c_str());
-    std::printf("| subset | frames | abs_rel | sq_rel | rmse | rmse_log | a1 | a2 | a3 |\n");
-    std::printf("|---|---|---|---|---|---|---|---|---|\n");
-    std::ostringstream json;
-    json << "{\n  \"model\": \"" << what << "\",\n  \"split\": \"" << split_file << "\",\n"
-         << "  \"protocol\": \"" << protocol << "\",\n"
-         << (pre_note.empty() ? "" : "  \"preprocess\": \"" + preprocess + "\",\n")
-         << "  \"median_scaling\": " << (opt.median_scaling ? "true" : "false")
-         << ",\n  \"subsets\": {";
-    bool first = true;
-    for (const char* name : {"all", "motion", "static"}) {
-      if (!groups.count(name)) continue;
-      const DepthMetrics m = mean_metrics(groups[name]);
-      std::printf("| %s | %zu | %.4f | %.4f | %.3f | %.4f | %.3f | %.3f | %.3f |\n", name,
-                  groups[name].size(), m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, m.a1, m.a2, m.a3);
-      json << (first ? "" : ",") << "\n    \"" << name
-           << "\": {\"frames\": " << groups[name].size();
-      const auto v = m.values();
-      for (size_t i = 0; i < v.size(); ++i)
-        json << ", \"" << DepthMetrics::names()[i] << "\": " << v[i];
-      json << "}";
-      first = false;
-    }
-    json << "\n  }";
-    if (all_px > 0) {
-      std::printf(
-          "\ndepth floor / ceiling (within 1 %% of %g / %g): %.2f %% / %.2f %% of the pixels\n",
-          model->card().min_depth, model->card().max_depth, 100 * floor_px / all_px,
-          100 * ceiling_px / all_px);
-      json << ",\n  \"floor_share\": " << floor_px / all_px
-           << ",\n  \"ceiling_share\": " << ceiling_px / all_px;
-    }
-    if (spread_n > 0) {
-      std::printf("depth p95/p5 (mean over frames): predicted %.2f, ground truth %.2f\n",
-                  spread_pred / spread_n, spread_gt / spread_n);
-      json << ",\n  \"p95_p5_pred\": " << spread_pred / spread_n
-           << ",\n  \"p95_p5_gt\": " << spread_gt / spread_n;
-    }
-    const RatioSummary rs = summarize_ratios(ratios);  // as Monodepth2 prints them
-    if (opt.median_scaling && !ratios.empty())
-      json << ",\n  \"median_ratio\": " << rs.median << ",\n  \"ratio_spread\": " << rs.spread;
-    if (height)
-      json << ",\n  \"ground_fits_accepted\": " << height->valid_fits()
-           << ",\n  \"ground_fits\": " << height->valid_fits() + height->rejected_fits()
-           << ",\n  \"camera_height_scale\": " << height->scale();
-    json << "\n}\n";
-    if (opt.median_scaling && !ratios.empty()) {
-      std::printf("\nmedian scaling ratio: median %.3f, std(ratios / median) %.3f\n", rs.median,
-                  rs.spread);
-    }
-    if (height) {
-      const long n = height->valid_fits() + height->rejected_fits();
-      const double truth = rs.median;  // median scaling's ratio
-      std::printf(
-          "\ncamera_height %.2f m: ground fits accepted %ld of %ld (%.1f %%), scale %.4f (median "
-          "of the last %d valid fits) against the true %.4f (%+.1f %%)\n",
-          camera_height, height->valid_fits(), n, n > 0 ? 100.0 * height->valid_fits() / n : 0.0,
-          height->scale(), height->config().window, truth, 100.0 * (height->scale() / truth - 1));
-    }
-    if (per_frame) {
-      std::printf("\n| frame | abs_rel | a1 | median-scaling ratio |\n|---|---|---|---|\n%s",
-                  frame_lines.c_str());
-    }
-    if (!json_path.empty()) synth::write_text_atomic(json_path, json.str());
   } catch (const std::exception& e) {
     std::fprintf(stderr, "rcvc_eval: error: %s\n", e.what());
     return 1;

@@ -10,10 +10,10 @@
 #include <vector>
 
 #include "rcvc_depth/core/cli.h"
-#include "rcvc_depth/core/depth_image.h"
-#include "rcvc_depth/core/depth_model.h"
-#include "rcvc_depth/core/synth/kitti_writer.h"
-#include "rcvc_depth/core/tensor_image.h"
+#include "rcvc_depth/core/geometry/depth_image.h"
+#include "rcvc_depth/core/infer/depth_model.h"
+#include "rcvc_depth/core/infer/tensor_image.h"
+#include "rcvc_depth/core/kitti/files.h"
 #include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
@@ -34,7 +34,7 @@ void write_npy(const std::string& path, const cv::Mat& depth) {
   bytes += header;
   const cv::Mat c = depth.isContinuous() ? depth : depth.clone();
   bytes.append(reinterpret_cast<const char*>(c.data), c.total() * sizeof(float));
-  synth::write_text_atomic(path, bytes);
+  kitti::write_text_atomic(path, bytes);
 }
 
 void write_ply(const std::string& path, const cv::Mat& depth, const cv::Mat& bgr, double fx,
@@ -57,7 +57,7 @@ void write_ply(const std::string& path, const cv::Mat& depth, const cv::Mat& bgr
       "ply\nformat binary_little_endian 1.0\nelement vertex " + std::to_string(n) +
       "\nproperty float x\nproperty float y\nproperty float z\n"
       "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n";
-  synth::write_text_atomic(path, header + body);
+  kitti::write_text_atomic(path, header + body);
 }
 
 }  // namespace
@@ -70,13 +70,14 @@ int main(int argc, char** argv) {
   double fx = 0, fy = 0, cx = -1, cy = -1, max_depth = 80;
   int threads = 0;
   cli::Parser cli("rcvc_infer", "--model FILE.rcvc [options] IMAGE|FOLDER ...",
-                   "Depth for image files or folders: a colour view, a 16-bit depth PNG (metres x "
-                   "256),\noptionally .npy and a PLY cloud.");
+                  "Depth for image files or folders: a colour view, a 16-bit depth PNG (metres x "
+                  "256),\noptionally .npy and a PLY cloud.");
   cli.text("model", &model_path, "checkpoint to run [required]", "FILE")
       .text("out", &out_dir, "where to write (default: next to each image)", "DIR")
       .flag("npy", &npy, "also write <name>_depth.npy (float32 metres, H x W)")
       .flag("ply", &ply, "also write <name>.ply (coloured points)")
-      .number("fx", &fx, "intrinsics in pixels of the input image for --ply (0: KITTI's 0.58 W)", "F")
+      .number("fx", &fx, "intrinsics in pixels of the input image for --ply (0: KITTI's 0.58 W)",
+              "F")
       .number("fy", &fy, "(0: KITTI's 1.92 H)", "F")
       .number("cx", &cx, "(-1: the image centre)", "C")
       .number("cy", &cy, "(-1: the image centre)", "C")
@@ -87,7 +88,8 @@ int main(int argc, char** argv) {
               "Pillow's LANCZOS resize byte for byte, / 255)")
       .number("threads", &threads, "torch threads (0: all cores)")
       .positional("IMAGE|FOLDER", &inputs)
-      .epilog("Depth is the model's: relative for mono-trained models (model card 'metric: false').");
+      .epilog(
+          "Depth is the model's: relative for mono-trained models (model card 'metric: false').");
   try {
     if (!cli.parse_or_throw(argc, argv)) return 0;
     if (model_path.empty() || inputs.empty())
@@ -120,8 +122,8 @@ int main(int argc, char** argv) {
       const cv::Mat depth = tensor_to_mat(out.depth[0][0]);
       const fs::path base = (out_dir.empty() ? f.parent_path() : fs::path(out_dir)) / f.stem();
       const cv::Mat colour = colorize_inverse_depth(depth, 0, 0, true);  // the nodelet's view
-      synth::write_png_atomic(base.string() + "_disp.png", colour);
-      synth::write_png_atomic(base.string() + "_depth.png", synth::depth_to_kitti_png(depth));
+      kitti::write_png_atomic(base.string() + "_disp.png", colour);
+      kitti::write_png_atomic(base.string() + "_depth.png", kitti::depth_to_kitti_png(depth));
       if (npy) write_npy(base.string() + "_depth.npy", depth);
       if (ply) {
         write_ply(base.string() + ".ply", depth, bgr, fx > 0 ? fx : 0.58 * bgr.cols,

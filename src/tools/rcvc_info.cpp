@@ -8,7 +8,7 @@
 #include <string>
 
 #include "rcvc_depth/core/cli.h"
-#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/core/threads.h"
 
 using rcvc_depth::core::ColorOrder;
@@ -21,7 +21,8 @@ int main(int argc, char** argv) {
   int threads = 0;
   rcvc_depth::core::cli::Parser cli("rcvc_info", "[--model FILE.rcvc] [--image FILE] [--threads N]",
                                     "What this build has; with a model, its card and a timed run.");
-  cli.text("model", &model_path, "checkpoint to describe and run (none: untrained R18 timing)", "FILE")
+  cli.text("model", &model_path, "checkpoint to describe and run (none: untrained R18 timing)",
+           "FILE")
       .text("image", &image_path, "image to run on (none: a mid-gray image)", "FILE")
       .number("threads", &threads, "torch intra-op threads (0: all cores)");
   if (const int rc = cli.parse(argc, argv); rc >= 0) return rc;

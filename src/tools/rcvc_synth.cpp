@@ -10,12 +10,13 @@
 #include <vector>
 
 #include "rcvc_depth/core/cli.h"
-#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/synth/drive_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
 
 namespace cli = rcvc_depth::core::cli;
 namespace synth = rcvc_depth::core::synth;
+namespace kitti = rcvc_depth::core::kitti;
 namespace fs = std::filesystem;
 
 namespace {
@@ -68,7 +69,7 @@ int main(int argc, char** argv) {
   }
   try {
     if (opt.bags) fs::create_directories(fs::path(opt.out) / "bags");
-    std::vector<synth::DriveRecord> train, test;
+    std::vector<kitti::DriveRecord> train, test;
     const auto t0 = std::chrono::steady_clock::now();
     const bool tty = ::isatty(::fileno(stdout));
     for (int drive = 1; drive <= opt.drives; ++drive) {
@@ -100,11 +101,11 @@ int main(int argc, char** argv) {
         }
       }
       if (bag) bag->close();
-      const synth::DriveRecord rec = writer.finish();
+      const kitti::DriveRecord rec = writer.finish();
       if (!tty) std::printf("drive %d/%d: %d frames\n", drive, opt.drives, seq.size());
       (drive > opt.drives - opt.test_drives ? test : train).push_back(rec);
     }
-    synth::write_splits(opt.out, opt.split, train, test);
+    kitti::write_splits(opt.out, opt.split, train, test);
     const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     std::printf("\nrcvc_synth: %d drives x %d frames (%dx%d) in %.1f s -> %s\n", opt.drives,
                 opt.frames, opt.width, opt.height, s, opt.out.c_str());

@@ -17,9 +17,9 @@
 #include <set>
 #include <thread>
 
-#include "rcvc_depth/core/adaptation.h"
-#include "rcvc_depth/core/model_registry.h"
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/adapt/adaptation.h"
+#include "rcvc_depth/core/adapt/model_registry.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
 #include "support/loss_terms_support.h"

@@ -10,7 +10,7 @@
 #include <stdexcept>
 #include <vector>
 
-#include "rcvc_depth/core/area_resize.h"
+#include "rcvc_depth/core/infer/area_resize.h"
 
 using rcvc_depth::core::area_shrink_applies;
 using rcvc_depth::core::area_shrink_planar;

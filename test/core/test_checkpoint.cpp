@@ -10,9 +10,10 @@
 #include <set>
 #include <string>
 
-#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/core/nets/pose_decoder.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/tensor_support.h"
 #include "support/test_support.h"
 
 using namespace rcvc_depth::core;
@@ -40,9 +41,7 @@ std::string error_of(const std::string& path) {
   return "";
 }
 
-double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
+using rcvc_test::max_abs;
 
 }  // namespace
 

@@ -18,9 +18,11 @@
 #include <string>
 #include <unordered_map>
 
-#include "rcvc_depth/core/checkpoint.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
+#include "rcvc_depth/core/switches.h"
 #include "rcvc_depth/core/nets/deform_conv.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/tensor_support.h"
 #include "support/test_support.h"
 
 using namespace rcvc_depth::core;
@@ -32,9 +34,7 @@ using rcvc_test::run;
 
 namespace {
 
-double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
+using rcvc_test::max_abs;
 
 // The c10::Error message of `f`, or "" when it does not throw one.
 template <typename Fn>
@@ -210,7 +210,7 @@ TEST_F(DeformConvReference, MatchesTorchvisionForwardAndGradients) {
 TEST_F(DeformConvReference, WithoutGradientTheOnePassColumnsMatchTorchvision) {
   const Checkpoint ref = Checkpoint::load_tensors((dir_ / "cases.rcvc").string());
   torch::NoGradGuard no_grad;
-  ASSERT_TRUE(direct_deform_enabled().load());
+  ASSERT_TRUE(switches().direct_deform.load());
   int cases = 0;
   double worst = 0;
   for (;; ++cases) {

@@ -18,10 +18,10 @@
 #include <sstream>
 #include <thread>
 
-#include "rcvc_depth/core/checkpoint.h"
-#include "rcvc_depth/core/dataset.h"
-#include "rcvc_depth/core/distributed.h"
-#include "rcvc_depth/core/trainer.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
+#include "rcvc_depth/core/train/dataset.h"
+#include "rcvc_depth/core/train/distributed.h"
+#include "rcvc_depth/core/train/trainer.h"
 #include "support/test_support.h"
 
 using namespace rcvc_depth::core;

@@ -5,16 +5,15 @@
 
 #include <Eigen/Geometry>
 
-#include "rcvc_depth/core/camera.h"
-#include "rcvc_depth/core/pose.h"
+#include "rcvc_depth/core/geometry/camera.h"
+#include "rcvc_depth/core/geometry/pose.h"
+#include "support/tensor_support.h"
 
 using namespace rcvc_depth::core;
 
 namespace {
 
-double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
+using rcvc_test::max_abs;
 
 // KITTI-like camera at 640x192.
 torch::Tensor kitti_K(int64_t batch) { return intrinsics_matrix(371.2, 368.6, 320.0, 96.0, batch); }

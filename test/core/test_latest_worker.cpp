@@ -1,4 +1,4 @@
-// core/latest_worker.h, the one-slot latest-frame worker of both nodelets: the newest
+// core/infer/latest_worker.h, the one-slot latest-frame worker of both nodelets: the newest
 // item wins, no item is processed twice or lost uncounted, an exception does not stop the
 // worker, and stop() while busy finishes the item in hand and joins.
 #include <gtest/gtest.h>
@@ -12,7 +12,7 @@
 #include <thread>
 #include <vector>
 
-#include "rcvc_depth/core/latest_worker.h"
+#include "rcvc_depth/core/infer/latest_worker.h"
 
 using rcvc_depth::core::LatestWorker;
 using namespace std::chrono_literals;

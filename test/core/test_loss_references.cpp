@@ -14,12 +14,13 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/core/camera.h"
-#include "rcvc_depth/core/checkpoint.h"
+#include "rcvc_depth/core/geometry/camera.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
 #include "rcvc_depth/core/losses/photometric.h"
 #include "rcvc_depth/core/losses/vda_loss.h"
-#include "rcvc_depth/core/objective.h"
+#include "rcvc_depth/core/train/objective.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/tensor_support.h"
 #include "support/test_support.h"
 
 using namespace rcvc_depth::core;
@@ -31,9 +32,7 @@ using rcvc_test::run;
 
 namespace {
 
-double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
+using rcvc_test::max_abs;
 
 // max |a - b| / max |b|.
 double max_rel(const torch::Tensor& a, const torch::Tensor& b) {

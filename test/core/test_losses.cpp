@@ -5,18 +5,18 @@
 
 #include <cmath>
 
-#include "rcvc_depth/core/camera.h"
+#include "rcvc_depth/core/geometry/camera.h"
+#include "rcvc_depth/core/switches.h"
 #include "rcvc_depth/core/losses/photometric.h"
 #include "rcvc_depth/core/losses/vda_loss.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/tensor_support.h"
 
 using namespace rcvc_depth::core;
 
 namespace {
 
-double max_abs(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
+using rcvc_test::max_abs;
 
 // A small metric grid: cells of 1 m on [0, nx) x [0, ny) x [0, nz).
 VoxelGridConfig metric_grid(int64_t nx, int64_t ny, int64_t nz) {
@@ -97,7 +97,7 @@ TEST(Photometric, SsimEqualsTheAvgPoolFormulaWithItsGradients) {
 }
 
 // reprojection_loss where no gradient is needed runs in one pass over the pixels; it equals
-// the composite (ssim and the channel means, one_pass_reprojection_enabled() off) at odd
+// the composite (ssim and the channel means, switches().one_pass_reprojection off) at odd
 // sizes, the smallest one reflection allows, one and three channels, batch 2 and a
 // channels-last input; with a gradient wanted the composite runs (and gives one).
 TEST(Photometric, OnePassReprojectionEqualsTheComposite) {
@@ -117,9 +117,9 @@ TEST(Photometric, OnePassReprojectionEqualsTheComposite) {
       target = target.contiguous(torch::MemoryFormat::ChannelsLast);
     }
     const torch::Tensor fast = reprojection_loss(pred, target);
-    one_pass_reprojection_enabled() = false;
+    switches().one_pass_reprojection = false;
     const torch::Tensor composite = reprojection_loss(pred, target);
-    one_pass_reprojection_enabled() = true;
+    switches().one_pass_reprojection = true;
     ASSERT_EQ(fast.sizes(), composite.sizes());
     const double d = max_abs(fast, composite);
     std::printf("%ldx%ldx%ldx%ld%s: one pass vs composite max |diff| %.3g (mean %.3f)\n", long(k.b),

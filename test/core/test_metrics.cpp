@@ -9,8 +9,9 @@
 #include <string>
 #include <opencv2/imgcodecs.hpp>
 
-#include "rcvc_depth/core/checkpoint.h"
-#include "rcvc_depth/core/metrics.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
+#include "rcvc_depth/core/kitti/lidar.h"
+#include "rcvc_depth/core/eval/metrics.h"
 #include "support/test_support.h"
 
 using namespace rcvc_depth::core;
@@ -81,10 +82,10 @@ TEST(Metrics, VelodyneScanProjectsOntoRealKittiImages) {
   for (const char* id : {"000000", "000001", "000002"}) {
     const cv::Mat image = cv::imread(root + "image_2/" + id + ".png", cv::IMREAD_COLOR);
     ASSERT_FALSE(image.empty());
-    const VelodyneCalib calib = read_kitti_object_calib(root + "calib/" + id + ".txt");
-    const auto scan = read_velodyne(root + "velodyne/" + id + ".bin");
+    const kitti::VelodyneCalib calib = kitti::read_kitti_object_calib(root + "calib/" + id + ".txt");
+    const auto scan = kitti::read_velodyne(root + "velodyne/" + id + ".bin");
     ASSERT_GT(scan.size(), 50000u);
-    const cv::Mat depth = velodyne_depth(scan, calib, image.cols, image.rows);
+    const cv::Mat depth = kitti::velodyne_depth(scan, calib, image.cols, image.rows);
     const int n = cv::countNonZero(depth);
     // A HDL-64 scan covers the lower part of the image with some 15-25 k points.
     EXPECT_GT(n, 10000) << id;
@@ -113,8 +114,8 @@ TEST(Metrics, VelodyneDepthEqualsMonodepth2sGenerateDepthMap) {
   for (const std::string id : {"000000", "000001", "000002"}) {
     const cv::Mat image = cv::imread(root + "/image_2/" + id + ".png", cv::IMREAD_COLOR);
     const cv::Mat ours =
-        velodyne_depth(read_velodyne(root + "/velodyne/" + id + ".bin"),
-                       read_kitti_object_calib(root + "/calib/" + id + ".txt"), image.cols, image.rows);
+        kitti::velodyne_depth(kitti::read_velodyne(root + "/velodyne/" + id + ".bin"),
+                       kitti::read_kitti_object_calib(root + "/calib/" + id + ".txt"), image.cols, image.rows);
     const torch::Tensor* r = ref.find("depth_" + id);
     ASSERT_NE(r, nullptr) << id;
     ASSERT_EQ(r->size(0), ours.rows);

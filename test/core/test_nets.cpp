@@ -10,11 +10,13 @@
 #include <thread>
 #include <vector>
 
-#include "rcvc_depth/core/depth_model.h"
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/infer/depth_model.h"
+#include "rcvc_depth/core/switches.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
 #include "rcvc_depth/core/nets/pose_decoder.h"
 #include "rcvc_depth/core/nets/pose_net.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/tensor_support.h"
 
 using namespace rcvc_depth::core;
 
@@ -68,9 +70,6 @@ void fold_twins(DepthModel& model, DepthModel& twin, int seed) {
   }
 }
 
-double max_abs_diff(const torch::Tensor& a, const torch::Tensor& b) {
-  return (a - b).abs().max().item<double>();
-}
 
 const std::vector<std::pair<int64_t, int64_t>>& parity_sizes() {  // W x H
   static const std::vector<std::pair<int64_t, int64_t>> sizes{
@@ -81,10 +80,10 @@ const std::vector<std::pair<int64_t, int64_t>>& parity_sizes() {  // W x H
 // The plain module forward of a second PoseNet with the same weights, never folded, with
 // oneDNN inference off: the reference for PoseNet's inference path.
 std::pair<torch::Tensor, torch::Tensor> reference_pose(PoseNet& ref, const torch::Tensor& pair) {
-  onednn_inference_enabled() = false;
+  switches().onednn_inference = false;
   EXPECT_FALSE(ref->takes_inference_path());
   auto out = ref->decoder->forward({ref->encoder->forward(pair).back()});
-  onednn_inference_enabled() = true;
+  switches().onednn_inference = true;
   EXPECT_FALSE(ref->encoder->folded());
   return out;
 }
@@ -192,9 +191,9 @@ TEST_F(NetsTest, FoldedBatchNormMatchesUnfoldedTo1e5) {
     model.eval();
     torch::manual_seed(7);
     torch::Tensor x = torch::rand({2, 3, 192, 640});
-    onednn_inference_enabled() = false;  // (on, an unfolded model folds for inference itself)
+    switches().onednn_inference = false;  // (on, an unfolded model folds for inference itself)
     torch::Tensor plain = model.forward(x).disp[0];
-    onednn_inference_enabled() = true;
+    switches().onednn_inference = true;
     EXPECT_FALSE(model.encoder()->folded());
     model.fold_batch_norm();
     torch::Tensor folded = model.forward(x).disp[0];
@@ -204,9 +203,9 @@ TEST_F(NetsTest, FoldedBatchNormMatchesUnfoldedTo1e5) {
     model.train(true);
     model.eval();
     EXPECT_FALSE(model.encoder()->folded());
-    onednn_inference_enabled() = false;
+    switches().onednn_inference = false;
     EXPECT_EQ((model.forward(x).disp[0] - plain).abs().max().item<double>(), 0.0);
-    onednn_inference_enabled() = true;
+    switches().onednn_inference = true;
   }
 }
 
@@ -222,11 +221,11 @@ TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
        std::vector<std::pair<int64_t, int64_t>>{{320, 96}, {640, 192}, {1024, 320}, {352, 224}}) {
     torch::manual_seed(11);
     const torch::Tensor x = torch::rand({1, 3, h, w});
-    onednn_inference_enabled() = true;
+    switches().onednn_inference = true;
     // Always prepacked: the 30 convolutions of ResNet-18 (the stem, 16 in the blocks, 3
     // downsamples) and the decoder's 10 run packed, the first forward of a size packing them,
     // the second reusing the packs; the 4 disparity heads take the one-channel kernel.
-    measured_kernel_choice() = false;
+    switches().measured_kernel_choice = false;
     for (int rep = 0; rep < 2; ++rep) {
       const int64_t runs = PackedConv::runs(), unpacked = PackedConv::unpacked_runs();
       const int64_t heads = one_channel_kernel_runs();
@@ -237,15 +236,15 @@ TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
     }
     const DepthDecoderOutput fast = model.forward(x);
     // The heads through PackedConv too (before the one-channel kernel): all 34 packed.
-    one_channel_kernel_enabled() = false;
+    switches().one_channel_kernel = false;
     const int64_t runs_h = PackedConv::runs(), heads_h = one_channel_kernel_runs();
     const DepthDecoderOutput heads_packed = model.forward(x);
     EXPECT_EQ(PackedConv::runs() - runs_h, 34) << w << "x" << h;
-    EXPECT_EQ(one_channel_kernel_runs(), heads_h) << "one_channel_kernel_enabled() off";
-    one_channel_kernel_enabled() = true;
+    EXPECT_EQ(one_channel_kernel_runs(), heads_h) << "switches().one_channel_kernel off";
+    switches().one_channel_kernel = true;
     // The default: each convolution's kernel chosen by timing at this size; all 30 go through
     // one of the three, with the same outputs.
-    measured_kernel_choice() = true;
+    switches().measured_kernel_choice = true;
     const int64_t runs0 = PackedConv::runs(), unpacked0 = PackedConv::unpacked_runs();
     const int64_t all0 = PackedConv::all_runs(), wino0 = PackedConv::winograd_runs();
     const DepthDecoderOutput chosen = measured.forward(x);
@@ -259,28 +258,28 @@ TEST_F(NetsTest, OneDnnInferenceConvolutionsKeepTheOutputAtEverySize) {
     // one (the encoder's 13, the decoder's 10), the other 7 prepacked.
     const bool wino_here = PackedConv::winograd_available({64, 64, 3, 3}, {1, 64, h / 4, w / 4},
                                                           1, 1, true);
-    forced_conv_kernel() = static_cast<int>(ConvKernel::kWinograd);
+    switches().forced_conv_kernel = static_cast<int>(ConvKernel::kWinograd);
     const int64_t wino1 = PackedConv::winograd_runs(), packed1 = PackedConv::runs();
     const DepthDecoderOutput winograd = measured.forward(x);
-    forced_conv_kernel() = -1;
+    switches().forced_conv_kernel = -1;
     EXPECT_EQ(PackedConv::winograd_runs() - wino1, wino_here ? 23 : 0) << w << "x" << h;
     EXPECT_EQ(PackedConv::runs() - packed1, wino_here ? 7 : 30) << w << "x" << h;
     double wino_worst = 0;
     for (size_t s = 0; s < winograd.disp.size(); ++s) {
       if (winograd.disp[s].defined())
-        wino_worst = std::max(wino_worst, max_abs_diff(winograd.disp[s], fast.disp[s]));
+        wino_worst = std::max(wino_worst, rcvc_test::max_abs(winograd.disp[s], fast.disp[s]));
     }
     std::printf("%ldx%ld: Winograd wherever it applies (%s here): disparities against always "
                 "prepacked %.2g\n",
                 long(w), long(h), wino_here ? "offered" : "not offered", wino_worst);
-    prepacked_inference_enabled() = false;  // one oneDNN call per convolution, packing each
+    switches().prepacked_inference = false;  // one oneDNN call per convolution, packing each
     const int64_t runs = PackedConv::runs();
     const DepthDecoderOutput unpacked = model.forward(x);
-    EXPECT_EQ(PackedConv::runs(), runs) << "prepacked_inference_enabled() off still packs";
-    prepacked_inference_enabled() = true;
-    onednn_inference_enabled() = false;
+    EXPECT_EQ(PackedConv::runs(), runs) << "switches().prepacked_inference off still packs";
+    switches().prepacked_inference = true;
+    switches().onednn_inference = false;
     const DepthDecoderOutput before = model.forward(x);
-    onednn_inference_enabled() = true;
+    switches().onednn_inference = true;
     model.set_fast_inference(false);
     const DepthDecoderOutput plain = model.forward(x);
     model.set_fast_inference(true);
@@ -331,7 +330,7 @@ TEST_F(NetsTest, OneChannelHeadsEqualTheModuleConvolution) {
         EXPECT_EQ(one_channel_kernel_runs() - runs0, c % 8 == 0 ? 1 : 0) << c << " " << h << "x" << w;
         ASSERT_EQ(got.sizes(), ref.sizes());
         const double scale = std::max(1.0, ref.abs().max().item<double>());
-        const double d = max_abs_diff(got, ref) / scale;
+        const double d = rcvc_test::max_abs(got, ref) / scale;
         EXPECT_LE(d, 1e-5) << c << " channels, " << h << "x" << w << (cl ? " channels-last" : " NCHW");
         worst = std::max(worst, d);
         ++cases;
@@ -383,7 +382,7 @@ TEST_F(NetsTest, ThreadsSharingAModelMeetNewSizesAtOnce) {
 // a size the first already met without timing anything: it packs its own weights, takes
 // the same kernel for every convolution, and gives its own disparities.
 TEST_F(NetsTest, ASecondModelOfTheSameLayersTakesTheKernelChoicesMadeBefore) {
-  measured_kernel_choice() = true;
+  switches().measured_kernel_choice = true;
   torch::manual_seed(21);
   DepthModel first{card_with_layers(18)};
   DepthModel second{card_with_layers(18)};  // other random weights
@@ -422,12 +421,12 @@ TEST_F(NetsTest, ASecondModelOfTheSameLayersTakesTheKernelChoicesMadeBefore) {
   EXPECT_EQ(PackedConv::winograd_runs() - wino, first_wino);
   second.set_fast_inference(false);
   const torch::Tensor plain = second.forward(x).disp[0];
-  EXPECT_LE(max_abs_diff(d_second, plain), 1e-5);
-  EXPECT_GT(max_abs_diff(d_second, d_first), 1e-4);  // not the first model's packs
+  EXPECT_LE(rcvc_test::max_abs(d_second, plain), 1e-5);
+  EXPECT_GT(rcvc_test::max_abs(d_second, d_first), 1e-4);  // not the first model's packs
   std::printf("288x96: the first model timed 25 layer shapes (%ld prepacked, %ld one call, %ld "
               "Winograd), the second %ld; its disparity against its module forward %.2g\n",
               long(first_packed), long(first_unpacked), long(first_wino),
-              long(PackedConv::kernel_timings() - timings1), max_abs_diff(d_second, plain));
+              long(PackedConv::kernel_timings() - timings1), rcvc_test::max_abs(d_second, plain));
 }
 
 // Issue 15: a DepthModel never folded (a Trainer's, evaluated by the adaptation window's
@@ -444,9 +443,9 @@ TEST_F(NetsTest, UnfoldedDepthModelFoldsForInferenceAndFollowsItsWeights) {
     copy_weights(*ref.decoder(), *model.decoder());
     ref.eval();
     torch::NoGradGuard no_grad;
-    onednn_inference_enabled() = false;
+    switches().onednn_inference = false;
     DepthDecoderOutput out = ref.forward(x);
-    onednn_inference_enabled() = true;
+    switches().onednn_inference = true;
     return out;
   };
   auto fast = [&] {
@@ -463,23 +462,23 @@ TEST_F(NetsTest, UnfoldedDepthModelFoldsForInferenceAndFollowsItsWeights) {
     EXPECT_TRUE(model.encoder()->folded()) << "round " << round;
     // The step moved the output well past the tolerance (stale folded weights would fail).
     if (previous.defined()) {
-      EXPECT_GT(max_abs_diff(previous, want.disp[0]), 1e-3) << round;
+      EXPECT_GT(rcvc_test::max_abs(previous, want.disp[0]), 1e-3) << round;
     }
     previous = want.disp[0];
     std::printf("round %d: max |feature| %.2e, max |fast - module| %.1e\n", round,
                 want.features[2].abs().max().item<double>(),
-                max_abs_diff(got.features[2], want.features[2]));
+                rcvc_test::max_abs(got.features[2], want.features[2]));
     EXPECT_GT(want.disp[0].std().item<double>(), 1e-4);
     for (int s = 0; s < 4; ++s) {
-      EXPECT_LE(max_abs_diff(got.disp[s], want.disp[s]), 1e-5)
+      EXPECT_LE(rcvc_test::max_abs(got.disp[s], want.disp[s]), 1e-5)
           << "round " << round << " scale " << s;
     }
-    EXPECT_LE(max_abs_diff(got.features[2], want.features[2]), 1e-5) << "round " << round;
+    EXPECT_LE(rcvc_test::max_abs(got.features[2], want.features[2]), 1e-5) << "round " << round;
     // With autograd (a Trainer step in eval mode, frozen batch norm): the module forward,
     // gradients and all, not the folded copy.
     const torch::Tensor with_grad = model.forward(x).disp[0];
     ASSERT_TRUE(with_grad.requires_grad());
-    EXPECT_LE(max_abs_diff(with_grad.detach(), want.disp[0]), 1e-5);
+    EXPECT_LE(rcvc_test::max_abs(with_grad.detach(), want.disp[0]), 1e-5);
     if (round == 2) break;
     // An optimiser step changes the weights in place: the next inference refolds.
     torch::optim::Adam opt(model.encoder()->parameters(), torch::optim::AdamOptions(1e-4));
@@ -515,19 +514,19 @@ TEST_F(NetsTest, PoseNetInferencePathKeepsThePoseAtEverySize) {
     const double scale =
         std::max(aa_ref.abs().max().item<double>(), t_ref.abs().max().item<double>());
     EXPECT_GT(scale, 1e-3) << w << "x" << h << " degenerate pose";
-    EXPECT_LE(max_abs_diff(aa, aa_ref), 1e-5) << w << "x" << h;
-    EXPECT_LE(max_abs_diff(t, t_ref), 1e-5) << w << "x" << h;
+    EXPECT_LE(rcvc_test::max_abs(aa, aa_ref), 1e-5) << w << "x" << h;
+    EXPECT_LE(rcvc_test::max_abs(t, t_ref), 1e-5) << w << "x" << h;
     // Relative too (the pose is small: 1e-5 absolute alone would pass a 1 % error).
-    EXPECT_LE(max_abs_diff(aa, aa_ref), 1e-4 * scale) << w << "x" << h;
-    EXPECT_LE(max_abs_diff(t, t_ref), 1e-4 * scale) << w << "x" << h;
+    EXPECT_LE(rcvc_test::max_abs(aa, aa_ref), 1e-4 * scale) << w << "x" << h;
+    EXPECT_LE(rcvc_test::max_abs(t, t_ref), 1e-4 * scale) << w << "x" << h;
     std::printf("%ldx%ld: max |fast - module| axisangle %.1e, translation %.1e (max |pose| %.1e)\n",
-                long(w), long(h), max_abs_diff(aa, aa_ref), max_abs_diff(t, t_ref), scale);
+                long(w), long(h), rcvc_test::max_abs(aa, aa_ref), rcvc_test::max_abs(t, t_ref), scale);
     // transform (the objective's call), both frame orders.
     for (int f : {-1, 1}) {
-      onednn_inference_enabled() = false;
+      switches().onednn_inference = false;
       const torch::Tensor T_ref = ref->transform(target, source, f);
-      onednn_inference_enabled() = true;
-      EXPECT_LE(max_abs_diff(pose->transform(target, source, f), T_ref), 1e-5) << w << "x" << h;
+      switches().onednn_inference = true;
+      EXPECT_LE(rcvc_test::max_abs(pose->transform(target, source, f), T_ref), 1e-5) << w << "x" << h;
     }
   }
 }
@@ -554,16 +553,16 @@ TEST_F(NetsTest, PoseNetInferencePathFollowsItsWeightsAndLeavesTraining) {
     // stale folded weights would fail.
     const double tol = std::min(1e-5, 1e-4 * std::max(want.first.abs().max().item<double>(),
                                                       want.second.abs().max().item<double>()));
-    EXPECT_LE(max_abs_diff(got.first, want.first), tol) << "round " << round;
-    EXPECT_LE(max_abs_diff(got.second, want.second), tol) << "round " << round;
+    EXPECT_LE(rcvc_test::max_abs(got.first, want.first), tol) << "round " << round;
+    EXPECT_LE(rcvc_test::max_abs(got.second, want.second), tol) << "round " << round;
     if (previous.defined()) {
-      EXPECT_GT(max_abs_diff(previous, want.second), 10 * tol) << round;
+      EXPECT_GT(rcvc_test::max_abs(previous, want.second), 10 * tol) << round;
     }
     previous = want.second;
     EXPECT_FALSE(pose->takes_inference_path());  // grad mode on
     const auto trained = pose->predict(pair);
     ASSERT_TRUE(trained.second.requires_grad());
-    EXPECT_LE(max_abs_diff(trained.second.detach(), want.second), tol);
+    EXPECT_LE(rcvc_test::max_abs(trained.second.detach(), want.second), tol);
     if (round == 2) break;
     torch::optim::Adam opt(pose->parameters(), torch::optim::AdamOptions(1e-4));
     opt.zero_grad();

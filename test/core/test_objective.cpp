@@ -6,10 +6,11 @@
 #include <atomic>
 #include <cmath>
 
-#include "rcvc_depth/core/camera.h"
+#include "rcvc_depth/core/geometry/camera.h"
+#include "rcvc_depth/core/switches.h"
 #include "rcvc_depth/core/losses/photometric.h"
-#include "rcvc_depth/core/nets/layout.h"
-#include "rcvc_depth/core/objective.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
+#include "rcvc_depth/core/train/objective.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
 #include "support/loss_terms_support.h"
@@ -68,7 +69,7 @@ std::vector<torch::Tensor> parameters_of(DepthModel& depth, PoseNet& pose, Offse
   return params;
 }
 
-// The objective and its gradients with a switch (core/nets/layout.h) set to `on` for the
+// The objective and its gradients with a switch (core/nets/conv_kernels.h) set to `on` for the
 // call, then back on.
 std::pair<LossTerms, std::vector<torch::Tensor>> objective_with_gradients(
     DepthModel& depth, PoseNet& pose, OffsetNet& offset, const Batch& batch,
@@ -236,7 +237,7 @@ TEST_F(Objective, PoseIsHeldFixedUnderVdaAndPointCloudLoss) {
 }
 
 // The training step's speed-ups change no loss (docs/speed.md, "Training step"):
-// (1) the channels-last layouts of the training convolutions (core/nets/layout.h) give
+// (1) the channels-last layouts of the training convolutions (core/nets/conv_kernels.h) give
 // the same terms and gradients as plain NCHW up to rounding; (2) the identity
 // reprojection, computed once per step, gives the photometric term that the per-scale
 // computation (warp, then photometric_loss with the unwarped sources, at each scale, as
@@ -253,7 +254,7 @@ TEST_F(Objective, TrainingLayoutsAndTheSharedIdentityKeepTheLosses) {
   const std::vector<torch::Tensor> params = parameters_of(depth, pose, offset);
   auto run = [&](bool layouts) {
     return objective_with_gradients(depth, pose, offset, batch_, cfg, params,
-                                    training_layouts_enabled(), layouts);
+                                    switches().training_layouts, layouts);
   };
   const auto [fast, g_fast] = run(true);
   const auto [plain, g_plain] = run(false);
@@ -294,7 +295,7 @@ TEST_F(Objective, TrainingLayoutsAndTheSharedIdentityKeepTheLosses) {
 }
 
 // The frames of a window share one forward of each network when no batch norm follows
-// its batch (core/nets/layout.h, frames_independent): eval mode, the adaptation window's
+// its batch (core/nets/conv_kernels.h, frames_independent): eval mode, the adaptation window's
 // consistency, and frozen batch norm, its fine-tuning. The terms (and the gradients) are
 // those of one forward per frame, and a window at batch 1 takes one DepthNet and one
 // PoseNet forward instead of three and two. A network whose batch norm follows the batch
@@ -313,14 +314,14 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
   offset->eval();
   auto consistency = [&](bool shared) {
     const rcvc_test::OneConvKernel one_kernel;  // the sharing compared, not the kernels
-    shared_forwards_enabled() = shared;
+    switches().shared_forwards = shared;
     torch::NoGradGuard no_grad;
     compute_objective(depth, pose, &offset, batch_, cfg);  // first sizes: packs, choices
     auto convolutions = [] { return PackedConv::all_runs() + one_channel_kernel_runs(); };
     const int64_t c0 = convolutions();
     LossTerms L = compute_objective(depth, pose, &offset, batch_, cfg);
     const int64_t convs = convolutions() - c0;
-    shared_forwards_enabled() = true;
+    switches().shared_forwards = true;
     return std::make_pair(L, convs);
   };
   const auto [shared, convs_shared] = consistency(true);
@@ -342,7 +343,7 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
   // Fine-tuning with frozen batch norm: the modules in eval mode, autograd on.
   auto fine_tune = [&](bool shared) {
     return objective_with_gradients(depth, pose, offset, batch_, cfg, params,
-                                    shared_forwards_enabled(), shared);
+                                    switches().shared_forwards, shared);
   };
   const auto [ft_shared, g_shared] = fine_tune(true);
   const auto [ft_own, g_own] = fine_tune(false);
@@ -359,9 +360,9 @@ TEST_F(Objective, FramesOfAWindowShareForwardsAndKeepTheTerms) {
   pose->train(true);
   torch::manual_seed(1);
   const LossTerms tr_shared = compute_objective(depth, pose, &offset, batch_, cfg);
-  shared_forwards_enabled() = false;
+  switches().shared_forwards = false;
   const LossTerms tr_own = compute_objective(depth, pose, &offset, batch_, cfg);
-  shared_forwards_enabled() = true;
+  switches().shared_forwards = true;
   const double tr_depth = (tr_shared.disp - tr_own.disp).abs().max().item<double>();
   std::printf("batch norm training: disparity difference %.3g\n", tr_depth);
   EXPECT_EQ(tr_depth, 0.0);

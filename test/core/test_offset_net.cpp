@@ -7,9 +7,11 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
+#include "rcvc_depth/core/switches.h"
 #include "rcvc_depth/core/nets/offset_net.h"
 #include "rcvc_depth/core/threads.h"
+#include "support/tensor_support.h"
 
 using namespace rcvc_depth::core;
 
@@ -171,9 +173,7 @@ TEST(OffsetNet, InferencePathKeepsTheOutputsAtEverySize) {
   ref->eval();
   torch::NoGradGuard no_grad;
   ASSERT_TRUE(net->takes_inference_path());
-  auto diff = [](const torch::Tensor& a, const torch::Tensor& b) {
-    return (a - b).abs().max().item<double>();
-  };
+  const auto diff = rcvc_test::max_abs;
   for (auto [w, h] :
        std::vector<std::pair<int, int>>{{320, 96}, {640, 192}, {1024, 320}, {352, 224}}) {
     const torch::Tensor img_ref = kitti_frame(1, w, h), img_src = kitti_frame(0, w, h);
@@ -184,13 +184,13 @@ TEST(OffsetNet, InferencePathKeepsTheOutputsAtEverySize) {
     const torch::Tensor d = net->deform(fd_src, a.offset);
     const DfaTerms t = net->dfa_loss(img_ref, img_src, fd_ref, fd_src);
 
-    onednn_inference_enabled() = false;
+    switches().onednn_inference = false;
     EXPECT_FALSE(ref->takes_inference_path());
     const torch::Tensor g = ref->extract(img_src), g_ref = ref->extract(img_ref);
     const AlignmentOutput b = ref->align(g, g_ref);
     const torch::Tensor e = ref->deform(fd_src, b.offset);
     const DfaTerms u = ref->dfa_loss(img_ref, img_src, fd_ref, fd_src);
-    onednn_inference_enabled() = true;
+    switches().onednn_inference = true;
 
     const std::string at = std::to_string(w) + "x" + std::to_string(h);
     EXPECT_GT(b.offset.abs().mean().item<double>(), 0.1) << at << ": offsets near zero";

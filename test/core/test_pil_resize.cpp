@@ -1,4 +1,4 @@
-// Monodepth2's preprocessing (issue 18): core/pil_resize.h gives the same bytes as Pillow's
+// Monodepth2's preprocessing (issue 18): core/infer/pil_resize.h gives the same bytes as Pillow's
 // Image.resize(size, LANCZOS) (test/python/pil_resize_reference.py: Pillow's own outputs on
 // synthetic images and on the real KITTI frames, colour and grey, down, up, odd sizes, one
 // axis only), and DepthModel with Resize::kMonodepth2 gives the depth of Monodepth2's
@@ -19,9 +19,9 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/core/checkpoint.h"
-#include "rcvc_depth/core/depth_model.h"
-#include "rcvc_depth/core/pil_resize.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
+#include "rcvc_depth/core/infer/depth_model.h"
+#include "rcvc_depth/core/infer/pil_resize.h"
 #include "rcvc_depth/core/threads.h"
 #include "support/test_support.h"
 

@@ -6,18 +6,24 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <cstdio>
+#include <fstream>
 #include <map>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "rcvc_depth/core/camera_height_scale.h"
-#include "rcvc_depth/core/depth_image.h"
-#include "rcvc_depth/core/depth_model.h"
-#include "rcvc_depth/core/metrics.h"
+#include "rcvc_depth/core/eval/depth_evaluation.h"
+#include "rcvc_depth/core/geometry/camera_height_scale.h"
+#include "rcvc_depth/core/kitti/lidar.h"
+#include "rcvc_depth/core/geometry/depth_image.h"
+#include "rcvc_depth/core/infer/depth_model.h"
+#include "rcvc_depth/core/eval/metrics.h"
 #include "rcvc_depth/core/nets/pose_net.h"
-#include "rcvc_depth/core/pose.h"
+#include "rcvc_depth/core/geometry/pose.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
+
+#include "support/test_support.h"
 
 using namespace rcvc_depth::core;
 
@@ -239,8 +245,8 @@ TEST(ShippedModels, MetricModelOnTheRealKittiFrames) {
   for (const auto& [id, value] : documented) {
     const cv::Mat image = cv::imread(kObject + "image_2/" + id + ".png", cv::IMREAD_COLOR);
     ASSERT_FALSE(image.empty()) << id;
-    const cv::Mat gt = velodyne_depth(read_velodyne(kObject + "velodyne/" + id + ".bin"),
-                                      read_kitti_object_calib(kObject + "calib/" + id + ".txt"),
+    const cv::Mat gt = kitti::velodyne_depth(kitti::read_velodyne(kObject + "velodyne/" + id + ".bin"),
+                                      kitti::read_kitti_object_calib(kObject + "calib/" + id + ".txt"),
                                       image.cols, image.rows);
     const cv::Mat pred = predict(model, image);
     const double ours = evaluate_image(gt, pred, o).metrics.abs_rel;
@@ -252,4 +258,56 @@ TEST(ShippedModels, MetricModelOnTheRealKittiFrames) {
     EXPECT_EQ(ours < flat, id == "000001") << id;
     EXPECT_LT(saturated_share(pred, model.card()), 0.02) << id;
   }
+}
+
+namespace {
+
+// The value in the README's "Accuracy on real frames" table of the row that starts with
+// `row` (-1 when missing).
+double readme_real_frame_figure(const std::string& row) {
+  std::ifstream in(std::string(RCVC_SOURCE_DIR) + "/README.md");
+  std::string line;
+  bool section = false;
+  while (std::getline(in, line)) {
+    if (line.rfind("## ", 0) == 0) section = line == "## Accuracy on real frames";
+    if (section && line.rfind("| " + row + " |", 0) == 0)
+      return std::stod(line.substr(row.size() + 4));
+  }
+  return -1;
+}
+
+// rcvc_eval's abs_rel (all frames) of `model` (or a constant depth) on kitti_object,
+// --crop none, as its JSON file gives it.
+double eval_kitti_object(const std::string& model, bool median_scaling) {
+  DepthEvalConfig c;
+  c.model_path = model;
+  c.constant = model.empty();
+  c.root = kObject;
+  c.gt_kind = "kitti-object";
+  c.crop = "none";
+  c.median = median_scaling ? "on" : "off";
+  c.json_path = rcvc_test::temp_path("readme_eval").string() + ".json";
+  run_depth_evaluation(c);
+  const std::string json = rcvc_test::read_bytes(c.json_path);
+  std::remove(c.json_path.c_str());
+  const size_t all = json.find("\"all\"");
+  const size_t at = json.find("\"abs_rel\": ", all);
+  return std::stod(json.substr(at + 11));
+}
+
+}  // namespace
+
+// The README's real-frame figures are what rcvc_eval prints for the shipped metric model
+// (--gt kitti-object --crop none, median-scaled and in metres) and for a constant depth.
+TEST(ShippedModels, ReadmeRealFrameFiguresAreWhatRcvcEvalPrints) {
+  RCVC_REQUIRE_DATA(kObject + "velodyne");
+  configure_threads(0);
+  const std::string model = kModels + "default_metric.rcvc";
+  const double median = eval_kitti_object(model, true), metres = eval_kitti_object(model, false);
+  const double constant = eval_kitti_object("", true);
+  std::printf("kitti_object, --crop none: median-scaled %.4f, in metres %.4f, constant %.4f\n",
+              median, metres, constant);
+  EXPECT_NEAR(readme_real_frame_figure("median-scaled"), median, 2e-3);
+  EXPECT_NEAR(readme_real_frame_figure("in metres (no scaling)"), metres, 2e-3);
+  EXPECT_NEAR(readme_real_frame_figure("constant depth, median-scaled"), constant, 2e-3);
 }

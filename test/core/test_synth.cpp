@@ -9,8 +9,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
-#include "rcvc_depth/core/camera.h"
-#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/geometry/camera.h"
+#include "rcvc_depth/core/synth/drive_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "support/test_support.h"
 

@@ -20,15 +20,16 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/core/adaptation.h"
-#include "rcvc_depth/core/checkpoint.h"
-#include "rcvc_depth/core/dataset.h"
-#include "rcvc_depth/core/depth_model.h"
-#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/adapt/adaptation.h"
+#include "rcvc_depth/core/switches.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
+#include "rcvc_depth/core/train/dataset.h"
+#include "rcvc_depth/core/infer/depth_model.h"
+#include "rcvc_depth/core/synth/drive_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
-#include "rcvc_depth/core/tensor_image.h"
+#include "rcvc_depth/core/infer/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
-#include "rcvc_depth/core/trainer.h"
+#include "rcvc_depth/core/train/trainer.h"
 #include "support/test_support.h"
 
 using namespace rcvc_depth::core;
@@ -122,7 +123,7 @@ class ToolOutputs : public ::testing::Test {
     // convolution on one kernel in both (each process would otherwise time its own choice,
     // and a Winograd convolution in one of them moves the depth by ~1e-6 of its value).
     setenv("RCVC_CONV_KERNEL", "prepacked", 1);
-    forced_conv_kernel() = static_cast<int>(ConvKernel::kPrepacked);
+    switches().forced_conv_kernel = static_cast<int>(ConvKernel::kPrepacked);
     root_ = rcvc_test::fresh_dir("tool_outputs");
     synth::SequenceConfig cfg;
     cfg.width = kW;
@@ -136,9 +137,9 @@ class ToolOutputs : public ::testing::Test {
       seq.render(i, &r, &f);
       w.add(i, seq.time(i), seq.camera_pose(i), f);
     }
-    const synth::DriveRecord rec = w.finish();
+    const kitti::DriveRecord rec = w.finish();
     folder_ = rec.folder;
-    synth::write_splits(root_.string(), "tiny", {rec}, {});
+    kitti::write_splits(root_.string(), "tiny", {rec}, {});
     // A test split of our own with both tags (which tag a frame has is the renderer's
     // business, tested in test_synth): frames 1..5, motion on the odd ones.
     std::string split;
@@ -166,7 +167,7 @@ class ToolOutputs : public ::testing::Test {
   static void TearDownTestSuite() { fs::remove_all(root_); }
 
   static fs::path frame_path(const char* sub, int i) {
-    return root_ / folder_ / sub / synth::kitti_frame_name(i);
+    return root_ / folder_ / sub / kitti::kitti_frame_name(i);
   }
 
   static fs::path root_, split_, model_;
@@ -421,7 +422,7 @@ TEST_F(ToolOutputs, AdaptCountsStepsAndFilesAreWhatWasAsked) {
     ac.model_path = model_.string();
     ac.use_given_poses = false;
     OnlineAdapter adapter(ac);
-    const torch::Tensor Kn = read_normalised_intrinsics((root_ / "2026_01_01/calib_cam_to_cam.txt").string());
+    const torch::Tensor Kn = kitti::read_normalised_intrinsics((root_ / "2026_01_01/calib_cam_to_cam.txt").string());
     auto load = [&](int i) {
       const cv::Mat img = cv::imread(frame_path("image_02/data", i).string(), cv::IMREAD_COLOR);
       return adapter.prepare(img, ColorOrder::kBGR, Kn[0][0].item<double>() * img.cols,

@@ -17,7 +17,7 @@
 #include <thread>
 #include <vector>
 
-#include "rcvc_depth/core/checkpoint.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
 #include "support/test_support.h"
 
 using namespace rcvc_depth::core;

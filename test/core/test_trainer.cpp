@@ -8,11 +8,12 @@
 #include <filesystem>
 #include <set>
 
-#include "rcvc_depth/core/camera.h"
-#include "rcvc_depth/core/synth/kitti_writer.h"
+#include "rcvc_depth/core/geometry/camera.h"
+#include "rcvc_depth/core/kitti/calibration.h"
+#include "rcvc_depth/core/synth/drive_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
-#include "rcvc_depth/core/trainer.h"
+#include "rcvc_depth/core/train/trainer.h"
 #include "support/test_support.h"
 
 using namespace rcvc_depth::core;
@@ -36,7 +37,7 @@ class TrainerTest : public ::testing::Test {
       w.add(i, seq.time(i), seq.camera_pose(i), f);
       poses_.push_back(seq.camera_pose(i));
     }
-    synth::write_splits(root_, "tiny", {w.finish()}, {});
+    kitti::write_splits(root_, "tiny", {w.finish()}, {});
   }
   static void TearDownTestSuite() { fs::remove_all(root_); }
 
@@ -338,7 +339,7 @@ TEST_F(TrainerTest, KnownPosesAreTheRenderedRelativePoses) {
   EXPECT_NEAR(plain[0][3].item<double>(), -0.7, 1e-6);
   EXPECT_NEAR(mirrored[0][3].item<double>(), 0.7, 1e-6);
   EXPECT_NEAR(mirrored[2][3].item<double>(), -1.2, 1e-6);
-  EXPECT_THROW(read_poses(root_ + "/no_such_drive/poses.txt"), std::runtime_error);
+  EXPECT_THROW(kitti::read_poses(root_ + "/no_such_drive/poses.txt"), std::runtime_error);
 }
 
 // Known-pose training: the depth is in metres (the drives' poses set the scale), the
@@ -454,8 +455,8 @@ TEST_F(TrainerTest, MixesRealOdometryClipsWithSyntheticDrivesByWeight) {
   d.augment = false;
   d.load_poses = true;
   const KittiDataset ds(d);
-  EXPECT_EQ(ds.layout(0), DataLayout::kRaw);
-  EXPECT_EQ(ds.layout(1), DataLayout::kOdometry);
+  EXPECT_EQ(ds.layout(0), kitti::DataLayout::kRaw);
+  EXPECT_EQ(ds.layout(1), kitti::DataLayout::kOdometry);
   // 49 snippets a clip (frames 1..49 of 51) fill a quarter each: an epoch of 196, the
   // 4 synthetic snippets repeated to its half.
   EXPECT_EQ(ds.source_counts(), (std::vector<size_t>{98, 49, 49}));

@@ -1,8 +1,8 @@
 // Uses rcvc_depth_core (LibTorch model, OpenCV image) and rcvc_depth_cloud (PCL ground fit)
 // through their installed headers: loads a model, runs it on a synthetic road image, prints
 // what a downstream user would read.
-#include <rcvc_depth/core/camera_height_scale.h>
-#include <rcvc_depth/core/depth_model.h>
+#include <rcvc_depth/core/geometry/camera_height_scale.h>
+#include <rcvc_depth/core/infer/depth_model.h>
 
 #include <cstdio>
 #include <opencv2/core.hpp>

@@ -25,7 +25,7 @@
 #include <map>
 
 #include "rcvc_depth/Consistency.h"
-#include "rcvc_depth/core/checkpoint.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
 #include "rcvc_depth/core/synth/renderer.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "support/node_test_support.h"

@@ -24,7 +24,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "rcvc_depth/Consistency.h"
-#include "rcvc_depth/core/checkpoint.h"
+#include "rcvc_depth/core/nets/checkpoint.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
 

@@ -27,6 +27,7 @@
 #include <vector>
 
 #include "rcvc_depth/ros/bag_extract.h"
+#include "rcvc_depth/core/kitti/files.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
 #include "support/test_support.h"
 
@@ -58,20 +59,10 @@ std::vector<std::vector<double>> read_rows(const fs::path& path) {
 
 size_t count_lines(const fs::path& path) { return read_rows(path).size(); }
 
-// The line of calib_cam_to_cam.txt that starts with `key`, as numbers.
+// The line of calib_cam_to_cam.txt that starts with `key`, as numbers (empty: none).
 std::vector<double> calib_values(const fs::path& calib, const std::string& key) {
-  std::ifstream in(calib);
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind(key + ":", 0) == 0) {
-      std::istringstream is(line.substr(key.size() + 1));
-      std::vector<double> v;
-      double x;
-      while (is >> x) v.push_back(x);
-      return v;
-    }
-  }
-  return {};
+  return fs::exists(calib) ? rcvc_depth::core::kitti::calib_values(calib.string(), key)
+                           : std::vector<double>{};
 }
 
 // Nothing left of a failed extraction: neither the output nor a partial folder.

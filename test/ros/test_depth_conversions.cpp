@@ -11,7 +11,7 @@
 #include <limits>
 #include <opencv2/imgproc.hpp>
 
-#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/ros/cloud_conversions.h"
 #include "rcvc_depth/ros/image_conversions.h"
 

@@ -14,8 +14,8 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/core/camera_height_scale.h"
-#include "rcvc_depth/core/depth_image.h"
+#include "rcvc_depth/core/geometry/camera_height_scale.h"
+#include "rcvc_depth/core/geometry/depth_image.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "support/test_support.h"
 

@@ -35,7 +35,7 @@
 #include <sstream>
 #include <vector>
 
-#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/infer/depth_model.h"
 #include "support/node_test_support.h"
 #include "support/test_support.h"
 

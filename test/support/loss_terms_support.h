@@ -4,8 +4,9 @@
 #include <algorithm>
 #include <cmath>
 
-#include "rcvc_depth/core/nets/layout.h"
-#include "rcvc_depth/core/objective.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
+#include "rcvc_depth/core/switches.h"
+#include "rcvc_depth/core/train/objective.h"
 
 namespace rcvc_test {
 
@@ -19,11 +20,11 @@ namespace rcvc_test {
 // sharing, with the kernels held equal.
 class OneConvKernel {
  public:
-  OneConvKernel() : before_(rcvc_depth::core::forced_conv_kernel().load()) {
-    rcvc_depth::core::forced_conv_kernel() =
+  OneConvKernel() : before_(rcvc_depth::core::switches().forced_conv_kernel.load()) {
+    rcvc_depth::core::switches().forced_conv_kernel =
         static_cast<int>(rcvc_depth::core::ConvKernel::kPrepacked);
   }
-  ~OneConvKernel() { rcvc_depth::core::forced_conv_kernel() = before_; }
+  ~OneConvKernel() { rcvc_depth::core::switches().forced_conv_kernel = before_; }
   OneConvKernel(const OneConvKernel&) = delete;
   OneConvKernel& operator=(const OneConvKernel&) = delete;
 

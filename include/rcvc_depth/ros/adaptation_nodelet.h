@@ -20,20 +20,17 @@
 
 #include <Eigen/Geometry>
 #include <array>
-#include <deque>
 #include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
 #include <string>
 
-#include "rcvc_depth/core/latest_worker.h"
+#include "rcvc_depth/core/adapt/window_builder.h"
+#include "rcvc_depth/core/infer/latest_worker.h"
 #include "rcvc_depth/ros/log_throttle.h"
 
 namespace rcvc_depth {
-namespace core {
-class OnlineAdapter;
-}
 namespace ros_layer {
 
 class AdaptationNodelet : public nodelet::Nodelet {
@@ -41,12 +38,9 @@ class AdaptationNodelet : public nodelet::Nodelet {
   ~AdaptationNodelet() override;
 
  private:
-  struct Frame {
-    sensor_msgs::ImageConstPtr image;
-    sensor_msgs::CameraInfoConstPtr info;
-    std::optional<Eigen::Isometry3d> pose;  // camera in odom_frame, from TF
-  };
-  using Window = std::array<Frame, 3>;
+  // Three accepted frames (core/adapt/window_builder.h), each with its image message as
+  // its source and its camera in odom_frame from TF as its pose.
+  using Window = core::AdaptWindow;
 
   void onInit() override;
   void camera_cb(const sensor_msgs::ImageConstPtr& image,
@@ -82,12 +76,11 @@ class AdaptationNodelet : public nodelet::Nodelet {
 
   // Window assembly (camera callback)
   std::mutex frames_mutex_;
-  std::deque<Frame> accepted_;
-  long since_accepted_ = 0;
+  core::WindowBuilder builder_;  // stride_frames, stride_metres, restarts
 
   // Worker
   std::unique_ptr<core::OnlineAdapter> adapter_;
-  std::mutex adapter_mutex_;  // worker and the save service
+  std::mutex adapter_mutex_;           // worker and the save service
   core::LatestWorker<Window> worker_;  // one window in the slot
 
   // Statistics, guarded by stats_mutex_
@@ -101,9 +94,9 @@ class AdaptationNodelet : public nodelet::Nodelet {
     uint64_t weights_version = 0;
   } stats_;
   std::string last_error_, last_note_, last_checkpoint_, pose_source_;
-  std::string last_fallback_;  // why the last PoseNet fallback happened
-  LogThrottle log_throttle_;  // per-message, guarded by stats_mutex_
-  long saved_at_step_ = 0;  // stats_mutex_ (the worker and the service write it)
+  std::string last_fallback_;       // why the last PoseNet fallback happened
+  LogThrottle log_throttle_;        // per-message, guarded by stats_mutex_
+  long saved_at_step_ = 0;          // stats_mutex_ (the worker and the service write it)
   long rejected_at_last_diag_ = 0;  // WARN only while frames are being rejected
   long fallback_at_last_diag_ = 0;  // WARN only while windows fall back to PoseNet
 };

@@ -26,15 +26,15 @@
 #include <string>
 
 #include "rcvc_depth/DepthConfig.h"
-#include "rcvc_depth/core/camera_height_scale.h"
-#include "rcvc_depth/core/depth_model.h"
-#include "rcvc_depth/core/latest_worker.h"
+#include "rcvc_depth/core/infer/depth_model.h"
+#include "rcvc_depth/core/infer/depth_pipeline.h"
+#include "rcvc_depth/core/infer/latest_worker.h"
 #include "rcvc_depth/ros/log_throttle.h"
 
 namespace rcvc_depth {
 namespace ros_layer {
 
-enum class ScaleMode { kNone, kFixed, kCameraHeight };
+using ScaleMode = core::ScaleMode;
 
 class DepthNodelet : public nodelet::Nodelet {
  public:
@@ -54,12 +54,15 @@ class DepthNodelet : public nodelet::Nodelet {
   void camera_cb(const sensor_msgs::ImageConstPtr& image,
                  const sensor_msgs::CameraInfoConstPtr& info);
   void reconfigure_cb(DepthConfig& config, uint32_t level);
+  // A frame through the core::DepthPipeline, and its outputs published.
   void process(const Frame& frame);
+  // The newest weights the adaptation nodelet published under ~model_key, if not in use yet.
+  void take_published_weights();
+  core::DepthSettings depth_settings(const DepthConfig& cfg) const;
+  void publish_cloud(const std_msgs::Header& header, const core::DepthFrame& frame,
+                     double voxel_leaf);
   void reject(const std::string& what, const std_msgs::Header& header);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
-  // Whether the depth of weights with `card` is in metres under scale_mode_ (camera_height:
-  // once `scale_valid`); only then do depth/image and depth/points carry it.
-  bool has_metric_scale(const core::ModelCard& card, bool scale_valid) const;
   std::string withheld_reason() const;  // why no metric output (stats_mutex_ held)
 
   // Subscriptions
@@ -96,8 +99,9 @@ class DepthNodelet : public nodelet::Nodelet {
   // under ~model_key (picked up between frames; only the worker thread touches it).
   std::shared_ptr<core::DepthModel> model_;
   std::string model_key_;
-  uint64_t weights_version_ = 0;                           // 0: the ~model file
-  std::unique_ptr<core::CameraHeightScale> height_scale_;  // worker thread only
+  uint64_t weights_version_ = 0;  // 0: the ~model file
+  // The rules of a frame, with model_ and the ground fit's state (worker thread only).
+  std::unique_ptr<core::DepthPipeline> pipeline_;
   std::unique_ptr<tf2_ros::Buffer> tf_buffer_;
   std::unique_ptr<tf2_ros::TransformListener> tf_listener_;
   core::LatestWorker<Frame> worker_;  // inference, one frame in the slot
@@ -125,7 +129,7 @@ class DepthNodelet : public nodelet::Nodelet {
   // Convolution sizes first met by the frames' forwards (PackedConv, counted on the worker
   // thread only: an adaptation nodelet's networks in the same manager are not counted).
   std::atomic<int64_t> sizes_met_by_frames_{0};
-  uint64_t weights_version_seen_ = 0;             // for diagnostics (stats_mutex_)
+  uint64_t weights_version_seen_ = 0;  // for diagnostics (stats_mutex_)
   std::string weights_note_ = "the ~model file";
   core::ModelCard card_;  // of the weights in use, for diagnostics (stats_mutex_)
   std::unique_ptr<diagnostic_updater::Updater> updater_;

@@ -9,8 +9,8 @@
 #include <opencv2/core.hpp>
 #include <string>
 
-#include "rcvc_depth/core/depth_image.h"
-#include "rcvc_depth/core/depth_model.h"
+#include "rcvc_depth/core/geometry/depth_image.h"
+#include "rcvc_depth/core/infer/depth_model.h"
 
 namespace rcvc_depth {
 namespace ros_layer {

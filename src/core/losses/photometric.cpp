@@ -6,7 +6,8 @@
 #include <cmath>
 #include <vector>
 
-#include "rcvc_depth/core/camera.h"
+#include "rcvc_depth/core/geometry/camera.h"
+#include "rcvc_depth/core/switches.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -116,7 +117,7 @@ torch::Tensor reprojection_loss_one_pass(const torch::Tensor& pred_in,
 torch::Tensor reprojection_loss(const torch::Tensor& pred, const torch::Tensor& target) {
   const bool no_gradient =
       !torch::GradMode::is_enabled() || (!pred.requires_grad() && !target.requires_grad());
-  if (no_gradient && one_pass_reprojection_enabled() && pred.dim() == 4 &&
+  if (no_gradient && switches().one_pass_reprojection && pred.dim() == 4 &&
       pred.sizes() == target.sizes() && pred.device().is_cpu() && target.device().is_cpu() &&
       pred.scalar_type() == torch::kFloat && target.scalar_type() == torch::kFloat &&
       pred.size(2) >= 2 && pred.size(3) >= 2) {

@@ -5,7 +5,8 @@
 #include <algorithm>
 #include <cmath>
 
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
+#include "rcvc_depth/core/switches.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -171,7 +172,7 @@ torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& off
   const bool no_gradient = !torch::GradMode::is_enabled() ||
                            (!input.requires_grad() && !offset.requires_grad() &&
                             !weight.requires_grad() && !(bias.defined() && bias.requires_grad()));
-  if (no_gradient && direct_deform_enabled() && input.device().is_cpu() &&
+  if (no_gradient && switches().direct_deform && input.device().is_cpu() &&
       (input.scalar_type() == torch::kFloat || input.scalar_type() == torch::kDouble)) {
     return deform_conv2d_direct(input, offset, weight, bias, stride, padding, dilation, Ho, Wo);
   }
@@ -213,7 +214,7 @@ torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& off
                                  .view({B, C * K, Ho, Wo});
   // A 1x1 convolution, not matmul: LibTorch's oneDNN convolution is several times faster
   // here than the generic BLAS behind matmul. With autograd, on a channels-last copy:
-  // oneDNN's backward over 576 NCHW channels was 9x slower (core/nets/layout.h). Without,
+  // oneDNN's backward over 576 NCHW channels was 9x slower (core/nets/conv_kernels.h). Without,
   // oneDNN directly (inference_conv2d: LibTorch's own choice at small maps is im2col + BLAS).
   const torch::Tensor w = weight.reshape({O, C * K, 1, 1});
   if (torch::GradMode::is_enabled()) return torch::conv2d(training_layout(cols), w, bias);

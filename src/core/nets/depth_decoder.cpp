@@ -8,10 +8,16 @@
 #include <cstring>
 #include <stdexcept>
 
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
+#include "rcvc_depth/core/switches.h"
 
 namespace rcvc_depth {
 namespace core {
+
+std::atomic<int64_t>& one_channel_kernel_runs() {
+  static std::atomic<int64_t> n{0};
+  return n;
+}
 
 namespace nn = torch::nn;
 namespace F = torch::nn::functional;
@@ -44,8 +50,8 @@ torch::Tensor gather_padded(torch::Tensor a, bool a_half, torch::Tensor b) {
   if (c2 > 0) {
     b = b.contiguous(kChannelsLast);
     TORCH_CHECK(b.size(0) == B && b.size(2) == H && b.size(3) == W,
-                "DepthDecoder: skip feature of ", b.sizes(), " does not fit the upsampled ",
-                H, "x", W);
+                "DepthDecoder: skip feature of ", b.sizes(), " does not fit the upsampled ", H, "x",
+                W);
   }
   const int64_t c = c1 + c2, Wp = W + 2;
   torch::Tensor buf = torch::empty({B, c, H + 2, Wp}, a.options().memory_format(kChannelsLast));
@@ -86,15 +92,15 @@ torch::Tensor upsample_cat_padded(torch::Tensor y, const torch::Tensor& skip) {
   return gather_padded(y, true, skip);
 }
 
-// The one-channel head (one_channel_kernel_enabled()): out[r * W + x] = bias + the dot
+// The one-channel head (switches().one_channel_kernel): out[r * W + x] = bias + the dot
 // product of the weight (channels-last [1, C, 3, 3]: per kernel row ky, 3 x C values in
 // (kx, c) order) with the padded input's rows y + ky at pixels x .. x + 2, which in a
 // channels-last [B, C, H + 2, W + 2] buffer are 3 x C contiguous values. Rows r0 .. r1 of
 // the B x H output rows; C a multiple of 8. Four pixels share each weight load.
 __attribute__((target("avx2,fma"))) void one_channel_rows(const float* in, const float* w,
-                                                           float bias, float* out, int64_t C,
-                                                           int64_t H, int64_t W, int64_t r0,
-                                                           int64_t r1) {
+                                                          float bias, float* out, int64_t C,
+                                                          int64_t H, int64_t W, int64_t r0,
+                                                          int64_t r1) {
   const int64_t Wp = W + 2, L = 3 * C;
   for (int64_t r = r0; r < r1; ++r) {
     const int64_t n = r / H, y = r % H;
@@ -144,14 +150,13 @@ bool cpu_has_avx2_fma() {
 // undefined (the caller convolves through PackedConv).
 torch::Tensor one_channel_conv(const torch::Tensor& padded, const torch::Tensor& weight_cl,
                                const torch::Tensor& bias) {
-  if (!one_channel_kernel_enabled() || !onednn_inference_enabled() ||
+  if (!switches().one_channel_kernel || !switches().onednn_inference ||
       torch::GradMode::is_enabled() || !cpu_has_avx2_fma() || !weight_cl.defined() ||
       !bias.defined() || padded.dim() != 4 || !padded.device().is_cpu() ||
       padded.scalar_type() != torch::kFloat || weight_cl.scalar_type() != torch::kFloat ||
-      bias.scalar_type() != torch::kFloat || weight_cl.size(0) != 1 ||
-      weight_cl.size(2) != 3 || weight_cl.size(3) != 3 || padded.size(1) % 8 != 0 ||
-      weight_cl.size(1) != padded.size(1) || padded.size(2) < 3 || padded.size(3) < 3 ||
-      !weight_cl.is_contiguous(kChannelsLast))
+      bias.scalar_type() != torch::kFloat || weight_cl.size(0) != 1 || weight_cl.size(2) != 3 ||
+      weight_cl.size(3) != 3 || padded.size(1) % 8 != 0 || weight_cl.size(1) != padded.size(1) ||
+      padded.size(2) < 3 || padded.size(3) < 3 || !weight_cl.is_contiguous(kChannelsLast))
     return torch::Tensor();
   const torch::Tensor in = padded.contiguous(kChannelsLast);
   const int64_t B = in.size(0), C = in.size(1), H = in.size(2) - 2, W = in.size(3) - 2;

@@ -1,6 +1,7 @@
 #include "rcvc_depth/core/nets/offset_net.h"
 
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
+#include "rcvc_depth/core/switches.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -61,7 +62,7 @@ OffsetNetImpl::OffsetNetImpl(const OffsetNetOptions& o) : options_(o) {
 }
 
 bool OffsetNetImpl::takes_inference_path() const {
-  return onednn_inference_enabled() && !torch::GradMode::is_enabled() && !is_training();
+  return switches().onednn_inference && !torch::GradMode::is_enabled() && !is_training();
 }
 
 torch::Tensor OffsetNetImpl::extract(const torch::Tensor& image) {
@@ -157,7 +158,7 @@ std::vector<torch::Tensor> OffsetNetImpl::reconstruction_losses(
     const torch::Tensor& image_ref, const std::vector<torch::Tensor>& image_src,
     InputMemo<torch::Tensor>* memo) {
   std::vector<torch::Tensor> re;
-  if (!shared_forwards_enabled()) {
+  if (!switches().shared_forwards) {
     for (const auto& src : image_src) re.push_back(reconstruction_loss(image_ref, src));
     return re;
   }
@@ -177,7 +178,7 @@ std::vector<DfaTerms> OffsetNetImpl::dfa_losses(const torch::Tensor& image_ref,
   TORCH_CHECK(image_src.size() == depth_feature_src.size(),
               "OffsetNet: one depth feature per source frame");
   std::vector<DfaTerms> terms;
-  if (!shared_forwards_enabled()) {
+  if (!switches().shared_forwards) {
     for (size_t k = 0; k < image_src.size(); ++k) {
       terms.push_back(
           dfa_loss(image_ref, image_src[k], depth_feature_ref, depth_feature_src[k], normalise));

@@ -1,6 +1,6 @@
 #include "rcvc_depth/core/nets/pose_decoder.h"
 
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
 
 namespace rcvc_depth {
 namespace core {

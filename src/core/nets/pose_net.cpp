@@ -1,7 +1,8 @@
 #include "rcvc_depth/core/nets/pose_net.h"
 
-#include "rcvc_depth/core/nets/layout.h"
-#include "rcvc_depth/core/pose.h"
+#include "rcvc_depth/core/geometry/pose.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
+#include "rcvc_depth/core/switches.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -62,7 +63,7 @@ std::map<int, torch::Tensor> PoseNetImpl::transforms(const torch::Tensor& target
 }
 
 bool PoseNetImpl::takes_inference_path() const {
-  return onednn_inference_enabled() && !torch::GradMode::is_enabled() && !is_training() &&
+  return switches().onednn_inference && !torch::GradMode::is_enabled() && !is_training() &&
          !encoder->is_training() && !decoder->is_training();
 }
 

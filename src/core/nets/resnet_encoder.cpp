@@ -3,7 +3,7 @@
 #include <stdexcept>
 #include <string>
 
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
 
 namespace rcvc_depth {
 namespace core {

@@ -24,10 +24,6 @@ torch::Tensor ssim(const torch::Tensor& x, const torch::Tensor& y);
 // the consistency, the identity reprojection), CPU float, H and W >= 2: in one pass over
 // the pixels (the composite's values to float rounding) unless switched off here.
 torch::Tensor reprojection_loss(const torch::Tensor& pred, const torch::Tensor& target);
-inline std::atomic<bool>& one_pass_reprojection_enabled() {
-  static std::atomic<bool> on{true};
-  return on;
-}
 
 // Edge-aware smoothness of a disparity [B, 1, h, w] against the image at the same size:
 // mean |d_x disp*| e^{-|d_x I|} + mean |d_y disp*| e^{-|d_y I|}, disp* = disp / mean(disp).

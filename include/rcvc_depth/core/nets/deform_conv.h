@@ -8,13 +8,10 @@
 
 #include <atomic>
 
+#include "rcvc_depth/core/switches.h"
+
 namespace rcvc_depth {
 namespace core {
-
-inline std::atomic<bool>& direct_deform_enabled() {
-  static std::atomic<bool> on{true};
-  return on;
-}
 
 // input [B, C, H, W], offset [B, 2*G*kh*kw, Ho, Wo], weight [O, C, kh, kw], bias [O] or
 // undefined. G (deformable groups) = offset.size(1) / (2*kh*kw); channel c uses group
@@ -29,7 +26,7 @@ inline std::atomic<bool>& direct_deform_enabled() {
 // backward the peak is about 4x that matrix. Where no gradient is needed (grad mode off,
 // or no argument requiring one) on CPU, the sampled matrix is built in one pass instead
 // (each sample point's corners and weights once for its group's channels) and multiplied
-// with the weight; the result then has channels-last memory. direct_deform_enabled()
+// with the weight; the result then has channels-last memory. switches().direct_deform
 // off gives the grid_sample path everywhere (the tests' and benches' reference).
 torch::Tensor deform_conv2d(const torch::Tensor& input, const torch::Tensor& offset,
                             const torch::Tensor& weight, const torch::Tensor& bias,

@@ -9,29 +9,23 @@
 #include <cstdint>
 #include <vector>
 
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
+#include "rcvc_depth/core/switches.h"
 
 namespace rcvc_depth {
 namespace core {
 
 // The disparity heads (3x3 convolutions to one channel) on the inference path. oneDNN blocks
-// output channels by 16, so a one-channel head costs it the arithmetic of sixteen: measured
-// here at ~10 GFLOP/s, 3.7 ms of a 640x192 forward for the 16 -> 1 head at full resolution.
-// This kernel reads the channels-last padded input directly (each kernel row of a pixel is
+// output channels by 16, so a one-channel head costs it the arithmetic of sixteen. This
+// kernel reads the channels-last padded input directly (each kernel row of a pixel is
 // 3 x C contiguous values, dotted with the weight's row in the same order), four pixels at a
-// time, and runs 5-6x faster (docs/speed.md). It applies where the inference path's other
-// convolutions take oneDNN (onednn_inference_enabled(), grad mode off, CPU float), to input
+// time, and is several times faster (docs/speed.md). It applies where the inference path's other
+// convolutions take oneDNN (switches().onednn_inference, grad mode off, CPU float), to input
 // channels a multiple of 8, on a CPU with AVX2 and FMA. Off: the heads go through PackedConv
 // like every other convolution (the benchmarks' "before", the parity tests).
-inline std::atomic<bool>& one_channel_kernel_enabled() {
-  static std::atomic<bool> on{true};
-  return on;
-}
+// (switches().one_channel_kernel, core/switches.h)
 // Heads run by that kernel in this process (tests count them beside PackedConv's runs).
-inline std::atomic<int64_t>& one_channel_kernel_runs() {
-  static std::atomic<int64_t> n{0};
-  return n;
-}
+std::atomic<int64_t>& one_channel_kernel_runs();
 
 // Reflection pad 1 + 3x3 convolution ("pad", "conv").
 class Conv3x3Impl : public torch::nn::Module {

@@ -17,9 +17,10 @@
 #include <array>
 #include <vector>
 
-#include "rcvc_depth/core/forward_memo.h"
+#include "rcvc_depth/core/adapt/forward_memo.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
 #include "rcvc_depth/core/nets/deform_conv.h"
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/switches.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -81,7 +82,7 @@ class OffsetNetImpl : public torch::nn::Module {
                                    bool normalise = true, InputMemo<torch::Tensor>* memo = nullptr);
 
   const OffsetNetOptions& options() const { return options_; }
-  // Eval mode, grad mode off and onednn_inference_enabled(): extract and align run their
+  // Eval mode, grad mode off and switches().onednn_inference: extract and align run their
   // convolutions through inference_conv2d (oneDNN at every size), activations in place;
   // the module forward's values up to convolution rounding. Otherwise the module forward.
   bool takes_inference_path() const;

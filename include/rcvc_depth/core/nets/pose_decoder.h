@@ -7,7 +7,7 @@
 #include <utility>
 #include <vector>
 
-#include "rcvc_depth/core/nets/layout.h"
+#include "rcvc_depth/core/nets/conv_kernels.h"
 
 namespace rcvc_depth {
 namespace core {

@@ -7,9 +7,10 @@
 #include <map>
 #include <vector>
 
-#include "rcvc_depth/core/forward_memo.h"
+#include "rcvc_depth/core/adapt/forward_memo.h"
 #include "rcvc_depth/core/nets/pose_decoder.h"
 #include "rcvc_depth/core/nets/resnet_encoder.h"
+#include "rcvc_depth/core/switches.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -31,7 +32,7 @@ class PoseNetImpl : public torch::nn::Module {
                                           InputMemo<PoseParameters>* memo = nullptr);
 
   // (axisangle, translation) [B, 2, 1, 3] of an image pair [B, 6, H, W] (transform's
-  // input). In eval mode with grad mode off, while onednn_inference_enabled(), the
+  // input). In eval mode with grad mode off, while switches().onednn_inference, the
   // inference path (ResnetEncoder/PoseDecoder::forward_inference: folded batch norm,
   // retaken whenever the weights changed; oneDNN convolutions, channels-last): the
   // module forward's values up to convolution rounding. Otherwise the module forward.

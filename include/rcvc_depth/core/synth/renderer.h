@@ -6,7 +6,7 @@
 #include <opencv2/core.hpp>
 #include <vector>
 
-#include "rcvc_depth/core/pinhole.h"
+#include "rcvc_depth/core/geometry/pinhole.h"
 #include "rcvc_depth/core/synth/scene.h"
 
 namespace rcvc_depth {
