@@ -232,16 +232,17 @@ TEST(ShippedModels, PoseNetsBeatAssumingNoRotation) {
   }
 }
 
-// docs/training.md's figures on the real frames (median-scaled, Garg crop), pinned: another
-// domain (a real camera and city; trained on rcvc_synth only), so the model beats constant
-// depth on one frame of three; but no pixel sits at the floor or ceiling any more.
+// docs/training.md's figures on the real frames (median-scaled, Garg crop), pinned: the
+// model has seen two real drives (the KITTI odometry clips) beside the synthetic towns and
+// beats constant depth on two frames of three (the previous, synthetic-only model on one);
+// no pixel sits at the floor or ceiling.
 TEST(ShippedModels, MetricModelOnTheRealKittiFrames) {
   configure_threads(0);
   DepthModel model = DepthModel::load(kModels + "default_metric.rcvc");
   EvalOptions o;
   o.garg_crop = true;
   const std::map<std::string, double> documented = {
-      {"000000", 0.4623}, {"000001", 0.2154}, {"000002", 0.5309}};
+      {"000000", 0.2456}, {"000001", 0.2240}, {"000002", 0.5804}};
   for (const auto& [id, value] : documented) {
     const cv::Mat image = cv::imread(kObject + "image_2/" + id + ".png", cv::IMREAD_COLOR);
     ASSERT_FALSE(image.empty()) << id;
@@ -255,7 +256,7 @@ TEST(ShippedModels, MetricModelOnTheRealKittiFrames) {
     std::printf("KITTI object %s: abs_rel %.4f, constant depth %.4f, saturated %.4f\n", id.c_str(),
                 ours, flat, saturated_share(pred, model.card()));
     EXPECT_NEAR(ours, value, 2e-3) << id;
-    EXPECT_EQ(ours < flat, id == "000001") << id;
+    EXPECT_EQ(ours < flat, id != "000002") << id;
     EXPECT_LT(saturated_share(pred, model.card()), 0.02) << id;
   }
 }
