@@ -16,6 +16,7 @@
 
 using namespace rcvc_depth::core;
 using namespace rcvc_depth::core::synth;
+using namespace rcvc_depth::core::kitti;
 namespace fs = std::filesystem;
 
 namespace {
