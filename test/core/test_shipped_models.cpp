@@ -109,8 +109,8 @@ TownScore score_on_unseen_town(const std::string& name, bool median_scaling) {
 TEST(ShippedModels, MetricModelGivesMetresOnAnUnseenTown) {
   configure_threads(0);
   const TownScore t = score_on_unseen_town("default_metric.rcvc", false);
-  EXPECT_LT(t.metrics.abs_rel, 0.16);  // measured 0.1345
-  EXPECT_GT(t.metrics.a1, 0.78);       // measured 0.806
+  EXPECT_LT(t.metrics.abs_rel, 0.16);  // measured 0.1217
+  EXPECT_GT(t.metrics.a1, 0.78);       // measured 0.846
   EXPECT_LT(t.saturated, 0.02);
 }
 
