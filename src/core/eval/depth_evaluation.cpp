@@ -52,45 +52,34 @@ struct Totals {
 void report(const DepthEvalConfig& c, const std::string& split_file, size_t frames,
             const EvalOptions& opt, const DepthModel* model, const CameraHeightScale* height,
             Totals& t) {
-  const std::string& model_path = c.model_path;
-  const std::string& protocol = c.protocol;
-  const std::string& crop = c.crop;
-  const std::string& preprocess = c.preprocess;
-  const std::string& json_path = c.json_path;
-  const bool constant = c.constant, per_frame = c.per_frame;
-  const double camera_height = c.camera_height;
-  auto& groups = t.groups;
-  const double floor_px = t.floor_px, ceiling_px = t.ceiling_px, all_px = t.all_px;
-  const double spread_pred = t.spread_pred, spread_gt = t.spread_gt;
-  const int spread_n = t.spread_n;
-  const std::vector<double>& ratios = t.ratios;
-  const std::string what = constant ? std::string("constant depth") : model_path;
-  const char* crop_note = protocol == "eigen" || crop == "garg"
+  const std::string what = c.constant ? std::string("constant depth") : c.model_path;
+  const char* crop_note = c.protocol == "eigen" || c.crop == "garg"
                               ? "garg"
                               : (t.any_garg ? "garg (KITTI-size frames)" : "none");
-  const char* mask_note = protocol == "kitti-depth" ? "gt > 0" : "gt in (1e-3, 80) m";
+  const char* mask_note = c.protocol == "kitti-depth" ? "gt > 0" : "gt in (1e-3, 80) m";
   // Monodepth2's preprocessing is named; the default's line is as it always was.
   const std::string pre_note =
-      !constant && preprocess != "default" ? ", preprocess " + preprocess : "";
+      !c.constant && c.preprocess != "default" ? ", preprocess " + c.preprocess : "";
   std::printf(
       "rcvc_eval: %s on %s (%zu frames), median scaling %s, protocol %s (%s, crop %s)%s\n\n",
-      what.c_str(), split_file.c_str(), frames, opt.median_scaling ? "on" : "off", protocol.c_str(),
-      mask_note, crop_note, pre_note.c_str());
+      what.c_str(), split_file.c_str(), frames, opt.median_scaling ? "on" : "off",
+      c.protocol.c_str(), mask_note, crop_note, pre_note.c_str());
   std::printf("| subset | frames | abs_rel | sq_rel | rmse | rmse_log | a1 | a2 | a3 |\n");
   std::printf("|---|---|---|---|---|---|---|---|---|\n");
   std::ostringstream json;
   json << "{\n  \"model\": \"" << what << "\",\n  \"split\": \"" << split_file << "\",\n"
-       << "  \"protocol\": \"" << protocol << "\",\n"
-       << (pre_note.empty() ? "" : "  \"preprocess\": \"" + preprocess + "\",\n")
+       << "  \"protocol\": \"" << c.protocol << "\",\n"
+       << (pre_note.empty() ? "" : "  \"preprocess\": \"" + c.preprocess + "\",\n")
        << "  \"median_scaling\": " << (opt.median_scaling ? "true" : "false")
        << ",\n  \"subsets\": {";
   bool first = true;
   for (const char* name : {"all", "motion", "static"}) {
-    if (!groups.count(name)) continue;
-    const DepthMetrics m = mean_metrics(groups[name]);
+    if (!t.groups.count(name)) continue;
+    const DepthMetrics m = mean_metrics(t.groups[name]);
     std::printf("| %s | %zu | %.4f | %.4f | %.3f | %.4f | %.3f | %.3f | %.3f |\n", name,
-                groups[name].size(), m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, m.a1, m.a2, m.a3);
-    json << (first ? "" : ",") << "\n    \"" << name << "\": {\"frames\": " << groups[name].size();
+                t.groups[name].size(), m.abs_rel, m.sq_rel, m.rmse, m.rmse_log, m.a1, m.a2, m.a3);
+    json << (first ? "" : ",") << "\n    \"" << name
+         << "\": {\"frames\": " << t.groups[name].size();
     const auto v = m.values();
     for (size_t i = 0; i < v.size(); ++i)
       json << ", \"" << DepthMetrics::names()[i] << "\": " << v[i];
@@ -98,29 +87,29 @@ void report(const DepthEvalConfig& c, const std::string& split_file, size_t fram
     first = false;
   }
   json << "\n  }";
-  if (all_px > 0) {
+  if (t.all_px > 0) {
     std::printf(
         "\ndepth floor / ceiling (within 1 %% of %g / %g): %.2f %% / %.2f %% of the pixels\n",
-        model->card().min_depth, model->card().max_depth, 100 * floor_px / all_px,
-        100 * ceiling_px / all_px);
-    json << ",\n  \"floor_share\": " << floor_px / all_px
-         << ",\n  \"ceiling_share\": " << ceiling_px / all_px;
+        model->card().min_depth, model->card().max_depth, 100 * t.floor_px / t.all_px,
+        100 * t.ceiling_px / t.all_px);
+    json << ",\n  \"floor_share\": " << t.floor_px / t.all_px
+         << ",\n  \"ceiling_share\": " << t.ceiling_px / t.all_px;
   }
-  if (spread_n > 0) {
+  if (t.spread_n > 0) {
     std::printf("depth p95/p5 (mean over frames): predicted %.2f, ground truth %.2f\n",
-                spread_pred / spread_n, spread_gt / spread_n);
-    json << ",\n  \"p95_p5_pred\": " << spread_pred / spread_n
-         << ",\n  \"p95_p5_gt\": " << spread_gt / spread_n;
+                t.spread_pred / t.spread_n, t.spread_gt / t.spread_n);
+    json << ",\n  \"p95_p5_pred\": " << t.spread_pred / t.spread_n
+         << ",\n  \"p95_p5_gt\": " << t.spread_gt / t.spread_n;
   }
-  const RatioSummary rs = summarize_ratios(ratios);  // as Monodepth2 prints them
-  if (opt.median_scaling && !ratios.empty())
+  const RatioSummary rs = summarize_ratios(t.ratios);  // as Monodepth2 prints them
+  if (opt.median_scaling && !t.ratios.empty())
     json << ",\n  \"median_ratio\": " << rs.median << ",\n  \"ratio_spread\": " << rs.spread;
   if (height)
     json << ",\n  \"ground_fits_accepted\": " << height->valid_fits()
          << ",\n  \"ground_fits\": " << height->valid_fits() + height->rejected_fits()
          << ",\n  \"camera_height_scale\": " << height->scale();
   json << "\n}\n";
-  if (opt.median_scaling && !ratios.empty()) {
+  if (opt.median_scaling && !t.ratios.empty()) {
     std::printf("\nmedian scaling ratio: median %.3f, std(ratios / median) %.3f\n", rs.median,
                 rs.spread);
   }
@@ -130,14 +119,14 @@ void report(const DepthEvalConfig& c, const std::string& split_file, size_t fram
     std::printf(
         "\ncamera_height %.2f m: ground fits accepted %ld of %ld (%.1f %%), scale %.4f (median "
         "of the last %d valid fits) against the true %.4f (%+.1f %%)\n",
-        camera_height, height->valid_fits(), n, n > 0 ? 100.0 * height->valid_fits() / n : 0.0,
+        c.camera_height, height->valid_fits(), n, n > 0 ? 100.0 * height->valid_fits() / n : 0.0,
         height->scale(), height->config().window, truth, 100.0 * (height->scale() / truth - 1));
   }
-  if (per_frame) {
+  if (c.per_frame) {
     std::printf("\n| frame | abs_rel | a1 | median-scaling ratio |\n|---|---|---|---|\n%s",
                 t.frame_lines.c_str());
   }
-  if (!json_path.empty()) kitti::write_text_atomic(json_path, json.str());
+  if (!c.json_path.empty()) kitti::write_text_atomic(c.json_path, json.str());
 }
 
 }  // namespace
@@ -235,22 +224,11 @@ void evaluate_poses(const std::string& model_path, const std::string& root,
 }
 
 void run_depth_evaluation(const DepthEvalConfig& c) {
-  const std::string& model_path = c.model_path;
-  const std::string& root = c.root;
-  const std::string& split = c.split;
-  const std::string& gt_kind = c.gt_kind;
-  const std::string& median = c.median;
-  const std::string& crop = c.crop;
-  const std::string& protocol = c.protocol;
-  const std::string& preprocess = c.preprocess;
-  const std::string& save_dir = c.save_dir;
-  const double scale = c.scale, camera_height = c.camera_height;
-  const bool constant = c.constant, per_frame = c.per_frame;
-  const bool object = gt_kind == "kitti-object";
-  std::string split_file = fs::path(split).is_absolute() ? split : root + "/" + split;
+  const bool object = c.gt_kind == "kitti-object";
+  std::string split_file = fs::path(c.split).is_absolute() ? c.split : c.root + "/" + c.split;
   std::vector<kitti::SplitEntry> entries;
   if (object) {  // every image of image_2/, named by its id
-    split_file = root + "/image_2";
+    split_file = c.root + "/image_2";
     std::vector<std::string> ids;
     for (const auto& f : fs::directory_iterator(split_file)) {
       if (f.path().extension() == ".png") ids.push_back(f.path().stem().string());
@@ -267,42 +245,32 @@ void run_depth_evaluation(const DepthEvalConfig& c) {
   }
   std::unique_ptr<DepthModel> model;
   EvalOptions opt;
-  opt.scale = scale;
+  opt.scale = c.scale;
   opt.median_scaling = true;
-  if (!constant) {
-    model = std::make_unique<DepthModel>(DepthModel::load(model_path));
-    model->set_resize_mode(parse_resize(preprocess));
-    if (median == "auto") opt.median_scaling = !model->card().metric;
+  if (!c.constant) {
+    model = std::make_unique<DepthModel>(DepthModel::load(c.model_path));
+    model->set_resize_mode(parse_resize(c.preprocess));
+    if (c.median == "auto") opt.median_scaling = !model->card().metric;
   }
-  if (median == "on") opt.median_scaling = true;
-  if (median == "off") opt.median_scaling = false;
-  if (!save_dir.empty()) fs::create_directories(save_dir);
+  if (c.median == "on") opt.median_scaling = true;
+  if (c.median == "off") opt.median_scaling = false;
+  if (!c.save_dir.empty()) fs::create_directories(c.save_dir);
 
   std::unique_ptr<CameraHeightScale> height;
   PinholeIntrinsics height_K;
-  if (camera_height > 0) {
+  if (c.camera_height > 0) {
     if (object) throw std::invalid_argument("--camera-height needs a KITTI raw layout (--data)");
     GroundPlaneConfig g;
-    g.camera_height = camera_height;
+    g.camera_height = c.camera_height;
     height = std::make_unique<CameraHeightScale>(g);
   }
   Totals t;
-  auto& groups = t.groups;
-  auto& frame_lines = t.frame_lines;
-  auto& any_garg = t.any_garg;
-  auto& ratios = t.ratios;
-  auto& floor_px = t.floor_px;
-  auto& ceiling_px = t.ceiling_px;
-  auto& all_px = t.all_px;
-  auto& spread_pred = t.spread_pred;
-  auto& spread_gt = t.spread_gt;
-  auto& spread_n = t.spread_n;
   for (size_t k = 0; k < entries.size(); ++k) {
     const kitti::SplitEntry& e = entries[k];
-    const std::string drive = root + "/" + e.folder;
+    const std::string drive = c.root + "/" + e.folder;
     const std::string cam = e.side == 'r' ? "image_03" : "image_02";
     cv::Mat gt;
-    if (gt_kind == "png") {
+    if (c.gt_kind == "png") {
       const std::string p =
           drive + "/proj_depth/groundtruth/" + cam + "/" + frame_file(e.frame, "png");
       const cv::Mat png = cv::imread(p, cv::IMREAD_UNCHANGED);
@@ -310,53 +278,53 @@ void run_depth_evaluation(const DepthEvalConfig& c) {
         throw std::runtime_error(p + ": missing or not a 16-bit depth PNG");
       gt = kitti::kitti_png_to_depth(png);
     }
-    const std::string img_path = object ? root + "/image_2/" + e.folder + ".png"
+    const std::string img_path = object ? c.root + "/image_2/" + e.folder + ".png"
                                         : drive + "/" + cam + "/data/" + frame_file(e.frame, "png");
     const cv::Mat image = cv::imread(img_path, cv::IMREAD_COLOR);
     if (image.empty()) throw std::runtime_error(img_path + ": cannot read image");
     if (object) {
       gt = kitti::velodyne_depth(
-          kitti::read_velodyne(root + "/velodyne/" + e.folder + ".bin"),
-          kitti::read_kitti_object_calib(root + "/calib/" + e.folder + ".txt"), image.cols,
+          kitti::read_velodyne(c.root + "/velodyne/" + e.folder + ".bin"),
+          kitti::read_kitti_object_calib(c.root + "/calib/" + e.folder + ".txt"), image.cols,
           image.rows);
-    } else if (gt_kind == "velodyne") {
+    } else if (c.gt_kind == "velodyne") {
       const std::string date = e.folder.substr(0, e.folder.find('/'));
       gt = kitti::velodyne_depth(
           kitti::read_velodyne(drive + "/velodyne_points/data/" + frame_file(e.frame, "bin")),
-          kitti::read_raw_velodyne_calib(root + "/" + date), image.cols, image.rows);
+          kitti::read_raw_velodyne_calib(c.root + "/" + date), image.cols, image.rows);
     }
-    // Per image: a KITTI-size frame does not turn the crop on for the frames after it.
-    if (protocol == "eigen") {  // Monodepth2's eigen split: 1e-3..80 m and the Garg crop
+    // Per image: a KITTI-size frame does not turn the c.crop on for the frames after it.
+    if (c.protocol == "eigen") {  // Monodepth2's eigen c.split: 1e-3..80 m and the Garg c.crop
       opt.garg_crop = true;
-    } else if (protocol == "kitti-depth") {  // its other splits: gt > 0, no crop
+    } else if (c.protocol == "kitti-depth") {  // its other splits: gt > 0, no c.crop
       opt.garg_crop = false;
       opt.range_mask = false;
     } else {
-      opt.garg_crop = crop == "garg" || (crop == "auto" && gt.cols >= 1000);
+      opt.garg_crop = c.crop == "garg" || (c.crop == "auto" && gt.cols >= 1000);
     }
-    any_garg = any_garg || opt.garg_crop;
+    t.any_garg = t.any_garg || opt.garg_crop;
     cv::Mat pred;
-    if (constant) {
+    if (c.constant) {
       pred = cv::Mat(gt.size(), CV_32FC1, cv::Scalar(1.0f));
     } else {
       const DepthOutput out = model->infer(image, ColorOrder::kBGR);
       pred = tensor_to_mat(out.depth[0][0]);
       const ModelCard& card = model->card();
-      floor_px += cv::countNonZero(pred < float(card.min_depth * 1.01));
-      ceiling_px += cv::countNonZero(pred > float(card.max_depth * 0.99));
-      all_px += double(pred.total());
+      t.floor_px += cv::countNonZero(pred < float(card.min_depth * 1.01));
+      t.ceiling_px += cv::countNonZero(pred > float(card.max_depth * 0.99));
+      t.all_px += double(pred.total());
       const double sp = depth_spread(pred), sg = depth_spread(gt);
       if (sp > 0 && sg > 0) {
-        spread_pred += sp;
-        spread_gt += sg;
-        ++spread_n;
+        t.spread_pred += sp;
+        t.spread_gt += sg;
+        ++t.spread_n;
       }
     }
-    if (height && !constant) {  // the model's own depth, at its size, as the nodelet fits it
+    if (height && !c.constant) {  // the model's own depth, at its size, as the nodelet fits it
       if (!height_K.valid()) {
         const std::string date = e.folder.substr(0, e.folder.find('/'));
         const torch::Tensor Kn = kitti::read_normalised_intrinsics(
-            root + "/" + date + "/calib_cam_to_cam.txt", e.side == 'r' ? 'r' : 'l');
+            c.root + "/" + date + "/calib_cam_to_cam.txt", e.side == 'r' ? 'r' : 'l');
         height_K.width = pred.cols;
         height_K.height = pred.rows;
         height_K.fx = Kn[0][0].item<double>() * pred.cols;
@@ -367,21 +335,21 @@ void run_depth_evaluation(const DepthEvalConfig& c) {
       height->update(pred, height_K, image);
     }
     const ImageEval r = evaluate_image(gt, pred, opt);
-    groups["all"].push_back(r);
-    if (!e.tag.empty()) groups[e.tag].push_back(r);
-    ratios.push_back(r.ratio);
-    if (per_frame) {
-      frame_lines += "| " + (object ? e.folder : e.folder + " " + std::to_string(e.frame)) + " | " +
-                     std::to_string(r.metrics.abs_rel) + " | " + std::to_string(r.metrics.a1) +
-                     " | " + std::to_string(r.ratio) + " |\n";
+    t.groups["all"].push_back(r);
+    if (!e.tag.empty()) t.groups[e.tag].push_back(r);
+    t.ratios.push_back(r.ratio);
+    if (c.per_frame) {
+      t.frame_lines += "| " + (object ? e.folder : e.folder + " " + std::to_string(e.frame)) +
+                       " | " + std::to_string(r.metrics.abs_rel) + " | " +
+                       std::to_string(r.metrics.a1) + " | " + std::to_string(r.ratio) + " |\n";
     }
-    if (!save_dir.empty() && !constant) {
+    if (!c.save_dir.empty() && !c.constant) {
       cv::Mat big;
       cv::resize(pred, big, image.size(), 0, 0, cv::INTER_LINEAR);
       const cv::Mat colour = colorize_inverse_depth(big, 0, 0, true);  // the nodelet's view
       cv::Mat both;
       cv::vconcat(image, colour, both);
-      kitti::write_png_atomic(save_dir + "/" + std::to_string(k) + ".png", both);
+      kitti::write_png_atomic(c.save_dir + "/" + std::to_string(k) + ".png", both);
     }
     std::fprintf(stderr, "\r%zu/%zu", k + 1, entries.size());
   }
