@@ -33,14 +33,34 @@
 # Threads: RCVC_TRAIN_THREADS (default: all cores). Seeds: RCVC_ABLATION_SEEDS (default
 # "0 1 2"). Folder: RCVC_ABLATION_DIR (default build/ablation). Binaries: a frozen copy in
 # <folder>/bin.
+#
+# One piece (issue: the ablation in pieces that each fit a working day):
+#   nohup nice -n 10 scripts/ablation.sh --seed N [--minutes M] > build/ablation/seedN.out 2>&1 &
+# runs one seed with known poses: its 600-step warm-up and the five arms to step 1000, scored
+# at steps 650, 800 and 1000, and writes the piece's scores (not its checkpoints) to
+# docs/ablation/seedN.json (scripts/ablation_table.py --write-piece). Before it trains it
+# times a few steps of the baseline and of + DFA + VDA and one scoring on this machine, and
+# stops, saying so, when the rest of the piece would not end within M minutes (default 170:
+# a working day less what the build takes). RCVC_ABLATION_FORCE=1 runs it anyway.
 set -euo pipefail
 {  # read whole before it runs: editing this file does not change a running ablation
 source "$(dirname "$0")/env.sh"
 cd "$RCVC_ROOT"
+piece="" minutes=170
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --seed) piece="$2"; shift 2 ;;
+    --minutes) minutes="$2"; shift 2 ;;
+    *) echo "ablation.sh: unknown argument $1 (--seed N [--minutes M])" >&2; exit 2 ;;
+  esac
+done
 threads="${RCVC_TRAIN_THREADS:-0}"
 seeds="${RCVC_ABLATION_SEEDS:-0 1 2}"
 poses="${RCVC_ABLATION_POSES:-dataset posenet}"
 stages="${RCVC_ABLATION_STAGES:-650 700 800 900 1000 1250 1500}"
+if [ -n "$piece" ]; then  # one seed, known poses, to step 1000
+  seeds="$piece" poses="dataset" stages="${RCVC_ABLATION_STAGES:-650 800 1000}"
+fi
 abl="${RCVC_ABLATION_DIR:-build/ablation}"
 arms="baseline dfa vda dfa_vda pc"
 # The recipe's cross-view warm-up and its last step with w_df = 0.005 (other values: for a
@@ -102,6 +122,76 @@ evaluate() {  # run dir, stage: rcvc_eval JSON files in <run>/eval/<stage>_<data
     done
   done
 }
+
+last_stage=$(echo $stages | tr ' ' '\n' | tail -n 1)
+n_stages=$(echo $stages | wc -w)
+
+calibrate() {  # seconds a step of the baseline and of + DFA + VDA, and of one scoring
+  local c="$abl/calibration" arm
+  rm -rf "$c" && mkdir -p "$c"
+  for arm in baseline dfa_vda; do
+    # shellcheck disable=SC2046
+    "$frozen/rcvc_train" --config config/train_metric.yaml --seed "$piece" --out "$c/$arm" \
+      --threads "$threads" --max-steps 8 --checkpoint-every 8 --keep-every 0 --log-every 1 \
+      --cross-view-warmup 0 $(arm_flags "$arm") > "$c/$arm.out" 2>&1
+  done
+  local t0 t1
+  t0=$(date +%s.%N)
+  "$frozen/rcvc_eval" --model "$c/baseline/checkpoint.rcvc" --data build/data/synth \
+    --threads "$threads" --median-scaling on --json "$c/eval.json" > /dev/null 2>> "$c/eval.out"
+  t1=$(date +%s.%N)
+  /usr/bin/python3 - "$c/baseline/log.csv" "$c/dfa_vda/log.csv" "$t0" "$t1" <<'PY'
+import statistics, sys
+def per_step(path):  # median seconds a step, the first two steps (start-up) left out
+    rows = [l.strip().split(",") for l in open(path)]
+    i, j = rows[0].index("step"), rows[0].index("seconds")
+    r = [(int(x[i]), float(x[j])) for x in rows[1:] if len(x) > j]
+    d = [(t1 - t0) / (s1 - s0) for (s0, t0), (s1, t1) in zip(r, r[1:]) if s0 >= 2 and s1 > s0]
+    return statistics.median(d)
+print("%.3f %.3f %.1f" % (per_step(sys.argv[1]), per_step(sys.argv[2]),
+                          float(sys.argv[4]) - float(sys.argv[3])))
+PY
+}
+
+check_time() {  # the rest of the piece against the minutes left
+  local times base full ev
+  times=$(calibrate) || { echo "ablation.sh: the timing run failed (see $abl/calibration)" >&2; exit 1; }
+  read -r base full ev <<< "$times"
+  /usr/bin/python3 - "$base" "$full" "$ev" "$minutes" "$warmup" "$last_stage" "$n_stages" \
+    "$(step_of "$abl/s$piece/warmup")" \
+    "$(for a in $arms; do echo -n "$(step_of "$abl/s$piece/$a") "; done)" <<'PY'
+import sys
+base, full, ev, minutes = map(float, sys.argv[1:5])
+warmup, last, n_stages, done_w = map(int, sys.argv[5:9])
+done = [int(x) for x in sys.argv[9].split()]
+# + DFA and + VDA cost about half of what both add; + PC about a fifth of it.
+cost = {"baseline": base, "dfa": (base + full) / 2, "vda": (base + full) / 2,
+        "dfa_vda": full, "pc": base + 0.2 * (full - base)}
+secs = max(0, warmup - done_w) * base
+for (arm, t), d in zip(cost.items(), done):
+    secs += max(0, last - max(d, warmup)) * t
+secs += 5 * n_stages * 6 * ev / 2 * 1.1  # six scorings a checkpoint (synth is the largest)
+need = secs / 60
+print("ablation.sh: on this machine a step takes %.2f s (baseline) and %.2f s (+ DFA + VDA), "
+      "a scoring %.0f s: the rest of the piece needs about %.0f minutes, %.0f are left"
+      % (base, full, ev, need, minutes))
+sys.exit(0 if need <= minutes else 3)
+PY
+}
+
+if [ -n "$piece" ]; then
+  # The code the piece runs: the commit when it starts (and whether the tree differed).
+  commit="$(git rev-parse HEAD)$(git diff --quiet HEAD -- . ':!docs' || echo ' with changes')"
+  progress "piece: seed $piece, known poses, stages $stages, commit $commit"
+  if ! check_time; then
+    if [ "${RCVC_ABLATION_FORCE:-0}" = 1 ]; then
+      progress "piece: it may not end in the time left; RCVC_ABLATION_FORCE=1 runs it anyway"
+    else
+      progress "piece: stopped before training: it would not end in the time left (--minutes)"
+      exit 3
+    fi
+  fi
+fi
 
 # Warm-ups: the first 600 steps every arm of a seed shares.
 for seed in $seeds; do
@@ -178,6 +268,13 @@ for stage in $stages; do
   } > "$abl/inference.txt.tmp" && mv "$abl/inference.txt.tmp" "$abl/inference.txt"
   table
 done
+if [ -n "$piece" ]; then  # the piece's scores, committed (its checkpoints are not)
+  mkdir -p docs/ablation
+  /usr/bin/python3 scripts/ablation_table.py "$abl" --warmup "$warmup" --seed "$piece" \
+    --write-piece "docs/ablation/seed$piece.json" --config config/train_metric.yaml \
+    --threads "$threads" --df-switch "$df_switch" --commit "$commit"
+  progress "piece: docs/ablation/seed$piece.json written"
+fi
 progress "done"
 exit 0
 }

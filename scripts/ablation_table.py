@@ -1,10 +1,14 @@
 #!/usr/bin/env python3
 """The ablation's tables (Markdown) from the runs of scripts/ablation.sh.
 
-    scripts/ablation_table.py [ABLATION_DIR] [--stage N] [--warmup N]
+    scripts/ablation_table.py [ABLATION_DIR | PIECES_DIR] [--stage N] [--warmup N]
+    scripts/ablation_table.py ABLATION_DIR --seed N --write-piece OUT.json [--config F]
 
 Reads <dir>/s<seed>/<arm>/eval/<stage>_<town>_<metres|median>.json (rcvc_eval) and each
-run's log.csv. The stage is the last one every run of every arm was scored at (or --stage).
+run's log.csv, or, where the folder holds seed<N>.json files, the committed pieces that
+scripts/ablation.sh --seed N wrote (docs/ablation: one seed's scores and step times each;
+--write-piece writes one from a run folder). The stage is the last one every run of every
+arm was scored at (or --stage).
 Prints, per arm, mean +- standard deviation over the seeds of every metric (synthetic test
 split all / motion / static, the unseen town, in metres and median-scaled), each arm's
 difference to the baseline paired by seed (a seed's arms share its warm-up) with its
@@ -86,14 +90,133 @@ class Ablation:
         sets = [self.stages_of(s, a) for s in self.seeds for a, _ in ARMS]
         return sorted(set.intersection(*sets)) if sets and all(sets) else []
 
+    def score(self, seed, arm, stage, town, scaling):
+        p = os.path.join(self.run(seed, arm), "eval", "%d_%s_%s.json" % (stage, town, scaling))
+        return load(p) if os.path.exists(p) else None
+
     def scores(self, arm, stage, town, scaling):
         """One rcvc_eval JSON per seed (seeds missing it are left out)."""
-        out = {}
-        for s in self.seeds:
-            p = os.path.join(self.run(s, arm), "eval", "%d_%s_%s.json" % (stage, town, scaling))
-            if os.path.exists(p):
-                out[s] = load(p)
-        return out
+        out = {s: self.score(s, arm, stage, town, scaling) for s in self.seeds}
+        return {s: v for s, v in out.items() if v is not None}
+
+    def step_seconds(self, seed, arm, warmup):
+        p = os.path.join(self.run(seed, arm), "log.csv")
+        return step_seconds(p, warmup) if os.path.exists(p) else float("nan")
+
+    def constant(self, town):
+        p = os.path.join(self.folder, "constant", "%s_median.json" % town)
+        return load(p) if os.path.exists(p) else None
+
+    def inference(self):
+        p = os.path.join(self.folder, "inference.txt")
+        if not os.path.exists(p):
+            return None
+        with open(p) as f:
+            return f.read().strip()
+
+
+class Pieces(Ablation):
+    """The committed pieces (docs/ablation/seed<N>.json), one seed each, known poses."""
+
+    def __init__(self, folder, prefix=""):
+        self.folder = folder
+        self.prefix = prefix
+        self.pieces = {}
+        for p in sorted(glob.glob(os.path.join(folder, "seed*.json"))):
+            d = load(p)
+            if d.get("poses", "dataset") == ("dataset" if prefix == "" else prefix.rstrip("_")):
+                self.pieces[int(d["seed"])] = d
+        self.seeds = sorted(self.pieces)
+
+    def stages_of(self, seed, arm):
+        arms = self.pieces[seed]["arms"]
+        return {int(k) for k in arms[arm]["scores"]} if arm in arms else set()
+
+    def score(self, seed, arm, stage, town, scaling):
+        try:
+            return self.pieces[seed]["arms"][arm]["scores"][str(stage)][town][scaling]
+        except KeyError:
+            return None
+
+    def step_seconds(self, seed, arm, warmup):
+        return float(self.pieces[seed]["arms"].get(arm, {}).get("step_seconds", float("nan")))
+
+    def constant(self, town):
+        for d in self.pieces.values():
+            if town in d.get("constant", {}):
+                return d["constant"][town]
+        return None
+
+    def inference(self):
+        return None
+
+
+def open_ablation(folder, prefix):
+    if glob.glob(os.path.join(folder, "seed*.json")):
+        return Pieces(folder, prefix)
+    return Ablation(folder, prefix)
+
+
+TOWNS = ["synth", "unseen", "val"]
+SCALINGS = ["metres", "median"]
+
+
+def run_output(cmd):
+    import subprocess
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return ""
+
+
+def write_piece(folder, seed, out, config, warmup, df_switch, threads, commit):
+    """One seed's scores, step times and what produced them, as a small JSON file."""
+    ab = Ablation(folder)
+    if seed not in ab.seeds:
+        raise SystemExit("ablation_table: %s has no runs of seed %d" % (folder, seed))
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    towns = {}
+    with open(os.path.join(root, "scripts", "train_lib.sh")) as f:
+        for line in f:
+            m = re.match(r"\s*synth build/data/(\w+) (.*)$", line)
+            if m:
+                towns[m.group(1)] = m.group(2).strip()
+    cpu = [l.split(":", 1)[1].strip() for l in run_output(["lscpu"]).splitlines()
+           if l.startswith("Model name")]
+    with open(config) as f:
+        config_text = f.read()
+    piece = {
+        "format": "rcvc_ablation_piece 1", "seed": seed, "poses": "dataset",
+        "commit": commit or run_output(["git", "-C", root, "rev-parse", "HEAD"]),
+        "written": run_output(["date", "-u", "+%FT%TZ"]),
+        "cpu": cpu[0] if cpu else "", "threads": threads,
+        "config": os.path.relpath(config, root) if os.path.isabs(config) else config,
+        "config_text": config_text, "warmup": warmup, "df_switch": df_switch,
+        "data_seeds": towns, "arms": {}, "constant": {},
+    }
+    for town in TOWNS:
+        c = ab.constant(town)
+        if c is not None:
+            piece["constant"][town] = c
+    for arm, _ in ARMS:
+        if not os.path.isdir(ab.run(seed, arm)):
+            continue
+        scores = {}
+        for stage in sorted(ab.stages_of(seed, arm)):
+            scores[str(stage)] = {}
+            for t in TOWNS:
+                for sc in SCALINGS:
+                    e = ab.score(seed, arm, stage, t, sc)
+                    if e is not None:  # the scores; the run's paths say nothing here
+                        e = {k: v for k, v in e.items() if k not in ("model", "split")}
+                        scores[str(stage)].setdefault(t, {})[sc] = e
+        piece["arms"][arm] = {"step_seconds": ab.step_seconds(seed, arm, warmup), "scores": scores}
+    tmp = out + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(piece, f, indent=1, sort_keys=True)
+        f.write("\n")
+    os.replace(tmp, out)
+    return 0
 
 
 def values(scores, subset, metric):
@@ -117,8 +240,9 @@ GROUPS = [("", "Known poses (the drives' poses.txt warp the sources: metric dept
 
 def main(argv):
     folder = "build/ablation"
-    stage = None
-    warmup = 600
+    stage = seed = piece = commit = None
+    warmup, df_switch, threads = 600, 836, 0
+    config = "config/train_metric.yaml"
     args = list(argv)
     while args:
         a = args.pop(0)
@@ -126,11 +250,27 @@ def main(argv):
             stage = int(args.pop(0))
         elif a == "--warmup":
             warmup = int(args.pop(0))
+        elif a == "--seed":
+            seed = int(args.pop(0))
+        elif a == "--write-piece":
+            piece = args.pop(0)
+        elif a == "--config":
+            config = args.pop(0)
+        elif a == "--df-switch":
+            df_switch = int(args.pop(0))
+        elif a == "--threads":
+            threads = int(args.pop(0))
+        elif a == "--commit":  # what the piece ran (ablation.sh: HEAD when it started)
+            commit = args.pop(0)
         else:
             folder = a
+    if piece is not None:
+        if seed is None:
+            raise SystemExit("ablation_table: --write-piece needs --seed N")
+        return write_piece(folder, seed, piece, config, warmup, df_switch, threads, commit)
     printed = 0
     for prefix, label, metric in GROUPS:
-        ab = Ablation(folder, prefix)
+        ab = open_ablation(folder, prefix)
         done = ab.complete_stages()
         if not ab.seeds or not done:
             print("# %s\n\nablation_table: no stage at which every arm of every seed (%s) is "
@@ -149,7 +289,6 @@ def main(argv):
 
 
 def report(ab, stage, done, warmup, metric):
-    folder = ab.folder
     n = len(ab.seeds)
     print("## Ablation at step %d (%d cross-view steps after the %d-step warm-up), %d seeds (%s)\n"
           % (stage, stage - warmup, warmup, n, ", ".join(map(str, ab.seeds))))
@@ -160,9 +299,9 @@ def report(ab, stage, done, warmup, metric):
     for arm, label in ARMS:
         sc = ab.scores(arm, stage, "synth", "median")
         print("| %s | %s |" % (label, " | ".join(cell(m, values(sc, "all", m)) for m in METRICS)))
-    const = os.path.join(folder, "constant", "synth_median.json")
-    if os.path.exists(const):
-        c = load(const)["subsets"]["all"]
+    const = ab.constant("synth")
+    if const is not None:
+        c = const["subsets"]["all"]
         print("| constant depth | %s |" % " | ".join(fmt(m, c[m]) for m in METRICS))
 
     print("\nabs_rel by subset and town (mean ± std%s):\n"
@@ -179,6 +318,16 @@ def report(ab, stage, done, warmup, metric):
         cells.append(cell("a1", values(ab.scores(arm, stage, "unseen", "median"), "all", "a1")))
         print("| %s | %s |" % (label, " | ".join(cells)))
 
+    if n < 2:
+        print("\nEach arm minus the baseline, paired by seed: needs two seeds or more (one so far).")
+    else:
+        paired_table(ab, stage, n, metric)
+    curve(ab, done)
+    step_times(ab, warmup, metric)
+    paper(ab, stage)
+
+
+def paired_table(ab, stage, n, metric):
     print("\nEach arm minus the baseline, paired by seed: mean difference (standard error); "
           "**bold** where |difference| > 2 standard errors, † where it also exceeds Student's "
           "t (two-sided 95 %%, n - 1 = %d degrees of freedom: %.2f standard errors) (n = %d seeds):\n"
@@ -201,6 +350,8 @@ def report(ab, stage, done, warmup, metric):
             cells.append("**%s**" % txt if k >= 2 and abs(mu) > 2 * se else txt)
         print("| %s | %s |" % (label, " | ".join(cells)))
 
+
+def curve(ab, done):
     print("\nThe curve: test abs_rel (median-scaled), mean ± std over the seeds, at each stage:\n")
     print("| arm | " + " | ".join("step %d" % s for s in done) + " |")
     print("|---" * (len(done) + 1) + "|")
@@ -209,22 +360,25 @@ def report(ab, stage, done, warmup, metric):
             cell("abs_rel", values(ab.scores(arm, s, "synth", "median"), "all", "abs_rel"))
             for s in done)))
 
+
+def step_times(ab, warmup, metric):
     print("\nTraining step time (median seconds per step after the warm-up, batch 4, 320x96, "
           "from log.csv; the machine was shared with other work) and inference:\n")
     print("| arm | s / step (mean over seeds) | x baseline |")
     print("|---|---|---|")
     base = None
     for arm, label in ARMS:
-        t = [step_seconds(os.path.join(ab.run(s, arm), "log.csv"), warmup) for s in ab.seeds]
+        t = [ab.step_seconds(s, arm, warmup) for s in ab.seeds]
         t = [x for x in t if not math.isnan(x)]
         mu = statistics.mean(t) if t else float("nan")
         base = mu if arm == "baseline" else base
         print("| %s | %.2f | %.2f |" % (label, mu, mu / base if base else float("nan")))
-    timing = os.path.join(folder, "inference.txt")
-    if metric and os.path.exists(timing):
-        with open(timing) as f:
-            print("\n" + f.read().strip())
+    timing = ab.inference()
+    if metric and timing:
+        print("\n" + timing)
 
+
+def paper(ab, stage):
     print("\nThe paper's ablation (KITTI Eigen split, ResNet-18 640x192, ImageNet-initialised, "
           "20 epochs; median-scaled):\n")
     print("| arm | paper abs_rel | paper a1 | here abs_rel (mean) | here a1 (mean) |")
