@@ -45,7 +45,6 @@ catkin_package(
 add_library(rcvc_depth_core
   src/core/threads.cpp
   src/core/switches.cpp
-  src/core/cli.cpp
   src/core/geometry/camera.cpp
   src/core/geometry/pose.cpp
   src/core/kitti/calibration.cpp
@@ -162,25 +161,35 @@ if(CATKIN_ENABLE_TESTING)
   find_package(rostest REQUIRED)
 endif()
 
+# The tools' one option parser (tools/cli.h; no LibTorch, not a part of core: only the
+# command-line tools parse command lines). Static: linked into each tool, not installed.
+#catkin_lint: ignore_once uninstalled_target
+add_library(rcvc_depth_cli STATIC src/tools/cli.cpp)
+set_target_properties(rcvc_depth_cli PROPERTIES POSITION_INDEPENDENT_CODE ON)
+#catkin_lint: ignore_once external_interface_path
+target_include_directories(rcvc_depth_cli PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+
 # The depth nodelet, its tests and benchmark (ROS layer).
 include(cmake/depth_nodelet.cmake)
+# OctoMap fusion of the clouds: rcvc_map (needs rcvc_depth_cloud).
+include(cmake/mapping.cmake)
 
 # ---------------------------------------------------------------------------
 # Command-line tools and benchmarks.
 add_executable(rcvc_info src/tools/rcvc_info.cpp)
-target_link_libraries(rcvc_info rcvc_depth_core)
+target_link_libraries(rcvc_info rcvc_depth_core rcvc_depth_cli)
 add_executable(rcvc_train src/tools/rcvc_train.cpp)
-target_link_libraries(rcvc_train rcvc_depth_core)
+target_link_libraries(rcvc_train rcvc_depth_core rcvc_depth_cli)
 add_executable(rcvc_adapt src/tools/rcvc_adapt.cpp)
-target_link_libraries(rcvc_adapt rcvc_depth_core)
+target_link_libraries(rcvc_adapt rcvc_depth_core rcvc_depth_cli)
 add_executable(rcvc_eval src/tools/rcvc_eval.cpp)
-target_link_libraries(rcvc_eval rcvc_depth_cloud)
+target_link_libraries(rcvc_eval rcvc_depth_cloud rcvc_depth_cli)
 add_executable(rcvc_infer src/tools/rcvc_infer.cpp)
-target_link_libraries(rcvc_infer rcvc_depth_cloud)
+target_link_libraries(rcvc_infer rcvc_depth_cloud rcvc_depth_cli)
 add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
-target_link_libraries(rcvc_synth rcvc_depth_ros)
+target_link_libraries(rcvc_synth rcvc_depth_ros rcvc_depth_cli)
 add_executable(rcvc_bag_extract src/tools/rcvc_bag_extract.cpp)
-target_link_libraries(rcvc_bag_extract rcvc_depth_ros)
+target_link_libraries(rcvc_bag_extract rcvc_depth_ros rcvc_depth_cli)
 # Benchmarks run from the devel space (bench/*.sh), they are not installed (bench_depth_nodelet
 # is, for launch/bench.launch).
 #catkin_lint: ignore uninstalled_target
@@ -226,12 +235,13 @@ if(CATKIN_ENABLE_TESTING)
   rcvc_test(test_core_train_resume test/core/test_train_resume.cpp LIBS rcvc_depth_core
     TOOLS rcvc_train rcvc_synth)  # rcvc_train --resume after kill -9 and Ctrl-C
   rcvc_test(test_core_synth test/core/test_synth.cpp LIBS rcvc_depth_core)
-  rcvc_test(test_core_cli test/core/test_cli.cpp LIBS rcvc_depth_core
+  rcvc_test(test_core_cli test/core/test_cli.cpp LIBS rcvc_depth_core rcvc_depth_cli
     TOOLS rcvc_info rcvc_infer rcvc_eval rcvc_adapt rcvc_synth rcvc_train rcvc_bag_extract)
   rcvc_test(test_core_tool_outputs test/core/test_tool_outputs.cpp LIBS rcvc_depth_core TOOLS rcvc_eval rcvc_infer rcvc_adapt)
   rcvc_test(test_core_latest_worker test/core/test_latest_worker.cpp LIBS pthread)
   rcvc_test(test_core_ros_free test/core/test_ros_free.cpp)
   rcvc_test(test_core_summarize_tests test/core/test_summarize_tests.cpp)
+  rcvc_test(test_core_ablation_table test/core/test_ablation_table.cpp)
   rcvc_test(test_ros_synth_bag test/ros/test_synth_bag.cpp LIBS rcvc_depth_ros)
   rcvc_test(test_ros_bag_extract test/ros/test_bag_extract.cpp LIBS rcvc_depth_ros
     TOOLS rcvc_train rcvc_synth rcvc_bag_extract rcvc_info)

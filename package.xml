@@ -18,6 +18,7 @@
   <depend>libtorch-dev</depend>
   <depend>libopencv-dev</depend>
   <depend>eigen</depend>
+  <depend>octomap</depend>  <!-- Debian: liboctomap-dev (scripts/install_deps.sh) -->
 
   <!-- ROS layer -->
   <depend>roscpp</depend>

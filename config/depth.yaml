@@ -55,6 +55,8 @@ publish_relative: false     # true: also depth_relative/image + depth_relative/c
 # --- outputs ----------------------------------------------------------------------------
 min_depth: 0.1         # (dynamic) nearer points become NaN in depth/points (0 = off)
 max_depth: 80.0        # (dynamic) farther points become NaN in depth/points (0 = off)
+edge_threshold: 0.0    # (dynamic) > 0: points at depth edges (a neighbour differs by more than
+                       # this fraction) become NaN in depth/points; docs/mapping.md
 decimation: 1          # (dynamic) depth/points keeps every n-th pixel (still organized)
 voxel_leaf: 0.0        # (dynamic) > 0: voxel-grid downsample of depth/points (unorganized)
 publish_rgb: true      # depth/points carries packed rgb from the camera image

@@ -31,6 +31,8 @@ PACKAGES=(
   ros-std-srvs libstd-srvs-dev
   # core library: LibTorch, OpenCV, Eigen
   libtorch-dev libopencv-dev libeigen3-dev
+  # mapping: rcvc_map fuses the clouds into an OctoMap (the library behind octomap_server)
+  liboctomap-dev
   # oneDNN's headers (the library LibTorch uses): the Winograd inference convolutions
   libdnnl-dev
   # distributed training (c10d ProcessGroupGloo needs the gloo headers)

@@ -8,7 +8,6 @@
 
 #include "rcvc_depth/Consistency.h"
 #include "rcvc_depth/core/adapt/adaptation.h"
-#include "rcvc_depth/core/cli.h"
 #include "rcvc_depth/core/infer/tensor_image.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/ros/camera_subscription.h"
@@ -87,7 +86,7 @@ void AdaptationNodelet::onInit() {
   pnh.param("learning_rate", cfg.learning_rate, cfg.learning_rate);
   std::string parts;
   pnh.param<std::string>("train_parts", parts, "encoder,decoder,pose");
-  cfg.train_parts = core::cli::split_list(parts);
+  cfg.train_parts = core::parse_train_parts(parts);
   pnh.param("steps_per_window", cfg.steps_per_window, cfg.steps_per_window);
   pnh.param("max_update_rate", cfg.max_update_rate, cfg.max_update_rate);
   pnh.param("holdout_every", cfg.holdout_every, cfg.holdout_every);

@@ -95,6 +95,7 @@ core::DepthSettings DepthNodelet::depth_settings(const DepthConfig& cfg) const {
   s.decimation = cfg.decimation;
   s.min_depth = cfg.min_depth;
   s.max_depth = cfg.max_depth;
+  s.edge_threshold = cfg.edge_threshold;
   s.cloud_colors = publish_rgb_;
   s.view_min_depth = cfg.color_min_depth;
   s.view_max_depth = cfg.color_max_depth;

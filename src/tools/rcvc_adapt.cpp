@@ -16,11 +16,12 @@
 
 #include "rcvc_depth/core/adapt/adaptation.h"
 #include "rcvc_depth/core/adapt/window_builder.h"
-#include "rcvc_depth/core/cli.h"
+#include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/core/train/dataset.h"
 
 using namespace rcvc_depth::core;
+namespace cli = rcvc_depth::cli;
 namespace fs = std::filesystem;
 
 namespace {
@@ -67,7 +68,7 @@ void add_options(cli::Parser& p, Options* o) {
       .number("lr", &a.learning_rate, "learning rate")
       .custom("train-parts", "LIST", "comma list of encoder,decoder,pose,offset",
               "encoder,decoder,pose",
-              [o](const std::string& v) { o->adapt.train_parts = cli::split_list(v); })
+              [o](const std::string& v) { o->adapt.train_parts = parse_train_parts(v); })
       .number("steps-per-window", &a.steps_per_window, "optimiser steps per window")
       .number("holdout-every", &a.holdout_every, "every N-th window is held out for the guard")
       .number("guard", &a.guard_threshold, "relative worsening that rolls back")

@@ -10,10 +10,10 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/core/cli.h"
+#include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/ros/bag_extract.h"
 
-namespace cli = rcvc_depth::core::cli;
+namespace cli = rcvc_depth::cli;
 using rcvc_depth::ros_layer::BagExtractOptions;
 using rcvc_depth::ros_layer::BagExtractSummary;
 

@@ -5,11 +5,12 @@
 #include <filesystem>
 #include <string>
 
-#include "rcvc_depth/core/cli.h"
+#include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/eval/depth_evaluation.h"
 #include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
+namespace cli = rcvc_depth::cli;
 namespace fs = std::filesystem;
 
 int main(int argc, char** argv) {

@@ -9,7 +9,7 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/core/cli.h"
+#include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/geometry/depth_image.h"
 #include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/core/infer/tensor_image.h"
@@ -17,6 +17,7 @@
 #include "rcvc_depth/core/threads.h"
 
 using namespace rcvc_depth::core;
+namespace cli = rcvc_depth::cli;
 namespace fs = std::filesystem;
 
 namespace {

@@ -7,7 +7,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <string>
 
-#include "rcvc_depth/core/cli.h"
+#include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/core/threads.h"
 
@@ -19,7 +19,7 @@ int main(int argc, char** argv) {
   rcvc_depth::core::prepare_process(argv);
   std::string model_path, image_path;
   int threads = 0;
-  rcvc_depth::core::cli::Parser cli("rcvc_info", "[--model FILE.rcvc] [--image FILE] [--threads N]",
+  rcvc_depth::cli::Parser cli("rcvc_info", "[--model FILE.rcvc] [--image FILE] [--threads N]",
                                     "What this build has; with a model, its card and a timed run.");
   cli.text("model", &model_path, "checkpoint to describe and run (none: untrained R18 timing)",
            "FILE")

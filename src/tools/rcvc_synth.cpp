@@ -9,12 +9,12 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/core/cli.h"
+#include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/synth/drive_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
 
-namespace cli = rcvc_depth::core::cli;
+namespace cli = rcvc_depth::cli;
 namespace synth = rcvc_depth::core::synth;
 namespace kitti = rcvc_depth::core::kitti;
 namespace fs = std::filesystem;

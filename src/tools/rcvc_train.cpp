@@ -9,12 +9,13 @@
 #include <cstdio>
 #include <string>
 
-#include "rcvc_depth/core/cli.h"
+#include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/core/train/distributed.h"
 #include "rcvc_depth/core/train/training_loop.h"
 
 using namespace rcvc_depth::core;
+namespace cli = rcvc_depth::cli;
 
 namespace {
 
@@ -137,7 +138,7 @@ int main(int argc, char** argv) {
   try {
     if (s.data.empty()) throw std::invalid_argument("--data is required");
     if (s.pose_source != "dataset") s.trainer.objective.pose_supervision = 0;
-    s.trainer.train_parts = cli::split_list(s.train_parts);
+    s.trainer.train_parts = parse_train_parts(s.train_parts);
     if (s.export_only && (s.init.empty() || s.export_path.empty()))
       throw std::invalid_argument("--export-only needs --init and --export");
     if (!s.master.empty()) parse_master(s.master, &s.dist);

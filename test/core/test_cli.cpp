@@ -1,4 +1,4 @@
-// core/cli.h, the one option parser of every tool: values, flags, choices, config files,
+// tools/cli.h, the one option parser of every tool: values, flags, choices, config files,
 // positional arguments and the errors; and every rcvc_* tool answering --help, an unknown
 // option and a bad value the same way (exit 0 / 2, the option named).
 #include <gtest/gtest.h>
@@ -11,10 +11,11 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/core/cli.h"
+#include "rcvc_depth/core/train/trainer.h"
+#include "rcvc_depth/tools/cli.h"
 #include "support/test_support.h"
 
-namespace cli = rcvc_depth::core::cli;
+namespace cli = rcvc_depth::cli;
 namespace fs = std::filesystem;
 using rcvc_test::run;
 
@@ -141,11 +142,18 @@ TEST(Cli, HelpListsEveryOptionWithItsDefault) {
   EXPECT_LE(widest, 100u) << h;
 }
 
-TEST(Cli, SplitListTrimsAndDropsEmptyItems) {
-  EXPECT_EQ(cli::split_list(" encoder, decoder,,pose ,\toffset,"),
+TEST(Cli, TrainPartsAreTrimmedEmptyOnesDroppedAndAnUnknownOneNamed) {
+  using rcvc_depth::core::parse_train_parts;
+  EXPECT_EQ(parse_train_parts(" encoder, decoder,,pose ,\toffset,"),
             (std::vector<std::string>{"encoder", "decoder", "pose", "offset"}));
-  EXPECT_TRUE(cli::split_list("").empty());
-  EXPECT_TRUE(cli::split_list(" , ").empty());
+  EXPECT_TRUE(parse_train_parts("").empty());
+  EXPECT_TRUE(parse_train_parts(" , ").empty());
+  try {
+    parse_train_parts("encoder, decodr");
+    ADD_FAILURE() << "no error for an unknown part";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("'decodr'"), std::string::npos) << e.what();
+  }
 }
 
 // Every tool: --help exits 0 with its usage line; an unknown option and a bad number exit

@@ -172,7 +172,7 @@ TEST_F(DeformConvReference, MatchesTorchvisionForwardAndGradients) {
       line += o.str();
       worst_abs = std::max(worst_abs, d);
       worst_rel = std::max(worst_rel, rel);
-      // README: forward and gradients equal torchvision to <= 1e-5, relative to the largest
+      // docs/losses.md: forward and gradients equal torchvision to <= 1e-5, relative to the largest
       // value of each tensor (float32 accumulation: the weight gradient sums B*Ho*Wo products
       // and reaches 1e-5 in absolute terms on the 24x80 case).
       EXPECT_LE(rel, 1e-5) << p << what;

@@ -238,6 +238,31 @@ TEST(DepthPipeline, DecimationGivesTheGridOfEveryDthPixel) {
   EXPECT_EQ(colour_mismatches, 0);
 }
 
+TEST(DepthPipeline, EdgeThresholdDropsCloudPointsAtDepthStepsAndKeepsTheDepthImage) {
+  // A frame's depth set by hand: 10 m left of column 160, 30 m right of it.
+  DepthFrame f;
+  f.K = {320, 96, 185.6, 184.3, 159.5, 47.5};
+  f.depth = cv::Mat(96, 320, CV_32FC1, cv::Scalar(10.f));
+  f.depth(cv::Rect(160, 0, 160, 96)).setTo(30.f);
+  DepthSettings s;
+  s.cloud_colors = false;
+  s.edge_threshold = 0.5;  // 30 vs 10: 200 % of the nearer
+  DepthPipeline::cloud(f, s);
+  int nan = 0, nan_off_edge = 0;
+  for (int v = 0; v < 96; ++v)
+    for (int u = 0; u < 320; ++u) {
+      const bool gone = std::isnan(f.points.at<cv::Vec3f>(v, u)[2]);
+      nan += gone;
+      nan_off_edge += gone && u != 159 && u != 160;
+    }
+  EXPECT_EQ(nan, 2 * 96);  // columns 159 and 160, both sides of the step
+  EXPECT_EQ(nan_off_edge, 0);
+  EXPECT_EQ(count_nan(f.depth), 0);  // depth/image keeps them
+  s.edge_threshold = 3.0;  // a larger step than this one only
+  DepthPipeline::cloud(f, s);
+  EXPECT_EQ(count_nan(f.points.reshape(1)), 0);
+}
+
 TEST(DepthPipeline, CloudColoursAtModelSizeAreTheNetworkInput) {
   auto model = random_model(true);
   DepthPipeline pipeline(model, ScaleMode::kNone);

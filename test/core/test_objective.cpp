@@ -207,7 +207,7 @@ TEST_F(Objective, WarmUpTrainsOffsetNetOnReconstructionOnly) {
   EXPECT_GT(offset_grad, 0.0);
 }
 
-// README / docs/training.md: "the pose held fixed under VDA" (and L_pc): PoseNet learns
+// docs/losses.md / docs/training.md: "the pose held fixed under VDA" (and L_pc): PoseNet learns
 // from L_ph only, so the two clouds cannot be made to agree by predicting no motion. With
 // PoseNet's own poses warping the sources, L_VDA's and L_pc's gradients into PoseNet are
 // zero while they reach DepthNet, and L_ph's reach PoseNet.

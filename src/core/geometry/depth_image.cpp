@@ -51,6 +51,29 @@ void invalidate_out_of_range(cv::Mat& depth, double min_depth, double max_depth)
   }
 }
 
+void invalidate_depth_edges(cv::Mat& depth, double threshold) {
+  require_depth(depth, "invalidate_depth_edges");
+  if (!(threshold > 0)) return;
+  const cv::Mat in = depth.clone();
+  auto edge = [threshold](float a, float b) {
+    return std::isfinite(b) && b > 0 && std::abs(a - b) > threshold * std::min(a, b);
+  };
+  for (int v = 0; v < in.rows; ++v) {
+    const float* row = in.ptr<float>(v);
+    const float* up = in.ptr<float>(std::max(0, v - 1));
+    const float* down = in.ptr<float>(std::min(in.rows - 1, v + 1));
+    float* out = depth.ptr<float>(v);
+    for (int u = 0; u < in.cols; ++u) {
+      const float z = row[u];
+      if (!std::isfinite(z) || z <= 0) continue;
+      if (edge(z, row[std::max(0, u - 1)]) || edge(z, row[std::min(in.cols - 1, u + 1)]) ||
+          edge(z, up[u]) || edge(z, down[u])) {
+        out[u] = kNaN;
+      }
+    }
+  }
+}
+
 cv::Mat backproject(const cv::Mat& depth, const PinholeIntrinsics& K, int decimation,
                     double min_depth, double max_depth) {
   require_depth(depth, "backproject");

@@ -125,7 +125,13 @@ DepthFrame DepthPipeline::run(const cv::Mat& image, ColorOrder order,
 
 void DepthPipeline::cloud(DepthFrame& f, const DepthSettings& settings) {
   const int d = std::max(1, settings.decimation);
-  f.points = backproject(f.depth, f.K, d, settings.min_depth, settings.max_depth);
+  if (settings.edge_threshold > 0) {
+    cv::Mat depth = f.depth.clone();  // the published depth image keeps its edges
+    invalidate_depth_edges(depth, settings.edge_threshold);
+    f.points = backproject(depth, f.K, d, settings.min_depth, settings.max_depth);
+  } else {
+    f.points = backproject(f.depth, f.K, d, settings.min_depth, settings.max_depth);
+  }
   f.colors = cv::Mat();
   f.point_colors = cv::Mat();
   if (!settings.cloud_colors) return;

@@ -11,6 +11,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <sstream>
 #include <stdexcept>
 
 namespace rcvc_depth {
@@ -27,6 +28,22 @@ bool part_trained(const std::vector<std::string>& parts, size_t i) {
 }
 
 }  // namespace
+
+std::vector<std::string> parse_train_parts(const std::string& list) {
+  std::vector<std::string> out;
+  std::istringstream in(list);
+  std::string item;
+  while (std::getline(in, item, ',')) {
+    item.erase(0, item.find_first_not_of(" \t"));
+    item.erase(item.find_last_not_of(" \t") + 1);
+    if (item.empty()) continue;
+    if (std::find(std::begin(kParts), std::end(kParts), item) == std::end(kParts)) {
+      throw std::invalid_argument("unknown train part '" + item + "' (encoder, decoder, pose, offset)");
+    }
+    out.push_back(item);
+  }
+  return out;
+}
 
 Trainer::Trainer(const TrainerConfig& config) : config_(config) {
   torch::manual_seed(config.seed);

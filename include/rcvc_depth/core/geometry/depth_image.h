@@ -22,6 +22,12 @@ PinholeIntrinsics crop_and_resize(const PinholeIntrinsics& in, const cv::Rect& c
 // min_depth or above max_depth (a bound <= 0 disables it). Never clamps.
 void invalidate_out_of_range(cv::Mat& depth, double min_depth, double max_depth);
 
+// Sets to NaN every valid value of a CV_32FC1 depth image whose depth differs from one of its
+// four neighbours' by more than `threshold` times the nearer of the two: both sides of a
+// depth discontinuity, where monocular depth smears "flying" points between an object and
+// what is behind it (the cloud's edge filter). threshold <= 0: nothing changes.
+void invalidate_depth_edges(cv::Mat& depth, double threshold);
+
 // Organized back-projection of a CV_32FC1 depth image (metres along the optical axis)
 // through K: a CV_32FC3 grid of (x, y, z) in the camera optical frame. Row i, column j
 // comes from pixel (u, v) = (j * decimation, i * decimation); NaN where the depth is

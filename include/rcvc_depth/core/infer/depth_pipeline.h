@@ -57,6 +57,9 @@ struct DepthSettings {
   int decimation = 1;              // of the cloud: every n-th pixel in u and v
   double min_depth = 0.0;          // of the cloud: nearer points are NaN (<= 0: no bound)
   double max_depth = 0.0;          // of the cloud: farther points are NaN (<= 0: no bound)
+  // Of the cloud: points at depth discontinuities are NaN (invalidate_depth_edges: a
+  // neighbour's depth differs by more than this fraction; <= 0: off).
+  double edge_threshold = 0.0;
   bool cloud_colors = true;        // paint the cloud (the nodelet's ~publish_rgb)
   // The colour view of inverse depth (colorize_inverse_depth).
   double view_min_depth = 1.0, view_max_depth = 50.0;
@@ -80,7 +83,8 @@ struct DepthFrame {
   double infer_ms = 0.0;                   // inference and its copy to `relative`
   int64_t sizes_met = 0;                   // convolution sizes the inference met first
   // DepthPipeline::cloud():
-  cv::Mat points;        // CV_32FC3 backproject(depth, K, decimation, min_depth, max_depth)
+  cv::Mat points;        // CV_32FC3 backproject(depth, K, decimation, min_depth, max_depth),
+                         // NaN at the depth's edges with edge_threshold
   cv::Mat colors;        // bgr8 at the depth's size (empty without cloud_colors)
   cv::Mat point_colors;  // bgr8, one per point: `colors` decimated as `points`
   // What cloud() paints with: the cropped camera image (a view of the caller's image: valid

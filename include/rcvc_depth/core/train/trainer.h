@@ -34,7 +34,7 @@ struct TrainerConfig {
   // "pose" (PoseNet), "offset" (OffsetNet); empty: all. The others are frozen: no
   // gradient is computed for them and their batch norm stays in eval mode (its running
   // statistics do not move).
-  std::vector<std::string> train_parts;
+  std::vector<std::string> train_parts;  // parse_train_parts("encoder, decoder")
   // Batch norm keeps its running statistics (eval mode) while training: for online
   // adaptation, where a batch is one window and batch statistics would be noise.
   bool freeze_batch_norm = false;
@@ -51,6 +51,12 @@ struct TrainerState {
   std::vector<torch::Tensor> tensors;
   int64_t step = 0;
 };
+
+// "encoder, decoder,,pose" -> {"encoder", "decoder", "pose"}: the parts to train as the
+// tools' --train-parts and the adaptation nodelet's ~train_parts give them (commas, blanks
+// around items trimmed, empty items dropped). Throws std::invalid_argument naming an
+// unknown part (the parts: encoder, decoder, pose, offset).
+std::vector<std::string> parse_train_parts(const std::string& list);
 
 class Trainer {
  public:

@@ -11,7 +11,6 @@
 #include <vector>
 
 namespace rcvc_depth {
-namespace core {
 namespace cli {
 
 // A bad command line; the message names the option.
@@ -90,10 +89,5 @@ class Parser {
 // anything else throws std::invalid_argument.
 bool parse_bool(const std::string& value);
 
-// "encoder, decoder,,pose" -> {"encoder", "decoder", "pose"}: comma-separated items,
-// blanks around them trimmed, empty ones dropped (option values, ROS parameters).
-std::vector<std::string> split_list(const std::string& text);
-
 }  // namespace cli
-}  // namespace core
 }  // namespace rcvc_depth

@@ -1,11 +1,10 @@
-#include "rcvc_depth/core/cli.h"
+#include "rcvc_depth/tools/cli.h"
 
 #include <cstdio>
 #include <fstream>
 #include <sstream>
 
 namespace rcvc_depth {
-namespace core {
 namespace cli {
 namespace {
 
@@ -40,17 +39,6 @@ bool parse_bool(const std::string& v) {
   if (v.empty() || v == "1" || v == "true" || v == "yes") return true;
   if (v == "0" || v == "false" || v == "no") return false;
   throw std::invalid_argument("not true or false: '" + v + "'");
-}
-
-std::vector<std::string> split_list(const std::string& text) {
-  std::vector<std::string> out;
-  std::istringstream in(text);
-  std::string item;
-  while (std::getline(in, item, ',')) {
-    item = trim(item, " \t");
-    if (!item.empty()) out.push_back(item);
-  }
-  return out;
 }
 
 Parser::Parser(std::string program, std::string synopsis, std::string about)
@@ -265,5 +253,4 @@ std::string Parser::help() const {
 }
 
 }  // namespace cli
-}  // namespace core
 }  // namespace rcvc_depth

@@ -1,0 +1,64 @@
+// A recorded drive fused into maps (rcvc_map): every frame's depth through the depth
+// pipeline (the nodelet's rules: crop, scale, the cloud's range and edge filters), its cloud
+// moved into the world by the drive's pose and ray-cast into an OccupancyMap; where the
+// drive has ground-truth depth (the synthetic drives), the same frames' true depth into a
+// second map through the same code, and the two compared. No ROS; LibTorch stays out of
+// this header.
+#pragma once
+
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "rcvc_depth/core/geometry/pinhole.h"
+#include "rcvc_depth/core/infer/depth_pipeline.h"
+#include "rcvc_depth/core/mapping/occupancy_map.h"
+
+namespace rcvc_depth {
+namespace core {
+
+// The frames of a drive folder: the KITTI raw layout (<date>/<drive>/image_02/data/,
+// ../calib_cam_to_cam.txt, poses.txt, proj_depth/groundtruth/image_02/ when present) or an
+// odometry sequence (image_0/, calib.txt's P0, poses.txt).
+struct DriveFrames {
+  std::string folder;
+  std::vector<std::string> images;
+  std::vector<std::string> truth;  // one per image where the drive has true depth, else empty
+  std::vector<Pose34> poses;       // camera-to-world, one per image
+  PinholeIntrinsics K;             // of the images
+};
+// Throws std::runtime_error naming what is missing (no images, no poses.txt, fewer poses
+// than images, no calibration).
+DriveFrames read_drive(const std::string& folder);
+
+struct DriveMapConfig {
+  MapConfig map;
+  DepthSettings depth;  // decimation, max_depth and edge_threshold of the clouds
+  int first = 0;        // the first frame
+  int frames = 0;       // frames to fuse (0: to the end)
+  int stride = 1;       // every n-th frame
+  double tolerance = 0.5;  // metres, of the comparison's *_within figures
+};
+
+struct DriveMaps {
+  OccupancyMap predicted;
+  std::optional<OccupancyMap> truth;  // the drive's true depth, where it has it
+  std::optional<MapComparison> comparison;
+  size_t clouds = 0;
+  size_t points = 0;            // inserted into the predicted map, all clouds
+  double infer_ms = 0;          // mean, per frame (the depth pipeline)
+  double fuse_ms = 0;           // mean, per cloud (ray casting into the predicted map)
+};
+
+// `model`: the depth model to run (its card must say metric: a map needs metres); null
+// maps the true depth only (into `predicted`; no comparison). Throws std::runtime_error when
+// the model's depth is not metres or a frame cannot be read.
+DriveMaps map_drive(const DriveFrames& drive, std::shared_ptr<DepthModel> model,
+                    const DriveMapConfig& config);
+
+// The comparison as text: one line per figure (what rcvc_map prints).
+std::string describe(const MapComparison& m);
+
+}  // namespace core
+}  // namespace rcvc_depth

@@ -1,0 +1,157 @@
+// map_drive: a recorded drive's depth clouds fused into an OctoMap, beside its true depth's.
+#include "rcvc_depth/core/mapping/drive_map.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <stdexcept>
+
+#include "rcvc_depth/core/geometry/depth_image.h"
+#include "rcvc_depth/core/infer/depth_model.h"
+#include "rcvc_depth/core/kitti/calibration.h"
+#include "rcvc_depth/core/kitti/files.h"
+
+namespace rcvc_depth {
+namespace core {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+std::vector<std::string> pngs(const fs::path& dir) {
+  std::vector<std::string> out;
+  if (!fs::is_directory(dir)) return out;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    if (e.path().extension() == ".png") out.push_back(e.path().string());
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+double ms_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+}  // namespace
+
+DriveFrames read_drive(const std::string& folder) {
+  DriveFrames d;
+  d.folder = folder;
+  const fs::path root(folder);
+  const bool raw = fs::is_directory(root / "image_02" / "data");
+  d.images = pngs(raw ? root / "image_02" / "data" : root / "image_0");
+  if (d.images.empty()) {
+    throw std::runtime_error(folder + ": no images (image_02/data/*.png of the KITTI raw layout "
+                             "or image_0/*.png of an odometry sequence)");
+  }
+  const cv::Mat first = cv::imread(d.images[0], cv::IMREAD_UNCHANGED);
+  if (first.empty()) throw std::runtime_error(d.images[0] + ": cannot read image");
+  const torch::Tensor Kn =
+      raw ? kitti::read_normalised_intrinsics((root.parent_path() / "calib_cam_to_cam.txt").string())
+          : kitti::read_odometry_intrinsics((root / "calib.txt").string(), first.cols, first.rows);
+  d.K = {first.cols, first.rows, Kn[0][0].item<double>() * first.cols,
+         Kn[1][1].item<double>() * first.rows, Kn[0][2].item<double>() * first.cols,
+         Kn[1][2].item<double>() * first.rows};
+  const std::vector<torch::Tensor> poses = kitti::read_poses((root / "poses.txt").string());
+  if (poses.size() < d.images.size()) {
+    throw std::runtime_error(folder + "/poses.txt: " + std::to_string(poses.size()) +
+                             " poses for " + std::to_string(d.images.size()) + " images");
+  }
+  for (size_t i = 0; i < d.images.size(); ++i) {
+    auto a = poses[i].accessor<double, 2>();
+    Pose34 p;
+    for (int r = 0; r < 3; ++r) {
+      for (int c = 0; c < 4; ++c) p[size_t(4 * r + c)] = a[r][c];
+    }
+    d.poses.push_back(p);
+  }
+  if (raw) {
+    const std::vector<std::string> truth = pngs(root / "proj_depth" / "groundtruth" / "image_02");
+    if (truth.size() == d.images.size()) d.truth = truth;
+  }
+  return d;
+}
+
+DriveMaps map_drive(const DriveFrames& drive, std::shared_ptr<DepthModel> model,
+                    const DriveMapConfig& config) {
+  DriveMaps out{OccupancyMap(config.map), std::nullopt, std::nullopt};
+  std::unique_ptr<DepthPipeline> pipeline;
+  if (model) {
+    pipeline = std::make_unique<DepthPipeline>(model, ScaleMode::kNone);
+    if (!drive.truth.empty()) out.truth.emplace(config.map);
+  }
+  DepthSettings settings = config.depth;
+  settings.cloud_colors = false;
+  const int stride = std::max(1, config.stride);
+  const int n = int(drive.images.size());
+  const int last = config.frames > 0 ? std::min(n, config.first + config.frames * stride) : n;
+  double infer_ms = 0, fuse_ms = 0;
+  for (int i = std::max(0, config.first); i < last; i += stride) {
+    const cv::Mat image = cv::imread(drive.images[size_t(i)], cv::IMREAD_COLOR);
+    if (image.empty()) throw std::runtime_error(drive.images[size_t(i)] + ": cannot read image");
+    cv::Mat truth;
+    if (!drive.truth.empty()) {
+      truth = kitti::kitti_png_to_depth(cv::imread(drive.truth[size_t(i)], cv::IMREAD_ANYDEPTH));
+    }
+    DepthFrame frame;
+    if (pipeline) {
+      auto t0 = std::chrono::steady_clock::now();
+      frame = pipeline->run(image, ColorOrder::kBGR, drive.K, settings);
+      if (!frame.metric) {
+        throw std::runtime_error("rcvc_map needs depth in metres: " + frame.withheld);
+      }
+      DepthPipeline::cloud(frame, settings);
+      infer_ms += ms_since(t0);
+    } else {  // the true depth as the pipeline would publish it, at the camera's size
+      if (truth.empty()) throw std::runtime_error(drive.folder + ": no true depth to map");
+      frame.K = drive.K;
+      frame.depth = truth;
+      DepthPipeline::cloud(frame, settings);
+    }
+    auto t0 = std::chrono::steady_clock::now();
+    out.points += out.predicted.insert(frame.points, drive.poses[size_t(i)]);
+    fuse_ms += ms_since(t0);
+    ++out.clouds;
+    if (out.truth) {
+      // The true depth on the predicted depth's pixels (nearest: no depth mixed across an
+      // edge), through the same back-projection, range and decimation; no edge filter.
+      cv::Mat sized;
+      cv::resize(truth, sized, frame.depth.size(), 0, 0, cv::INTER_NEAREST);
+      invalidate_out_of_range(sized, 0.0, 0.0);
+      DepthSettings plain = settings;
+      plain.edge_threshold = 0;
+      DepthFrame t;
+      t.K = frame.K;
+      t.depth = sized;
+      DepthPipeline::cloud(t, plain);
+      out.truth->insert(t.points, drive.poses[size_t(i)]);
+    }
+  }
+  if (out.clouds > 0) {
+    out.infer_ms = infer_ms / double(out.clouds);
+    out.fuse_ms = fuse_ms / double(out.clouds);
+  }
+  if (out.truth) out.comparison = compare_maps(out.predicted, *out.truth, config.tolerance);
+  return out;
+}
+
+std::string describe(const MapComparison& m) {
+  char buf[1024];
+  std::snprintf(buf, sizeof(buf),
+                "occupied voxels: %zu predicted, %zu true\n"
+                "occupied precision: %.3f\noccupied recall: %.3f\n"
+                "free voxels: %zu predicted, %zu true\n"
+                "free precision: %.3f\nfree recall: %.3f\n"
+                "distance to the nearest true occupied voxel: median %.3f m, 90th percentile %.3f m\n"
+                "within %.2f m: occupied precision %.3f, occupied recall %.3f\n",
+                m.predicted_occupied, m.true_occupied, m.occupied_precision, m.occupied_recall,
+                m.predicted_free, m.true_free, m.free_precision, m.free_recall, m.median_distance,
+                m.p90_distance, m.tolerance, m.occupied_precision_within, m.occupied_recall_within);
+  return buf;
+}
+
+}  // namespace core
+}  // namespace rcvc_depth
