@@ -49,6 +49,7 @@ add_library(rcvc_depth_core
   src/core/geometry/pose.cpp
   src/core/kitti/calibration.cpp
   src/core/kitti/files.cpp
+  src/core/kitti/drive.cpp
   src/core/kitti/lidar.cpp
   src/core/nets/checkpoint.cpp
   src/core/nets/conv_kernels.cpp

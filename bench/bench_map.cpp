@@ -50,13 +50,13 @@ int main(int argc, char** argv) {
   }
   try {
     configure_threads(threads);
-    const DriveFrames drive = read_drive(drive_path);
+    const kitti::DriveFrames drive = kitti::read_drive(drive_path);
     auto model = std::make_shared<DepthModel>(DepthModel::load(model_path));
     std::printf("CPU: %s, %d torch threads; %d frames of %s, %.2f m voxels\n\n",
                 cpu_model().c_str(), threads, frames, drive_path.c_str(), resolution);
     std::printf("| rays cut at | decimation | points a cloud | fusion ms a cloud | clouds a second |\n");
     std::printf("|---|---|---|---|---|\n");
-    const DriveFrames no_truth{drive.folder, drive.images, {}, drive.poses, drive.K};
+    const kitti::DriveFrames no_truth{drive.folder, drive.images, {}, drive.poses, drive.K};
     for (double range : {20.0, 40.0}) {
       for (int d : {1, 2, 4}) {
         DriveMapConfig c;

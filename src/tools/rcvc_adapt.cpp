@@ -16,6 +16,7 @@
 
 #include "rcvc_depth/core/adapt/adaptation.h"
 #include "rcvc_depth/core/adapt/window_builder.h"
+#include "rcvc_depth/core/kitti/drive.h"
 #include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/core/train/dataset.h"
@@ -42,8 +43,10 @@ void add_options(cli::Parser& p, Options* o) {
   p.text("model", &a.model_path,
          "checkpoint to start from (DepthNet; PoseNet, OffsetNet if present) [required]", "FILE")
       .text("drive", &o->drive,
-            "a drive folder of KITTI raw layout (image_02/data/*.png) [required]", "DIR")
-      .text("calib", &o->calib, "calib_cam_to_cam.txt (default DIR/../calib_cam_to_cam.txt)",
+            "a drive folder: KITTI raw layout (image_02/data/*.png) or an odometry sequence "
+            "(image_0/*.png, calib.txt, poses.txt) [required]",
+            "DIR")
+      .text("calib", &o->calib, "raw layout: calib_cam_to_cam.txt (default DIR/../calib_cam_to_cam.txt)",
             "FILE")
       .custom("frames", "A:B", "frame range, B inclusive", "all",
               [o](const std::string& v) {
@@ -80,59 +83,44 @@ void add_options(cli::Parser& p, Options* o) {
       .number("threads", &o->threads, "torch threads (0: all cores)");
 }
 
-// The drive's camera-to-world poses (core::read_poses, one reader for training and here).
-std::vector<Eigen::Isometry3d> read_isometries(const std::string& file) {
-  std::vector<Eigen::Isometry3d> out;
-  for (const torch::Tensor& T : kitti::read_poses(file)) {
-    Eigen::Matrix4d m;
-    auto a = T.accessor<double, 2>();
-    for (int r = 0; r < 4; ++r)
-      for (int k = 0; k < 4; ++k) m(r, k) = a[r][k];
-    out.emplace_back(m);
-  }
-  return out;
-}
-
 // The drive's frames, each as the adaptation nodelet's camera callback hands a frame to
 // the window builder: stamp 0.1 i, the intrinsics at the image's size, and with --gt-poses
 // or --stride-metres its camera pose from poses.txt (a position for the stride, as the
-// nodelet's TF; the warps' poses with --gt-poses).
+// nodelet's TF; the warps' poses with --gt-poses). A raw-layout drive or an odometry
+// sequence (kitti::read_drive, as rcvc_map).
 struct Drive {
-  std::vector<std::string> files;
+  kitti::DriveFrames d;
   int last = -1;  // the last frame fed
-  torch::Tensor Kn;
   std::vector<Eigen::Isometry3d> poses;
 
-  explicit Drive(const Options& opt) {
-    const fs::path images = fs::path(opt.drive) / "image_02" / "data";
-    for (const auto& e : fs::directory_iterator(images)) {
-      if (e.path().extension() == ".png") files.push_back(e.path().string());
+  explicit Drive(const Options& opt)
+      : d(kitti::read_drive(opt.drive, opt.gt_poses || opt.stride_metres > 0, opt.calib)) {
+    const int n = int(d.images.size());
+    last = opt.last < 0 ? n - 1 : std::min(opt.last, n - 1);
+    if (last - opt.first + 1 < 1 + 2 * opt.stride)
+      throw std::runtime_error(opt.drive + ": not enough frames for one window");
+    for (const Pose34& p : d.poses) {
+      Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
+      for (int r = 0; r < 3; ++r)
+        for (int k = 0; k < 4; ++k) m(r, k) = p[size_t(4 * r + k)];
+      poses.emplace_back(m);
     }
-    std::sort(files.begin(), files.end());
-    last = opt.last < 0 ? int(files.size()) - 1 : std::min(opt.last, int(files.size()) - 1);
-    if (files.empty() || last - opt.first + 1 < 1 + 2 * opt.stride)
-      throw std::runtime_error(images.string() + ": not enough frames for one window");
-    const std::string calib =
-        opt.calib.empty() ? (fs::path(opt.drive).parent_path() / "calib_cam_to_cam.txt").string()
-                          : opt.calib;
-    Kn = kitti::read_normalised_intrinsics(calib);
-    if (opt.gt_poses || opt.stride_metres > 0)
-      poses = read_isometries((fs::path(opt.drive) / "poses.txt").string());
   }
 
   StreamFrame frame(int i) const {
     StreamFrame f;
-    f.image = cv::imread(files.at(i), cv::IMREAD_COLOR);
-    if (f.image.empty()) throw std::runtime_error(files.at(i) + ": cannot read");
+    f.image = cv::imread(d.images.at(size_t(i)), cv::IMREAD_COLOR);
+    if (f.image.empty()) throw std::runtime_error(d.images.at(size_t(i)) + ": cannot read");
     f.order = ColorOrder::kBGR;
     f.width = f.image.cols;
     f.height = f.image.rows;
-    f.fx = Kn[0][0].item<double>() * f.image.cols;
-    f.fy = Kn[1][1].item<double>() * f.image.rows;
-    f.cx = Kn[0][2].item<double>() * f.image.cols;
-    f.cy = Kn[1][2].item<double>() * f.image.rows;
+    const double sx = double(f.width) / d.K.width, sy = double(f.height) / d.K.height;
+    f.fx = d.K.fx * sx;
+    f.fy = d.K.fy * sy;
+    f.cx = d.K.cx * sx;
+    f.cy = d.K.cy * sy;
     f.stamp = 0.1 * i;
-    if (!poses.empty()) f.pose = [this, i] { return std::optional(poses.at(i)); };
+    if (!poses.empty()) f.pose = [this, i] { return std::optional(poses.at(size_t(i))); };
     f.source = i;  // the frame's number in the drive
     return f;
   }

@@ -109,7 +109,7 @@ int main(int argc, char** argv) {
   }
   try {
     configure_threads(o.threads);
-    const DriveFrames drive = read_drive(o.drive[0]);
+    const kitti::DriveFrames drive = kitti::read_drive(o.drive[0]);
     std::shared_ptr<DepthModel> model;
     if (o.model != "truth") model = std::make_shared<DepthModel>(DepthModel::load(o.model));
     const DriveMaps m = map_drive(drive, model, o.map);

@@ -437,6 +437,38 @@ TEST_F(ToolOutputs, AdaptCountsStepsAndFilesAreWhatWasAsked) {
     std::printf("rcvc_adapt: consistency first %.5f last %.5f (here: %.6f, %.6f)\n", v[6], v[8],
                 totals.front(), totals.back());
   }
+  // The same frames as an odometry sequence (image_0/%06d.png, calib.txt's P0 in pixels,
+  // poses.txt): rcvc_adapt reads it as it reads the raw layout (kitti::read_drive), so the
+  // windows and their consistency are the same.
+  {
+    const fs::path odo = root_ / "odometry_sequence";
+    fs::create_directories(odo / "image_0");
+    const cv::Mat first = cv::imread(frame_path("image_02/data", 0).string(), cv::IMREAD_COLOR);
+    const torch::Tensor Kn =
+        kitti::read_normalised_intrinsics((root_ / "2026_01_01/calib_cam_to_cam.txt").string());
+    char p0[256];
+    std::snprintf(p0, sizeof(p0), "P0: %.12g 0 %.12g 0 0 %.12g %.12g 0 0 0 1 0\n",
+                  Kn[0][0].item<double>() * first.cols, Kn[0][2].item<double>() * first.cols,
+                  Kn[1][1].item<double>() * first.rows, Kn[1][2].item<double>() * first.rows);
+    rcvc_test::write_bytes(odo / "calib.txt", p0);
+    for (int i = 0; i < kFrames; ++i) {
+      char name[32];
+      std::snprintf(name, sizeof(name), "%06d.png", i);
+      fs::copy_file(frame_path("image_02/data", i), odo / "image_0" / name);
+    }
+    fs::copy_file(root_ / folder_ / "poses.txt", odo / "poses.txt");
+    std::string odo_out;
+    ASSERT_EQ(rcvc_test::run(std::string(RCVC_ADAPT_BIN) + " --model " + q(model_) + " --drive " +
+                                 q(odo) + " --threads 2",
+                             &odo_out),
+              0)
+        << odo_out;
+    const std::vector<double> w = summary(odo_out);
+    ASSERT_EQ(w.size(), 9u) << odo_out;
+    EXPECT_EQ(w[0], v[0]);  // windows
+    EXPECT_NEAR(w[6], v[6], 1e-5 * v[6]) << "first window";
+    EXPECT_NEAR(w[8], v[8], 1e-5 * v[8]) << "last window";
+  }
   const DepthModel e0 = DepthModel::load(exp0.string());
   EXPECT_EQ(e0.card().width, kW);
   EXPECT_EQ(e0.card().height, kH);

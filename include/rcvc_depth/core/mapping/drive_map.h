@@ -13,24 +13,11 @@
 
 #include "rcvc_depth/core/geometry/pinhole.h"
 #include "rcvc_depth/core/infer/depth_pipeline.h"
+#include "rcvc_depth/core/kitti/drive.h"
 #include "rcvc_depth/core/mapping/occupancy_map.h"
 
 namespace rcvc_depth {
 namespace core {
-
-// The frames of a drive folder: the KITTI raw layout (<date>/<drive>/image_02/data/,
-// ../calib_cam_to_cam.txt, poses.txt, proj_depth/groundtruth/image_02/ when present) or an
-// odometry sequence (image_0/, calib.txt's P0, poses.txt).
-struct DriveFrames {
-  std::string folder;
-  std::vector<std::string> images;
-  std::vector<std::string> truth;  // one per image where the drive has true depth, else empty
-  std::vector<Pose34> poses;       // camera-to-world, one per image
-  PinholeIntrinsics K;             // of the images
-};
-// Throws std::runtime_error naming what is missing (no images, no poses.txt, fewer poses
-// than images, no calibration).
-DriveFrames read_drive(const std::string& folder);
 
 struct DriveMapConfig {
   MapConfig map;
@@ -54,7 +41,7 @@ struct DriveMaps {
 // `model`: the depth model to run (its card must say metric: a map needs metres); null
 // maps the true depth only (into `predicted`; no comparison). Throws std::runtime_error when
 // the model's depth is not metres or a frame cannot be read.
-DriveMaps map_drive(const DriveFrames& drive, std::shared_ptr<DepthModel> model,
+DriveMaps map_drive(const kitti::DriveFrames& drive, std::shared_ptr<DepthModel> model,
                     const DriveMapConfig& config);
 
 // The comparison as text: one line per figure (what rcvc_map prints).

@@ -11,6 +11,8 @@
 #include <string>
 #include <vector>
 
+#include "rcvc_depth/core/kitti/drive.h"  // Pose34
+
 namespace octomap {
 class OcTree;
 }  // namespace octomap
@@ -30,9 +32,6 @@ struct MapConfig {
   double prob_hit = 0.7, prob_miss = 0.4;
   double clamp_min = 0.12, clamp_max = 0.97;
 };
-
-// A camera-to-world rigid transform (row-major 3x4, KITTI's poses.txt line).
-using Pose34 = std::array<double, 12>;
 
 class OccupancyMap {
  public:
