@@ -50,6 +50,12 @@ max_update_rate: 0.0     # optimiser steps per second at most (0: as fast as win
 # last good weights restored, Adam's moments reset) and the message says rolled_back.
 holdout_every: 4
 guard_threshold: 0.05
+# Depth guard: the first anchor_frames held-out frames keep the offline model's depth; an
+# update that moves the depth on them by more than drift_limit (mean |log(adapted /
+# offline)|, the largest over the anchors; 0.1 ~ 10 %) is rolled back (0 = no limit; the
+# drift is in the diagnostics either way). docs/adaptation.md.
+drift_limit: 0.0
+anchor_frames: 4
 snapshot_every: 5        # kept steps between hand-offs to the depth nodelet (0: never)
 # Checkpoints (every network, atomically, <checkpoint_dir>/adapt_step<step>_<UTC>.rcvc):
 # every checkpoint_every kept steps (0: only on the ~save_checkpoint service, a

@@ -20,7 +20,7 @@ out="$RCVC_ROOT/build/adapt_real"
 mkdir -p "$out"
 score() {  # model, scaling -> abs_rel
   "$bin/rcvc_eval" --model "$1" --gt kitti-object --data "$real/kitti_object" --crop none \
-    --median-scaling "$2" --threads "$threads" --json "$out/score.json" > /dev/null
+    --median-scaling "$2" --threads "$threads" --json "$out/score.json" > /dev/null 2>&1
   /usr/bin/python3 -c "import json,sys; print('%.4f' % json.load(open(sys.argv[1]))['subsets']['all']['abs_rel'])" "$out/score.json"
 }
 for clip in ${RCVC_CLIPS:-clip1 clip2}; do
@@ -30,7 +30,7 @@ for clip in ${RCVC_CLIPS:-clip1 clip2}; do
     --drive "$real/kitti_odometry_$clip" --threads "$threads" --export "$model" "$@" \
     > "$out/${name}_$clip.log" 2>&1
   t1=$(date +%s)
-  summary=$(grep -E "^rcvc_adapt" "$out/${name}_$clip.log" | tail -n 1)
+  summary=$(grep -E "^rcvc_adapt: [0-9]+ windows" "$out/${name}_$clip.log" | tail -n 1)
   row="$name	$clip	$*	$(score "$model" on)	$(score "$model" off)	$((t1 - t0)) s	$summary"
   echo "$row" | tee -a "$out/results.tsv"
 done

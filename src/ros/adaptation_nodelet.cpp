@@ -91,6 +91,8 @@ void AdaptationNodelet::onInit() {
   pnh.param("max_update_rate", cfg.max_update_rate, cfg.max_update_rate);
   pnh.param("holdout_every", cfg.holdout_every, cfg.holdout_every);
   pnh.param("guard_threshold", cfg.guard_threshold, cfg.guard_threshold);
+  pnh.param("drift_limit", cfg.drift_limit, cfg.drift_limit);
+  pnh.param("anchor_frames", cfg.anchor_frames, cfg.anchor_frames);
   pnh.param("snapshot_every", cfg.snapshot_every, cfg.snapshot_every);
   pnh.param<std::string>("model_key", cfg.registry_key, "depth");
   pnh.param<std::string>("checkpoint_dir", cfg.checkpoint_dir, "");
@@ -256,6 +258,7 @@ void AdaptationNodelet::process(const Window& w) {
   stats_.weights_version = r.weights_version;
   if (r.updated) ++stats_.updates;
   if (r.rolled_back) ++stats_.rollbacks;
+  if (r.updated && std::isfinite(r.drift)) stats_.drift = r.drift;
   if (!fallback.empty()) {
     ++stats_.posenet_fallback;
     last_fallback_ = fallback;
@@ -321,6 +324,7 @@ void AdaptationNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& st
   stat.add("fine-tuning steps", s.steps);
   stat.add("updates kept", s.updates);
   stat.add("rollbacks", s.rollbacks);
+  stat.add("depth drift from the offline model", s.drift);
   stat.add("weights version", s.weights_version);
   stat.add("last checkpoint", last_checkpoint_);
   stat.add("last note", last_note_);

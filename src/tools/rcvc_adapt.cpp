@@ -75,6 +75,11 @@ void add_options(cli::Parser& p, Options* o) {
       .number("steps-per-window", &a.steps_per_window, "optimiser steps per window")
       .number("holdout-every", &a.holdout_every, "every N-th window is held out for the guard")
       .number("guard", &a.guard_threshold, "relative worsening that rolls back")
+      .number("drift-limit", &a.drift_limit,
+              "roll back an update whose depth on the anchor frames drifts more than this "
+              "from the offline model's (mean |log| difference; 0: no limit)")
+      .number("anchor-frames", &a.anchor_frames,
+              "held-out reference frames kept for the depth guard")
       .text("checkpoint-dir", &a.checkpoint_dir,
             "checkpoints (with --checkpoint-every N steps, and at the end)", "DIR")
       .number("checkpoint-every", &a.checkpoint_every,
@@ -187,9 +192,9 @@ int main(int argc, char** argv) {
     std::printf(
         "rcvc_adapt: %ld windows (%ld held out), %ld updates kept, %ld rolled back, step %ld; "
         "consistency first %zu windows %.5f, last %zu %.5f; median ms: consistency %.0f, "
-        "update %.0f\n",
+        "update %.0f; depth drift %.4f (%zu anchors)\n",
         windows, held, updates, rollbacks, long(adapter.step()), k, first, k, final,
-        median(eval_ms), median(update_ms));
+        median(eval_ms), median(update_ms), adapter.drift(), adapter.anchors());
     if (!opt.adapt.checkpoint_dir.empty())
       std::printf("rcvc_adapt: checkpoint %s\n", adapter.save_checkpoint().c_str());
     if (!opt.export_path.empty()) {

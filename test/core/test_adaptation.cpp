@@ -9,6 +9,7 @@
 
 #include <atomic>
 #include <chrono>
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -187,6 +188,56 @@ TEST(Adaptation, GuardRollsBackADivergingUpdate) {
   EXPECT_DOUBLE_EQ(weights_sum(a.trainer()), w0);
   EXPECT_EQ(ModelRegistry::instance().version("test_guard"), 0u);
   EXPECT_EQ(u.weights_version, 0u);
+}
+
+// The depth guard: the first held-out window's reference frame is the anchor; after an
+// update the drift is the mean |log(adapted / offline depth)| on it, less its median (the
+// shipped relative model: scale-free), here recomputed from the two models' depth by hand;
+// an update that drifts more than drift_limit is rolled back and says so.
+TEST(Adaptation, DepthGuardMeasuresTheDriftAndRollsBackBeyondTheLimit) {
+  configure_threads(0);
+  AdaptationConfig c = fine_tune_config("test_drift", 1e-5);
+  c.anchor_frames = 1;
+  OnlineAdapter a(c);
+  const auto frames = synthetic_frames(a, 5);
+  a.process(frames[0], frames[1], frames[2]);  // held out: frames[1] becomes the anchor
+  EXPECT_EQ(a.anchors(), 1u);
+  const WindowResult u = a.process(frames[1], frames[2], frames[3]);
+  ASSERT_TRUE(u.updated) << u.note;
+  ASSERT_TRUE(std::isfinite(u.drift));
+  EXPECT_GT(u.drift, 0.0);
+  EXPECT_DOUBLE_EQ(a.drift(), u.drift);
+
+  DepthModel offline = DepthModel::load(kModel);
+  const torch::Tensor d_o = offline.infer(frames[1].image).depth.flatten();
+  const torch::Tensor d_a = a.snapshot()->infer(frames[1].image).depth.flatten();
+  std::vector<double> r(size_t(d_o.numel()));
+  for (int64_t i = 0; i < d_o.numel(); ++i)
+    r[size_t(i)] = std::log(d_a[i].item<double>()) - std::log(d_o[i].item<double>());
+  std::vector<double> sorted = r;
+  std::sort(sorted.begin(), sorted.end());
+  const double med = sorted[(sorted.size() - 1) / 2];
+  double mean = 0;
+  for (double x : r) mean += std::abs(x - med) / double(r.size());
+  EXPECT_NEAR(u.drift, mean, 1e-4 * mean + 1e-7);
+  std::printf("drift after one step at 1e-5: %.6f (by hand %.6f)\n", u.drift, mean);
+
+  // The same stream with a limit below that drift: the update is rolled back.
+  c.drift_limit = 0.5 * u.drift;
+  c.registry_key = "test_drift_limited";
+  OnlineAdapter b(c);
+  const int64_t step0 = b.step();
+  const double w0 = weights_sum(b.trainer());
+  b.process(frames[0], frames[1], frames[2]);
+  const WindowResult v = b.process(frames[1], frames[2], frames[3]);
+  EXPECT_TRUE(v.rolled_back);
+  EXPECT_FALSE(v.updated);
+  EXPECT_NE(v.note.find("depth drifted"), std::string::npos) << v.note;
+  EXPECT_NEAR(v.drift, u.drift, 1e-6 + 1e-4 * u.drift);  // the same step, measured the same
+  EXPECT_EQ(b.step(), step0);
+  EXPECT_DOUBLE_EQ(weights_sum(b.trainer()), w0);
+  EXPECT_EQ(b.drift(), 0.0);
+  EXPECT_EQ(ModelRegistry::instance().version("test_drift_limited"), 0u);
 }
 
 TEST(Adaptation, AcceptedStepsAreHandedOffAsAnInferenceCopy) {

@@ -90,6 +90,7 @@ class AdaptationNodelet : public nodelet::Nodelet {
          rollbacks = 0, no_tf = 0, bad_windows_in_row = 0;
     long posenet_fallback = 0;  // windows on PoseNet although use_tf_poses
     double last_total = 0, total_sum = 0, step_s_sum = 0;
+    double drift = 0;  // the depth guard's drift at the kept weights
     long steps = 0;
     uint64_t weights_version = 0;
   } stats_;

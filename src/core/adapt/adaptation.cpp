@@ -66,6 +66,19 @@ OnlineAdapter::OnlineAdapter(const AdaptationConfig& config) : config_(config) {
   trainer_ = std::make_unique<Trainer>(tc);
   loaded_ = trainer_->load_weights(ckpt);
   last_good_ = trainer_->state();
+  if (config_.drift_limit < 0) throw std::invalid_argument("drift_limit must be >= 0");
+  // The depth guard's reference: the weights as loaded (a resumed run: its checkpoint's).
+  if (config_.fine_tune && config_.anchor_frames > 0) offline_ = snapshot();
+}
+
+double OnlineAdapter::depth_drift(DepthModel& model) const {
+  double worst = 0.0;
+  for (size_t i = 0; i < anchors_.size(); ++i) {
+    torch::Tensor r = torch::log(model.infer(anchors_[i]).depth.clamp_min(1e-6)) - anchor_log_depth_[i];
+    if (!card().metric) r = r - r.flatten().median();  // relative depth: its scale is free
+    worst = std::max(worst, r.abs().mean().item<double>());
+  }
+  return worst;
 }
 
 AdaptFrame OnlineAdapter::prepare(const cv::Mat& image, ColorOrder order, double fx, double fy,
@@ -168,6 +181,10 @@ WindowResult OnlineAdapter::process(const AdaptFrame& prev, const AdaptFrame& re
     holdout_ = w;
     holdout_value_ = r.terms.total.item<double>();
     r.note = "held out for the guard";
+    if (offline_ && anchors_.size() < size_t(config_.anchor_frames)) {
+      anchors_.push_back(ref.image.to(config_.device).clone());
+      anchor_log_depth_.push_back(torch::log(offline_->infer(anchors_.back()).depth.clamp_min(1e-6)));
+    }
     return finish();
   }
   if (!holdout_) {
@@ -198,8 +215,16 @@ WindowResult OnlineAdapter::process(const AdaptFrame& prev, const AdaptFrame& re
   const auto* hposes = holdout_->poses.empty() ? nullptr : &holdout_->poses;
   r.guard_before = holdout_value_;
   if (ok) r.guard_after = trainer_->evaluate(holdout_->batch, hposes, memo()).total.item<double>();
-  if (!ok || !std::isfinite(r.guard_after) ||
-      r.guard_after > r.guard_before * (1.0 + config_.guard_threshold)) {
+  const bool objective_ok = ok && std::isfinite(r.guard_after) &&
+                            r.guard_after <= r.guard_before * (1.0 + config_.guard_threshold);
+  std::shared_ptr<DepthModel> adapted;  // the depth guard's copy, handed off when kept
+  if (objective_ok && !anchors_.empty()) {
+    adapted = snapshot();
+    r.drift = depth_drift(*adapted);
+  }
+  const bool drifted = config_.drift_limit > 0 && std::isfinite(r.drift) &&
+                       r.drift > config_.drift_limit;
+  if (!objective_ok || drifted) {
     trainer_->restore(last_good_);
     memo_.clear();  // outputs of the weights rolled back
     r.rolled_back = true;
@@ -208,14 +233,21 @@ WindowResult OnlineAdapter::process(const AdaptFrame& prev, const AdaptFrame& re
     std::snprintf(buf, sizeof(buf), "rolled back: held-out objective %.5g -> %.5g (limit +%.0f%%)",
                   r.guard_before, r.guard_after, 100.0 * config_.guard_threshold);
     r.note = ok ? buf : "rolled back: non-finite training loss";
+    if (objective_ok) {
+      std::snprintf(buf, sizeof(buf),
+                    "rolled back: depth drifted %.4f from the offline model's (limit %.4f)",
+                    r.drift, config_.drift_limit);
+      r.note = buf;
+    }
   } else {
     trainer_->state_into(&last_good_);
     holdout_value_ = r.guard_after;
+    if (std::isfinite(r.drift)) drift_ = r.drift;
     r.updated = true;
     since_snapshot_ += config_.steps_per_window;
     since_checkpoint_ += config_.steps_per_window;
     if (config_.snapshot_every > 0 && since_snapshot_ >= config_.snapshot_every) {
-      handoff();
+      handoff(adapted);
       since_snapshot_ = 0;
       r.snapshot = true;
     }
@@ -241,8 +273,8 @@ std::shared_ptr<DepthModel> OnlineAdapter::snapshot() const {
   return model;
 }
 
-void OnlineAdapter::handoff() {
-  std::shared_ptr<DepthModel> model = snapshot();
+void OnlineAdapter::handoff(std::shared_ptr<DepthModel> model) {
+  if (!model) model = snapshot();
   // One forward at the card's size here, on the adaptation thread: the copy's convolutions
   // pack their weights (the kernel choices are the process's, PackedConv), so the reader's
   // first frame with it costs a forward, not a warm-up.

@@ -52,6 +52,14 @@ struct AdaptationConfig {
   double max_update_rate = 0.0;   // optimiser steps per second at most (0: no limit)
   int holdout_every = 4;          // window 0, n, 2n, ... are held out for the guard
   double guard_threshold = 0.05;  // relative worsening of the held-out objective tolerated
+  // The depth guard: the reference frames of the first `anchor_frames` held-out windows
+  // (never trained on) are kept with the offline model's depth on them. After an update
+  // the adapted depth on them is compared with it: the mean |log(adapted / offline)| per
+  // anchor (for a relative model, less the anchor's median: scale-free), the largest over
+  // the anchors is the drift (0.1: about 10 % from the offline depth). An update that takes
+  // it above `drift_limit` is rolled back; 0: no limit (the drift is still measured).
+  double drift_limit = 0.0;
+  int anchor_frames = 4;
   int snapshot_every = 5;         // accepted steps between hand-offs (0: never)
   std::string registry_key = "depth";
   int checkpoint_every = 0;  // accepted steps between checkpoints (0: on request only)
@@ -73,6 +81,7 @@ struct WindowResult {
   std::string pose_source;  // "posenet" or "given"
   bool held_out = false, updated = false, rolled_back = false, snapshot = false;
   double guard_before = std::nan(""), guard_after = std::nan("");  // held-out objective
+  double drift = std::nan("");  // the depth guard's drift after this update
   int64_t step = 0;              // accepted optimiser steps so far (with any resumed ones)
   uint64_t weights_version = 0;  // registry version of the last hand-off (0: none yet)
   // eval_ms: the consistency; update_ms: the update (steps, guard, accept or roll back),
@@ -118,6 +127,9 @@ class OnlineAdapter {
   const std::vector<std::string>& resume_skipped() const { return resume_skipped_; }
   int64_t step() const { return trainer_->global_step(); }
   long rollbacks() const { return rollbacks_; }
+  // The depth guard's drift at the kept weights (0 before the first kept update).
+  double drift() const { return drift_; }
+  size_t anchors() const { return anchors_.size(); }
   uint64_t weights_version() const { return weights_version_; }
   const AdaptationConfig& config() const { return config_; }
   Trainer& trainer() { return *trainer_; }
@@ -133,7 +145,9 @@ class OnlineAdapter {
   };
   Window make_window(const AdaptFrame& prev, const AdaptFrame& ref, const AdaptFrame& next,
                      bool use_poses);
-  void handoff();
+  void handoff(std::shared_ptr<DepthModel> model = nullptr);
+  // The drift of `model`'s depth on the anchors from the offline model's (AdaptationConfig).
+  double depth_drift(DepthModel& model) const;
   ForwardMemo* memo() { return config_.reuse_forwards ? &memo_ : nullptr; }
   double update_pose_scale(const AdaptFrame& prev, const AdaptFrame& ref, const AdaptFrame& next,
                            const Eigen::Isometry3d& T_prev, const Eigen::Isometry3d& T_next);
@@ -153,6 +167,9 @@ class OnlineAdapter {
   std::chrono::steady_clock::time_point last_update_{};
   bool updated_once_ = false;
   std::deque<double> scale_ratios_;  // |t_PoseNet| / |t_given| of the last windows
+  std::shared_ptr<DepthModel> offline_;  // the weights adaptation started from (fine_tune)
+  std::vector<torch::Tensor> anchors_, anchor_log_depth_;  // the offline log depth on them
+  double drift_ = 0.0;
 };
 
 }  // namespace core
