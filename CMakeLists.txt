@@ -13,7 +13,7 @@ endif()
 add_compile_options(-Wall -Wextra)
 
 set(RCVC_CATKIN_COMPONENTS
-  roscpp rosbag sensor_msgs geometry_msgs tf2_msgs std_msgs
+  roscpp rosbag sensor_msgs geometry_msgs tf2_msgs std_msgs visualization_msgs
   nodelet pluginlib image_transport tf2 tf2_ros tf2_eigen tf2_sensor_msgs
   pcl_conversions diagnostic_updater dynamic_reconfigure std_srvs roslib)
 find_package(catkin REQUIRED COMPONENTS ${RCVC_CATKIN_COMPONENTS} message_generation)

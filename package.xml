@@ -27,6 +27,7 @@
   <depend>geometry_msgs</depend>
   <depend>tf2_msgs</depend>
   <depend>std_msgs</depend>
+  <depend>visualization_msgs</depend>
   <depend>nodelet</depend>
   <depend>pluginlib</depend>
   <depend>image_transport</depend>

@@ -33,6 +33,8 @@ PACKAGES=(
   libtorch-dev libopencv-dev libeigen3-dev
   # mapping: rcvc_map fuses the clouds into an OctoMap (the library behind octomap_server)
   liboctomap-dev
+  # map_node's MarkerArray of the occupied voxels (rviz)
+  libvisualization-msgs-dev
   # oneDNN's headers (the library LibTorch uses): the Winograd inference convolutions
   libdnnl-dev
   # distributed training (c10d ProcessGroupGloo needs the gloo headers)

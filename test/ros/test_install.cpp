@@ -175,7 +175,8 @@ TEST_F(Install, InstallSpaceLaunchesByPackageNameAndPublishesMetricDepth) {
 }
 
 TEST(Workspace, RoslaunchFindsEachLaunchFileOnceByPackageName) {
-  for (const std::string file : {"depth.launch", "adaptation.launch", "play_bag.launch bag:=x"}) {
+  for (const std::string file :
+       {"depth.launch", "adaptation.launch", "play_bag.launch bag:=x", "map.launch"}) {
     const Result r = run("roslaunch --files rcvc_depth " + file);
     EXPECT_EQ(r.rc, 0) << file << ":\n" << r.out;
     const auto l = lines(r.out);  // the file and what it includes, each once
