@@ -527,7 +527,10 @@ TEST(AdaptationFeatures, BusyWindowsReplacedAndCountedSkipped) {
 // message whose encoder, PoseNet and OffsetNet are the model's to the bit and whose decoder
 // changed. resume: a new instance starts at that step with exactly those weights.
 TEST(AdaptationFeatures, RateTrainPartsShutdownSaveAndResume) {
-  const Frames F(40);
+  // Frames at most every 0.15 s of wall time (a camera's pace, whatever the machine's
+  // speed: as fast as the windows came, 40 frames took under 4 s on a fast machine and
+  // left room for one attempt only): 80 frames span >= 12 s, three 4 s gaps.
+  const Frames F(80);
   const fs::path dir = g_dir / "resume";
   Instance I("fe", {{"fine_tune", V(true)},
                     {"train_parts", V(std::string("decoder"))},
@@ -543,7 +546,11 @@ TEST(AdaptationFeatures, RateTrainPartsShutdownSaveAndResume) {
   const ros::Time t0 = ros::Time::now();
   std::vector<double> attempts;  // wall time of each update attempt's message
   int frames = 0;
-  for (int i = 0; i < 40; ++i) {
+  ros::WallTime last = ros::WallTime::now();
+  for (int i = 0; i < 80; ++i) {
+    const double since = (ros::WallTime::now() - last).toSec();
+    if (i > 0 && since < 0.15) ros::WallDuration(0.15 - since).sleep();
+    last = ros::WallTime::now();
     I.publish(F.images[i], F.info, t0 + ros::Duration(0.1 * i));
     ++frames;
     if (i < 2) {
