@@ -79,19 +79,11 @@ std::string json_of(const DriveMaps& m, const Options& o) {
                 m.fuse_ms);
   std::string s = head;
   if (m.comparison) {
-    const MapComparison& c = *m.comparison;
-    char body[768];
-    std::snprintf(body, sizeof(body),
-                  ",\n  \"predicted_occupied\": %zu,\n  \"true_occupied\": %zu,\n"
-                  "  \"occupied_precision\": %.5f,\n  \"occupied_recall\": %.5f,\n"
-                  "  \"free_precision\": %.5f,\n  \"free_recall\": %.5f,\n"
-                  "  \"median_distance\": %.4f,\n  \"p90_distance\": %.4f,\n"
-                  "  \"tolerance\": %g,\n  \"occupied_precision_within\": %.5f,\n"
-                  "  \"occupied_recall_within\": %.5f",
-                  c.predicted_occupied, c.true_occupied, c.occupied_precision, c.occupied_recall,
-                  c.free_precision, c.free_recall, c.median_distance, c.p90_distance, c.tolerance,
-                  c.occupied_precision_within, c.occupied_recall_within);
-    s += body;
+    char field[128];
+    for (const auto& [name, value] : figures(*m.comparison)) {
+      std::snprintf(field, sizeof(field), ",\n  \"%s\": %.6g", name.c_str(), value);
+      s += field;
+    }
   }
   return s + "\n}\n";
 }

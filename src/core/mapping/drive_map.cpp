@@ -86,19 +86,30 @@ DriveMaps map_drive(const kitti::DriveFrames& drive, std::shared_ptr<DepthModel>
   return out;
 }
 
+std::vector<std::pair<std::string, double>> figures(const MapComparison& m) {
+  return {{"predicted_occupied", double(m.predicted_occupied)},
+          {"true_occupied", double(m.true_occupied)},
+          {"occupied_precision", m.occupied_precision},
+          {"occupied_recall", m.occupied_recall},
+          {"predicted_free", double(m.predicted_free)},
+          {"true_free", double(m.true_free)},
+          {"free_precision", m.free_precision},
+          {"free_recall", m.free_recall},
+          {"median_distance", m.median_distance},
+          {"p90_distance", m.p90_distance},
+          {"tolerance", m.tolerance},
+          {"occupied_precision_within", m.occupied_precision_within},
+          {"occupied_recall_within", m.occupied_recall_within}};
+}
+
 std::string describe(const MapComparison& m) {
-  char buf[1024];
-  std::snprintf(buf, sizeof(buf),
-                "occupied voxels: %zu predicted, %zu true\n"
-                "occupied precision: %.3f\noccupied recall: %.3f\n"
-                "free voxels: %zu predicted, %zu true\n"
-                "free precision: %.3f\nfree recall: %.3f\n"
-                "distance to the nearest true occupied voxel: median %.3f m, 90th percentile %.3f m\n"
-                "within %.2f m: occupied precision %.3f, occupied recall %.3f\n",
-                m.predicted_occupied, m.true_occupied, m.occupied_precision, m.occupied_recall,
-                m.predicted_free, m.true_free, m.free_precision, m.free_recall, m.median_distance,
-                m.p90_distance, m.tolerance, m.occupied_precision_within, m.occupied_recall_within);
-  return buf;
+  std::string out;
+  char line[128];
+  for (const auto& [name, value] : figures(m)) {
+    std::snprintf(line, sizeof(line), "%s: %.6g\n", name.c_str(), value);
+    out += line;
+  }
+  return out;
 }
 
 }  // namespace core

@@ -9,6 +9,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "rcvc_depth/core/geometry/pinhole.h"
@@ -44,7 +45,9 @@ struct DriveMaps {
 DriveMaps map_drive(const kitti::DriveFrames& drive, std::shared_ptr<DepthModel> model,
                     const DriveMapConfig& config);
 
-// The comparison as text: one line per figure (what rcvc_map prints).
+// The comparison's figures by name (rcvc_map's JSON keys), and as text: "name: value" a
+// line (what rcvc_map prints).
+std::vector<std::pair<std::string, double>> figures(const MapComparison& m);
 std::string describe(const MapComparison& m);
 
 }  // namespace core
