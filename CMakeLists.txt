@@ -191,6 +191,8 @@ add_executable(rcvc_synth src/tools/rcvc_synth.cpp)
 target_link_libraries(rcvc_synth rcvc_depth_ros rcvc_depth_cli)
 add_executable(rcvc_bag_extract src/tools/rcvc_bag_extract.cpp)
 target_link_libraries(rcvc_bag_extract rcvc_depth_ros rcvc_depth_cli)
+add_executable(rcvc_drive_bag src/tools/rcvc_drive_bag.cpp)
+target_link_libraries(rcvc_drive_bag rcvc_depth_ros rcvc_depth_cli)
 # Benchmarks run from the devel space (bench/*.sh), they are not installed (bench_depth_nodelet
 # is, for launch/bench.launch).
 #catkin_lint: ignore uninstalled_target
@@ -203,7 +205,7 @@ target_link_libraries(bench_adaptation rcvc_depth_core)
 target_compile_definitions(bench_adaptation PRIVATE RCVC_SOURCE_DIR="${RCVC_REPO_DIR}")
 
 install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train rcvc_adapt rcvc_eval
-  rcvc_infer rcvc_bag_extract
+  rcvc_infer rcvc_bag_extract rcvc_drive_bag
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -245,7 +247,7 @@ if(CATKIN_ENABLE_TESTING)
   rcvc_test(test_core_ablation_table test/core/test_ablation_table.cpp)
   rcvc_test(test_ros_synth_bag test/ros/test_synth_bag.cpp LIBS rcvc_depth_ros)
   rcvc_test(test_ros_bag_extract test/ros/test_bag_extract.cpp LIBS rcvc_depth_ros
-    TOOLS rcvc_train rcvc_synth rcvc_bag_extract rcvc_info)
+    TOOLS rcvc_train rcvc_synth rcvc_bag_extract rcvc_info rcvc_drive_bag)
   rcvc_test(test_synth_bag_play test/ros/test_synth_bag_play.cpp LIBS rcvc_depth_ros
     ROSTEST test/ros/synth_bag_play.test)
 endif()

@@ -8,6 +8,7 @@
 
 #include <cstdio>
 #include <cstring>
+#include <stdexcept>
 
 namespace rcvc_depth {
 namespace ros_layer {
@@ -49,18 +50,23 @@ SynthBagWriter::~SynthBagWriter() {
 
 void SynthBagWriter::add(double time, const Eigen::Isometry3d& T_odom_base,
                          const core::synth::RenderedFrame& frame) {
+  add(time, T_odom_base, frame.rgb);
+}
+
+void SynthBagWriter::add(double time, const Eigen::Isometry3d& T_odom_base, const cv::Mat& rgb) {
+  if (rgb.type() != CV_8UC3) throw std::invalid_argument("SynthBagWriter::add: need 8-bit RGB");
   const ros::Time stamp(kSynthBagEpoch + time);
   sensor_msgs::Image img;
   img.header.stamp = stamp;
   img.header.frame_id = topics_.camera_frame;
-  img.height = frame.rgb.rows;
-  img.width = frame.rgb.cols;
+  img.height = rgb.rows;
+  img.width = rgb.cols;
   img.encoding = sensor_msgs::image_encodings::RGB8;
   img.is_bigendian = 0;
   img.step = img.width * 3;
   img.data.resize(size_t(img.step) * img.height);
-  for (int v = 0; v < frame.rgb.rows; ++v) {
-    std::memcpy(&img.data[size_t(v) * img.step], frame.rgb.ptr(v), img.step);
+  for (int v = 0; v < rgb.rows; ++v) {
+    std::memcpy(&img.data[size_t(v) * img.step], rgb.ptr(v), img.step);
   }
 
   sensor_msgs::CameraInfo info;

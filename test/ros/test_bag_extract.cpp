@@ -27,6 +27,7 @@
 #include <vector>
 
 #include "rcvc_depth/ros/bag_extract.h"
+#include "rcvc_depth/core/kitti/drive.h"
 #include "rcvc_depth/core/kitti/files.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
 #include "support/test_support.h"
@@ -592,4 +593,69 @@ TEST_F(BagExtract, RealKittiFramesExtractAndFineTuneWithTheLossGoingDown) {
       << log;
   EXPECT_NE(log.find("ResNet-18, input 320x96, depth 0.1..100, metric (scale 1)"), std::string::npos)
       << log;
+}
+
+// rcvc_drive_bag: a real KITTI odometry drive (the first 6 frames of kitti_odometry_clip1,
+// its calib.txt and poses) written as a bag, extracted again by rcvc_bag_extract's code: the
+// same images (gray replicated), the same intrinsics, and the same motion (each frame's pose
+// relative to the first's, from the bag's /tf chain odom -> base_link -> camera).
+TEST_F(BagExtract, ARecordedDriveAsABagExtractsToItsImagesIntrinsicsAndPoses) {
+  const fs::path src = fs::path(RCVC_SOURCE_DIR) / "../shared/data/real/kitti_odometry_clip1";
+  if (!fs::exists(src / "poses.txt")) {
+    if (rcvc_test::in_ci()) FAIL() << "missing " << src;
+    GTEST_SKIP() << "no " << src;
+  }
+  const fs::path dir = rcvc_test::fresh_dir("rcvc_drive_bag");
+  const fs::path seq = dir / "clip";
+  fs::create_directories(seq / "image_0");
+  fs::copy_file(src / "calib.txt", seq / "calib.txt");
+  std::ifstream in((src / "poses.txt").string());
+  std::ofstream poses((seq / "poses.txt").string());
+  std::string line;
+  for (int i = 0; i < 6 && std::getline(in, line); ++i) {
+    char name[32];
+    std::snprintf(name, sizeof(name), "%06d.png", i);
+    fs::copy_file(src / "image_0" / name, seq / "image_0" / name);
+    poses << line << "\n";
+  }
+  poses.close();
+  std::string log;
+  ASSERT_EQ(run(std::string(RCVC_DRIVE_BAG_BIN) + " --drive " + seq.string() + " --out " +
+                    (dir / "clip.bag").string(),
+                &log),
+            0)
+      << log;
+  BagExtractOptions o;
+  o.bags = {(dir / "clip.bag").string()};
+  o.out = (dir / "extracted").string();
+  o.date = "2026_01_01";
+  o.val_fraction = 0;
+  const BagExtractSummary s = extract_bags(o);
+  EXPECT_EQ(s.frames_written, 6u);
+  EXPECT_TRUE(s.poses);
+  const auto original = rcvc_depth::core::kitti::read_drive(seq.string());
+  EXPECT_NEAR(s.camera.fx, original.K.fx, 1e-6);
+  EXPECT_NEAR(s.camera.cx, original.K.cx, 1e-6);
+  EXPECT_NEAR(s.camera.cy, original.K.cy, 1e-6);
+  const auto back = rcvc_depth::core::kitti::read_drive(
+      (dir / "extracted" / rcvc_depth::core::kitti::kitti_drive_folder(o.date, 1)).string());
+  ASSERT_EQ(back.images.size(), 6u);
+  auto iso = [](const rcvc_depth::core::Pose34& p) {
+    Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 4; ++c) m(r, c) = p[size_t(4 * r + c)];
+    return Eigen::Isometry3d(m);
+  };
+  double worst_pixel = 0, worst_pose = 0;
+  for (size_t i = 0; i < 6; ++i) {
+    const cv::Mat a = cv::imread(original.images[i], cv::IMREAD_COLOR);
+    const cv::Mat b = cv::imread(back.images[i], cv::IMREAD_COLOR);
+    ASSERT_EQ(a.size(), b.size());
+    worst_pixel = std::max(worst_pixel, cv::norm(a, b, cv::NORM_INF));
+    const Eigen::Matrix4d d = ((iso(original.poses[0]).inverse() * iso(original.poses[i])).matrix() -
+                               (iso(back.poses[0]).inverse() * iso(back.poses[i])).matrix());
+    worst_pose = std::max(worst_pose, d.cwiseAbs().maxCoeff());
+  }
+  EXPECT_EQ(worst_pixel, 0.0);
+  EXPECT_LT(worst_pose, 1e-5);  // metres / rotation entries (the bag's floats, the file's text)
 }

@@ -38,6 +38,8 @@ class SynthBagWriter {
 
   void add(double time, const Eigen::Isometry3d& T_odom_base,
            const core::synth::RenderedFrame& frame);
+  // Any 8-bit RGB image (a recorded drive's frame: rcvc_drive_bag).
+  void add(double time, const Eigen::Isometry3d& T_odom_base, const cv::Mat& rgb);
   void close();
 
  private:
