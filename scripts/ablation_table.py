@@ -45,6 +45,8 @@ def mean_std(values):
 
 def cell(m, values):
     mu, sd = mean_std(values)
+    if len(values) == 1:  # one seed: no spread to show
+        return fmt(m, mu)
     return "%s ± %s" % (fmt(m, mu), fmt(m, sd)) if values else "-"
 
 

@@ -100,7 +100,7 @@ TEST(AblationTable, WritesAPieceFromARunFolderThatTheTableReads) {
   const std::string t = table((dir / "pieces").string(), &trc);
   ASSERT_EQ(trc, 0) << t;
   EXPECT_NE(t.find("1 seeds (3)"), std::string::npos) << t;
-  EXPECT_EQ(line_of(t, "| + DFA + VDA | 0.1300 ± 0.0000 |").empty(), false) << t;
+  EXPECT_EQ(line_of(t, "| + DFA + VDA | 0.1300 |").empty(), false) << t;  // one seed: no spread
   // The median step after the warm-up: 1.75 s for + DFA + VDA (a = 3), 1.75 x the baseline.
   EXPECT_EQ(line_of(t, "| + DFA + VDA | 1.75 | 1.75 |").empty(), false) << t;
 }
