@@ -39,4 +39,8 @@ if(CATKIN_ENABLE_TESTING)
   target_include_directories(test_map_node PRIVATE ${catkin_INCLUDE_DIRS} ${PCL_INCLUDE_DIRS}
     ${OCTOMAP_INCLUDE_DIRS})
   add_dependencies(test_map_node map_node)
+  rcvc_test(test_map_real_bag test/ros/test_map_real_bag.cpp ROSTEST test/ros/map_real_bag.test
+    LIBS ${catkin_LIBRARIES} ${OCTOMAP_LIBRARIES} TOOLS rcvc_drive_bag rcvc_map)
+  target_include_directories(test_map_real_bag PRIVATE ${catkin_INCLUDE_DIRS} ${OCTOMAP_INCLUDE_DIRS})
+  add_dependencies(test_map_real_bag map_node depth_node)
 endif()
