@@ -202,4 +202,10 @@ TEST_F(MapDrive, TheShippedMetricModelsMapAgainstTheTrueDepthsMap) {
   EXPECT_GE(r, 0.80);
   EXPECT_GE(figure(j, "free_precision"), 0.98);
   EXPECT_LE(figure(j, "median_distance"), 0.45);
+
+  // README: "farther rays made worse maps": rays cut at 40 m instead of 20 m.
+  const std::string far = map(model, "metric40", "--max-range 40");
+  const double p40 = figure(far, "occupied_precision_within");
+  std::printf("rays cut at 40 m: within 0.5 m precision %.3f (20 m: %.3f)\n", p40, p);
+  EXPECT_LT(p40, p - 0.05);
 }
