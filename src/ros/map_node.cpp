@@ -12,6 +12,7 @@
 #include <ros/ros.h>
 #include <sensor_msgs/PointCloud2.h>
 #include <std_srvs/Trigger.h>
+#include <tf2_eigen/tf2_eigen.h>
 #include <tf2_ros/buffer.h>
 #include <tf2_ros/transform_listener.h>
 #include <visualization_msgs/MarkerArray.h>
@@ -76,13 +77,7 @@ class MapNode {
     for (size_t i = 0; i < cloud.size(); ++i) {
       points.at<cv::Vec3f>(int(i), 0) = cv::Vec3f(cloud[i].x, cloud[i].y, cloud[i].z);
     }
-    const auto& q = t.transform.rotation;
-    const auto& p = t.transform.translation;
-    // The rotation matrix of the quaternion, row-major, and the translation: camera -> map.
-    const double w = q.w, x = q.x, y = q.y, z = q.z;
-    const core::Pose34 T = {1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w), p.x,
-                            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w), p.y,
-                            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y), p.z};
+    const core::Pose34 T = core::pose34(tf2::transformToEigen(t));  // camera -> map
     std::lock_guard<std::mutex> lock(mutex_);
     map_->insert(points, T);
     if (publish_every_ > 0 && map_->clouds() % size_t(publish_every_) == 0) publish(msg->header.stamp);

@@ -104,12 +104,7 @@ struct Drive {
     last = opt.last < 0 ? n - 1 : std::min(opt.last, n - 1);
     if (last - opt.first + 1 < 1 + 2 * opt.stride)
       throw std::runtime_error(opt.drive + ": not enough frames for one window");
-    for (const Pose34& p : d.poses) {
-      Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
-      for (int r = 0; r < 3; ++r)
-        for (int k = 0; k < 4; ++k) m(r, k) = p[size_t(4 * r + k)];
-      poses.emplace_back(m);
-    }
+    for (const Pose34& p : d.poses) poses.push_back(isometry(p));
   }
 
   StreamFrame frame(int i) const {

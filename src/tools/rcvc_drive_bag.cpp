@@ -29,13 +29,6 @@ Eigen::Isometry3d body_from_optical() {
   return T;
 }
 
-Eigen::Isometry3d isometry(const core::Pose34& p) {
-  Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 4; ++c) m(r, c) = p[size_t(4 * r + c)];
-  return Eigen::Isometry3d(m);
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -66,7 +59,7 @@ int main(int argc, char** argv) {
         throw std::runtime_error(d.images[i] + ": another size than the drive's first image");
       cv::Mat rgb;
       cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
-      const Eigen::Isometry3d T_odom_cam = T_odom_world * isometry(d.poses[i]);
+      const Eigen::Isometry3d T_odom_cam = T_odom_world * core::isometry(d.poses[i]);
       bag.add(double(i) / rate, T_odom_cam * T_base_cam.inverse(), rgb);
     }
     bag.close();

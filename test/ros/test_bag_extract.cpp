@@ -607,18 +607,7 @@ TEST_F(BagExtract, ARecordedDriveAsABagExtractsToItsImagesIntrinsicsAndPoses) {
   }
   const fs::path dir = rcvc_test::fresh_dir("rcvc_drive_bag");
   const fs::path seq = dir / "clip";
-  fs::create_directories(seq / "image_0");
-  fs::copy_file(src / "calib.txt", seq / "calib.txt");
-  std::ifstream in((src / "poses.txt").string());
-  std::ofstream poses((seq / "poses.txt").string());
-  std::string line;
-  for (int i = 0; i < 6 && std::getline(in, line); ++i) {
-    char name[32];
-    std::snprintf(name, sizeof(name), "%06d.png", i);
-    fs::copy_file(src / "image_0" / name, seq / "image_0" / name);
-    poses << line << "\n";
-  }
-  poses.close();
+  rcvc_test::copy_odometry_frames(src, seq, 6);
   std::string log;
   ASSERT_EQ(run(std::string(RCVC_DRIVE_BAG_BIN) + " --drive " + seq.string() + " --out " +
                     (dir / "clip.bag").string(),
@@ -640,20 +629,16 @@ TEST_F(BagExtract, ARecordedDriveAsABagExtractsToItsImagesIntrinsicsAndPoses) {
   const auto back = rcvc_depth::core::kitti::read_drive(
       (dir / "extracted" / rcvc_depth::core::kitti::kitti_drive_folder(o.date, 1)).string());
   ASSERT_EQ(back.images.size(), 6u);
-  auto iso = [](const rcvc_depth::core::Pose34& p) {
-    Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
-    for (int r = 0; r < 3; ++r)
-      for (int c = 0; c < 4; ++c) m(r, c) = p[size_t(4 * r + c)];
-    return Eigen::Isometry3d(m);
-  };
+  using rcvc_depth::core::isometry;
   double worst_pixel = 0, worst_pose = 0;
   for (size_t i = 0; i < 6; ++i) {
     const cv::Mat a = cv::imread(original.images[i], cv::IMREAD_COLOR);
     const cv::Mat b = cv::imread(back.images[i], cv::IMREAD_COLOR);
     ASSERT_EQ(a.size(), b.size());
     worst_pixel = std::max(worst_pixel, cv::norm(a, b, cv::NORM_INF));
-    const Eigen::Matrix4d d = ((iso(original.poses[0]).inverse() * iso(original.poses[i])).matrix() -
-                               (iso(back.poses[0]).inverse() * iso(back.poses[i])).matrix());
+    const Eigen::Matrix4d d =
+        ((isometry(original.poses[0]).inverse() * isometry(original.poses[i])).matrix() -
+         (isometry(back.poses[0]).inverse() * isometry(back.poses[i])).matrix());
     worst_pose = std::max(worst_pose, d.cwiseAbs().maxCoeff());
   }
   EXPECT_EQ(worst_pixel, 0.0);

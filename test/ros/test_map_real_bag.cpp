@@ -12,7 +12,6 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <string>
 
 #include "support/test_support.h"
@@ -47,18 +46,7 @@ TEST(MapRealBag, TheLiveMapOfARealDriveIsTheOfflineOne) {
   }
   const fs::path dir = rcvc_test::fresh_dir("rcvc_map_real_bag");
   const fs::path seq = dir / "clip";
-  fs::create_directories(seq / "image_0");
-  fs::copy_file(src / "calib.txt", seq / "calib.txt");
-  std::ifstream in((src / "poses.txt").string());
-  std::ofstream poses((seq / "poses.txt").string());
-  std::string line;
-  for (int i = 0; i < 10 && std::getline(in, line); ++i) {
-    char name[32];
-    std::snprintf(name, sizeof(name), "%06d.png", i);
-    fs::copy_file(src / "image_0" / name, seq / "image_0" / name);
-    poses << line << "\n";
-  }
-  poses.close();
+  rcvc_test::copy_odometry_frames(src, seq, 10);
   const std::string bag = (dir / "clip.bag").string();
   ASSERT_EQ(rcvc_test::run(std::string(RCVC_DRIVE_BAG_BIN) + " --drive " + seq.string() +
                                " --out " + bag,

@@ -136,6 +136,23 @@ inline bool in_ci() {
   return !(s.empty() || s == "0" || s == "false" || s == "False" || s == "FALSE");
 }
 
+// The first `n` frames of a KITTI odometry sequence (image_0/%06d.png, calib.txt, the first
+// n lines of poses.txt) copied into `dst`: a short real drive for a test.
+inline void copy_odometry_frames(const fs::path& src, const fs::path& dst, int n) {
+  fs::create_directories(dst / "image_0");
+  fs::copy_file(src / "calib.txt", dst / "calib.txt");
+  std::ifstream in((src / "poses.txt").string());
+  std::ofstream poses((dst / "poses.txt").string());
+  std::string line;
+  for (int i = 0; i < n && std::getline(in, line); ++i) {
+    char name[32];
+    std::snprintf(name, sizeof(name), "%06d.png", i);
+    fs::copy_file(src / "image_0" / name, dst / "image_0" / name);
+    poses << line << "\n";
+  }
+  if (!poses) throw std::runtime_error("copy_odometry_frames: cannot write " + dst.string());
+}
+
 // A TCP port on 127.0.0.1 that was free just now: the kernel picks it (bind to port 0),
 // so tests in parallel do not collide on fixed numbers. (Another process may take it
 // before the caller binds it; the kernel hands out ports in turn, so that is rare.)

@@ -4,6 +4,7 @@
 // What rcvc_map and rcvc_adapt read a drive with. No LibTorch in this header.
 #pragma once
 
+#include <Eigen/Geometry>
 #include <array>
 #include <string>
 #include <vector>
@@ -15,6 +16,20 @@ namespace core {
 
 // A camera-to-world rigid transform (row-major 3x4, a KITTI poses.txt line).
 using Pose34 = std::array<double, 12>;
+
+inline Eigen::Isometry3d isometry(const Pose34& p) {
+  Eigen::Matrix4d m = Eigen::Matrix4d::Identity();
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 4; ++c) m(r, c) = p[size_t(4 * r + c)];
+  return Eigen::Isometry3d(m);
+}
+
+inline Pose34 pose34(const Eigen::Isometry3d& T) {
+  Pose34 p;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 4; ++c) p[size_t(4 * r + c)] = T.matrix()(r, c);
+  return p;
+}
 
 namespace kitti {
 
