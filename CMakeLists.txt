@@ -78,7 +78,9 @@ add_library(rcvc_depth_core
   src/core/synth/noise.cpp
   src/core/synth/renderer.cpp
   src/core/synth/scene.cpp
+  src/core/synth/sensor.cpp
   src/core/synth/sequence.cpp
+  src/core/synth/variation.cpp
 )
 # PUBLIC on purpose: the core headers include OpenCV and Eigen; target-scoped, so core
 # stays free of ROS include paths.
@@ -238,6 +240,8 @@ if(CATKIN_ENABLE_TESTING)
   rcvc_test(test_core_train_resume test/core/test_train_resume.cpp LIBS rcvc_depth_core
     TOOLS rcvc_train rcvc_synth)  # rcvc_train --resume after kill -9 and Ctrl-C
   rcvc_test(test_core_synth test/core/test_synth.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_synth_variation test/core/test_synth_variation.cpp LIBS rcvc_depth_core
+    TOOLS rcvc_synth)
   rcvc_test(test_core_cli test/core/test_cli.cpp LIBS rcvc_depth_core rcvc_depth_cli
     TOOLS rcvc_info rcvc_infer rcvc_eval rcvc_adapt rcvc_synth rcvc_train rcvc_bag_extract)
   rcvc_test(test_core_tool_outputs test/core/test_tool_outputs.cpp LIBS rcvc_depth_core TOOLS rcvc_eval rcvc_infer rcvc_adapt)

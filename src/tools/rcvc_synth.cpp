@@ -12,6 +12,7 @@
 #include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/synth/drive_writer.h"
 #include "rcvc_depth/core/synth/sequence.h"
+#include "rcvc_depth/core/synth/variation.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
 
 namespace cli = rcvc_depth::cli;
@@ -31,6 +32,7 @@ struct Options {
   uint64_t seed = 1;
   bool exposure_drift = true;
   std::string style = "day";
+  std::string vary = "none";
   bool bags = false;
   std::string split = "synthetic";
   std::string date = "2026_01_01";
@@ -47,9 +49,22 @@ void add_options(cli::Parser& p, Options* o) {
       .flag("no-exposure-drift", &o->exposure_drift, "constant exposure", false)
       .choice("style", &o->style, {"day", "dusk"},
               "look of the towns: dusk = low warm sun, other walls")
+      .text("vary", &o->vary,
+            "what differs per drive: all, none or a list of layout, shadows, texture, camera, "
+            "intrinsics, sensor (docs/training.md)",
+            "LIST")
       .flag("bag", &o->bags, "also write DIR/bags/<drive>.bag (image, camera_info, tf)")
       .text("split", &o->split, "split folder name under DIR/splits", "NAME")
       .text("date", &o->date, "KITTI date folder", "DATE");
+}
+
+// Drive d's date folder when every drive has its own calibration: the year of `date`,
+// month 1 + (d - 1) / 28, day 1 + (d - 1) % 28.
+std::string drive_date(const std::string& date, int drive) {
+  char d[32];
+  std::snprintf(d, sizeof(d), "%.4s_%02d_%02d", date.c_str(), 1 + (drive - 1) / 28,
+                1 + (drive - 1) % 28);
+  return d;
 }
 
 }  // namespace
@@ -67,6 +82,14 @@ int main(int argc, char** argv) {
     return cli.usage_error(
         "need drives >= 1, 0 <= test-drives <= drives, frames >= 3, size >= 32x32");
   }
+  synth::Variation variation;
+  try {
+    variation = synth::Variation::parse(opt.vary);
+  } catch (const std::invalid_argument& e) {
+    return cli.usage_error(std::string("--vary: ") + e.what());
+  }
+  if (variation.intrinsics && opt.drives > 12 * 28)
+    return cli.usage_error("--vary intrinsics: at most 336 drives (one date folder each)");
   try {
     if (opt.bags) fs::create_directories(fs::path(opt.out) / "bags");
     std::vector<kitti::DriveRecord> train, test;
@@ -80,12 +103,16 @@ int main(int argc, char** argv) {
       cfg.height = opt.height;
       cfg.exposure_drift = opt.exposure_drift;
       cfg.scene.style = opt.style == "dusk" ? synth::SceneStyle::kDusk : synth::SceneStyle::kDay;
+      cfg = synth::vary(cfg, variation);
       const synth::Sequence seq(cfg);
       synth::Renderer renderer(seq.camera());
-      synth::KittiDriveWriter writer(opt.out, opt.date, drive, seq.camera());
+      // KITTI keeps one calibration per date: a drive with its own intrinsics, its own date.
+      const std::string date = variation.intrinsics ? drive_date(opt.date, drive) : opt.date;
+      synth::KittiDriveWriter writer(opt.out, date, drive, seq.camera());
+      if (variation.any()) std::printf("drive %d: %s\n", drive, synth::describe_camera(cfg).c_str());
       std::unique_ptr<rcvc_depth::ros_layer::SynthBagWriter> bag;
       char name[64];
-      std::snprintf(name, sizeof(name), "%s_drive_%04d_sync.bag", opt.date.c_str(), drive);
+      std::snprintf(name, sizeof(name), "%s_drive_%04d_sync.bag", date.c_str(), drive);
       if (opt.bags) {
         bag = std::make_unique<rcvc_depth::ros_layer::SynthBagWriter>(
             (fs::path(opt.out) / "bags" / name).string(), seq.camera(), seq.base_to_camera());

@@ -128,7 +128,113 @@ Eigen::Vector3f sky(const Eigen::Vector3d& dir) {
   return horizon + t * (zenith - horizon);
 }
 
+// Bounding circle (ground plane) and top of a primitive.
+void footprint_of(const Primitive& p, Eigen::Vector2d* c, double* r, double* top) {
+  *c = p.centre.head<2>();
+  *r = p.shape == Shape::kBox ? std::hypot(p.half.x(), p.half.y()) : p.half.x();
+  *top = p.centre.z() + (p.shape == Shape::kSphere ? p.half.x() : p.half.z());
+}
+
+double hit_any(const Primitive& p, const Eigen::Vector3d& o, const Eigen::Vector3d& d) {
+  int8_t face = 0;
+  switch (p.shape) {
+    case Shape::kBox:
+      return hit_box(p, o, d, &face);
+    case Shape::kCylinder:
+      return hit_cylinder(p, o, d);
+    default:
+      return hit_sphere(p, o, d);
+  }
+}
+
 }  // namespace
+
+void ShadowGrid::build(const std::vector<Primitive>& prims) {
+  Eigen::Vector2d lo = Eigen::Vector2d::Constant(kInf), hi = -lo;
+  top_ = 0.0;
+  for (const Primitive& p : prims) {
+    Eigen::Vector2d c;
+    double r, top;
+    footprint_of(p, &c, &r, &top);
+    lo = lo.cwiseMin(c - Eigen::Vector2d::Constant(r));
+    hi = hi.cwiseMax(c + Eigen::Vector2d::Constant(r));
+    top_ = std::max(top_, top);
+  }
+  if (prims.empty()) lo = hi = Eigen::Vector2d::Zero();
+  origin_ = lo;
+  nx_ = static_cast<int>(std::floor((hi.x() - lo.x()) / kCell)) + 1;
+  ny_ = static_cast<int>(std::floor((hi.y() - lo.y()) / kCell)) + 1;
+  // Two passes: count per cell, then fill (a flat CSR layout).
+  std::vector<int> count(size_t(nx_) * ny_ + 1, 0);
+  for (int pass = 0; pass < 2; ++pass) {
+    for (size_t i = 0; i < prims.size(); ++i) {
+      Eigen::Vector2d c;
+      double r, top;
+      footprint_of(prims[i], &c, &r, &top);
+      const int x0 = std::max(0, int(std::floor((c.x() - r - lo.x()) / kCell)));
+      const int x1 = std::min(nx_ - 1, int(std::floor((c.x() + r - lo.x()) / kCell)));
+      const int y0 = std::max(0, int(std::floor((c.y() - r - lo.y()) / kCell)));
+      const int y1 = std::min(ny_ - 1, int(std::floor((c.y() + r - lo.y()) / kCell)));
+      for (int y = y0; y <= y1; ++y) {
+        for (int x = x0; x <= x1; ++x) {
+          const size_t k = size_t(y) * nx_ + x;
+          if (pass == 0) ++count[k + 1];
+          else items_[start_[k] + count[k]++] = static_cast<int>(i);
+        }
+      }
+    }
+    if (pass == 0) {
+      start_.assign(count.size(), 0);
+      for (size_t k = 1; k < count.size(); ++k) start_[k] = start_[k - 1] + count[k];
+      items_.assign(start_.back(), 0);
+      std::fill(count.begin(), count.end(), 0);
+    }
+  }
+  stamp_.assign(prims.size(), 0);
+  query_ = 0;
+}
+
+bool ShadowGrid::occluded(const std::vector<Primitive>& prims, const Eigen::Vector3d& point,
+                          const Eigen::Vector3d& sun) {
+  if (sun.z() <= 1e-6 || point.z() >= top_ || nx_ <= 0) return false;
+  if (++query_ == 0) {  // wrapped: forget every stamp
+    std::fill(stamp_.begin(), stamp_.end(), 0);
+    query_ = 1;
+  }
+  // Along the ray's ground track, from the point until the ray is above every solid.
+  const double t_end = (top_ - point.z()) / sun.z();
+  const double gx = (point.x() - origin_.x()) / kCell, gy = (point.y() - origin_.y()) / kCell;
+  int x = static_cast<int>(std::floor(gx)), y = static_cast<int>(std::floor(gy));
+  const int sx = sun.x() > 0 ? 1 : -1, sy = sun.y() > 0 ? 1 : -1;
+  const double dx = std::abs(sun.x()) > 1e-12 ? kCell / std::abs(sun.x()) : kInf;
+  const double dy = std::abs(sun.y()) > 1e-12 ? kCell / std::abs(sun.y()) : kInf;
+  double tx = std::abs(sun.x()) > 1e-12 ? ((sx > 0 ? x + 1 : x) - gx) * kCell / sun.x() : kInf;
+  double ty = std::abs(sun.y()) > 1e-12 ? ((sy > 0 ? y + 1 : y) - gy) * kCell / sun.y() : kInf;
+  for (double t = 0.0; t <= t_end;) {
+    if (x >= 0 && y >= 0 && x < nx_ && y < ny_) {
+      const size_t k = size_t(y) * nx_ + x;
+      for (int j = start_[k]; j < start_[k + 1]; ++j) {
+        const int i = items_[j];
+        if (stamp_[i] == query_) continue;
+        stamp_[i] = query_;
+        if (hit_any(prims[i], point, sun) < kInf) return true;
+      }
+    } else if ((x < 0 && sx < 0) || (y < 0 && sy < 0) || (x >= nx_ && sx > 0) ||
+               (y >= ny_ && sy > 0)) {
+      return false;  // left the grid for good
+    }
+    if (tx < ty) {
+      t = tx;
+      tx += dx;
+      x += sx;
+    } else {
+      t = ty;
+      ty += dy;
+      y += sy;
+    }
+  }
+  return false;
+}
 
 Renderer::Renderer(const PinholeIntrinsics& camera) : camera_(camera) {
   const size_t n = size_t(camera.width) * camera.height;
@@ -245,6 +351,8 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
   out->depth.create(H, W, CV_32FC1);
   out->moving.create(H, W, CV_8UC1);
   const float gain = static_cast<float>(exposure);
+  const float tg = scene.texture_gain;
+  if (scene.cast_shadows) shadows_.build(prims_);
   const Eigen::Vector3f sun = scene.sun.cast<float>();
   for (int v = 0; v < H; ++v) {
     auto* rgb = out->rgb.ptr<cv::Vec3b>(v);
@@ -265,6 +373,8 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
         const double dist = t * d.norm();
         Eigen::Vector3f n(0, 0, 1);
         float shade_ground = 1.0f;
+        double tu = 0, tv = 0;  // surface texture coordinates (metres)
+        uint32_t ts = scene.ground_seed;
         auto footprint = [&](const Eigen::Vector3f& nn) {
           const double cosi = std::abs(nn.cast<double>().dot(d)) / d.norm();
           return dist / camera_.fx / std::max(cosi, 0.08);
@@ -280,8 +390,10 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
             n = Eigen::Vector3f(float(nrm.x()), float(nrm.y()), 0.0f);
           }
           const double fp = footprint(n);
-          const float grain = fbm(P.x(), P.y() + P.z(), 2.0, 5, fp, gs);
-          const float blotch = fbm(P.x(), P.y(), 0.15, 3, fp, gs + 17);
+          const float grain = tg * fbm(P.x(), P.y() + P.z(), 2.0, 5, fp, gs);
+          const float blotch = tg * fbm(P.x(), P.y(), 0.15, 3, fp, gs + 17);
+          tu = P.x();
+          tv = P.y() + P.z();
           if (hit_[k] == kRoad && has_road) {
             float g = 0.33f + 0.07f * grain + 0.05f * blotch;
             const double lane = road.lane_width;
@@ -313,7 +425,6 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
         } else {
           const Primitive& p = prims_[hit_[k]];
           if (p.object >= 0 && scene.objects[p.object].moving) moving[u] = 255;
-          double tu = 0, tv = 0;  // surface texture coordinates (metres)
           if (p.shape == Shape::kBox) {
             const int axis = face_[k] / 2;
             const double sign = (face_[k] % 2) ? 1.0 : -1.0;  // side of the entry face
@@ -342,11 +453,11 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
             tv = P.y() - 0.6 * P.z();
           }
           const double fp = footprint(n);
-          const uint32_t ts = p.texture_seed;
+          ts = p.texture_seed;
           const bool top = p.shape == Shape::kBox && face_[k] / 2 == 2;
           switch (p.material) {
             case Material::kFacade: {
-              c = p.albedo * (1.0f + 0.25f * fbm(tu, tv, 0.6, 5, fp, ts));
+              c = p.albedo * (1.0f + 0.25f * tg * fbm(tu, tv, 0.6, 5, fp, ts));
               const double floor_h = 3.2, bay = 3.0;
               const double wu = fract(tu / bay + 0.5 * (ts % 7)), wv = fract((tv - 1.0) / floor_h);
               const bool window = !top && tv > 2.0 && tv < 2 * p.half.z() - 1.0 && wu > 0.22 &&
@@ -361,18 +472,23 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
               c = p.albedo * (1.0f + 0.03f * fbm(tu, tv, 0.3, 2, fp, ts));
               break;
             case Material::kFoliage:
-              c = p.albedo * (1.0f + 0.6f * fbm(tu, tv, 1.5, 4, fp, ts));
+              c = p.albedo * (1.0f + std::min(0.6f * tg, 0.9f) * fbm(tu, tv, 1.5, 4, fp, ts));
               break;
             case Material::kCarGlass:
-              c = p.albedo * (1.0f + 0.2f * fbm(tu, tv, 1.0, 3, fp, ts));
+              c = p.albedo * (1.0f + 0.2f * tg * fbm(tu, tv, 1.0, 3, fp, ts));
               break;
             default:
-              c = p.albedo * (1.0f + 0.15f * fbm(tu, tv, 1.0, 5, fp, ts));
+              c = p.albedo * (1.0f + 0.15f * tg * fbm(tu, tv, 1.0, 5, fp, ts));
               break;
           }
         }
-        const float lambert =
-            scene.ambient + (1.0f - scene.ambient) * std::max(0.0f, n.dot(sun));
+        if (scene.detail > 0.0f)  // fine detail: grit, joints, stains (fades with distance)
+          c *= 1.0f + scene.detail * fbm(tu, tv, 6.0, 3, footprint(n), ts + 29);
+        float direct = std::max(0.0f, n.dot(sun));
+        if (direct > 0.0f && scene.cast_shadows &&
+            shadows_.occluded(prims_, P + 1e-3 * n.cast<double>(), scene.sun))
+          direct = 0.0f;
+        const float lambert = scene.ambient + (1.0f - scene.ambient) * direct;
         c *= lambert * shade_ground;
       }
       c = c.cwiseProduct(scene.light) * gain;

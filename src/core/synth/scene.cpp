@@ -66,6 +66,35 @@ bool near_any(double s, const std::vector<double>& marks, double r) {
   return false;
 }
 
+// Roadside clutter of a varied town (rcvc_synth --vary layout) on one side of the road:
+// low walls, fences and hedges along the sidewalk's outer edge, and bins, boxes and kiosks
+// on the sidewalk, so that near objects stand at many distances from the road.
+void add_clutter(Scene* scene, const std::vector<double>& crossings, int side, double total,
+                 Rng* rng) {
+  const RoadLayout& road = scene->road;
+  const double hw = road.half_width();
+  static const std::vector<Eigen::Vector3f> tones = {{0.55f, 0.52f, 0.48f}, {0.3f, 0.28f, 0.26f},
+                                                     {0.62f, 0.4f, 0.3f},   {0.2f, 0.35f, 0.18f},
+                                                     {0.7f, 0.7f, 0.72f},   {0.15f, 0.25f, 0.4f}};
+  for (double s = rng->uniform(0, 20); s < total; s += rng->uniform(8, 30)) {
+    const double len = rng->uniform(0.6, 14.0);
+    if (near_any(s + len / 2, crossings, len / 2 + 8)) continue;
+    const PathPoint p = scene->path.at(s + len / 2);
+    const bool line = len > 3.0;  // a wall, fence or hedge; otherwise a box-like object
+    const double h = line ? rng->uniform(0.5, 2.0) : rng->uniform(0.8, 2.6);
+    const double thick = line ? rng->uniform(0.15, 0.8) : rng->uniform(0.5, 2.0);
+    const double near = line ? hw + road.sidewalk_width
+                             : hw + rng->uniform(0.5, std::max(0.6, road.sidewalk_width - 0.3));
+    const Eigen::Vector2d c = p.position + side * (near + thick / 2) * p.normal();
+    const bool leafy = line && rng->chance(0.3);
+    scene->statics.push_back(box({c.x(), c.y(), road.curb_height + h / 2}, {len / 2, thick / 2, h / 2},
+                                 p.heading + (line ? 0.0 : rng->uniform(-0.15, 0.15)),
+                                 leafy ? Material::kFoliage : Material::kMatte,
+                                 leafy ? Eigen::Vector3f(0.18f, 0.38f, 0.14f) : colour(*rng, tones, 0.1),
+                                 static_cast<uint32_t>(rng->next())));
+  }
+}
+
 }  // namespace
 
 Eigen::Vector2d PathPoint::tangent() const { return {std::cos(heading), std::sin(heading)}; }
@@ -188,6 +217,25 @@ Scene make_town(const SceneConfig& cfg) {
     scene.ambient = 0.3f;
     scene.shadow_strength = std::max(cfg.shadow_strength, 0.55);
   }
+  // The variations draw from their own generator: the default town's draws stay as they were.
+  Rng vr(cfg.seed * 0x2545F4914F6CDD1Dull + 0x5EEDull);
+  if (cfg.cast_shadows) {
+    scene.cast_shadows = true;
+    el = vr.uniform(0.2, 1.1);  // 11-63 degrees: long shadows as well as short ones
+    if (dusk) el = 0.12 + (el - 0.2) * 0.2;
+  }
+  if (cfg.rich_texture) {
+    scene.texture_gain = static_cast<float>(vr.uniform(1.3, 2.5));
+    scene.detail = static_cast<float>(vr.uniform(0.06, 0.18));
+  }
+  if (cfg.vary_layout) {
+    RoadLayout& r = scene.road;
+    r.lanes_per_side = vr.chance(0.6) ? 1 : 2;
+    r.lane_width = vr.uniform(2.8, 3.7);
+    r.parking_width = vr.chance(0.25) ? 0.0 : vr.uniform(1.8, 2.5);
+    r.sidewalk_width = vr.uniform(1.5, 4.0);
+    r.curb_height = vr.uniform(0.08, 0.18);
+  }
   scene.sun =
       Eigen::Vector3d(std::cos(az) * std::cos(el), std::sin(az) * std::cos(el), std::sin(el));
 
@@ -236,7 +284,8 @@ Scene make_town(const SceneConfig& cfg) {
         continue;
       }
       const double depth = rng.uniform(8, 15), height = rng.uniform(6, 22);
-      const double setback = rng.uniform(0.5, 3.0);
+      double setback = rng.uniform(0.5, 3.0);
+      if (cfg.vary_layout) setback = vr.chance(0.3) ? vr.uniform(3.0, 9.0) : vr.uniform(0.0, 2.0);
       const PathPoint p = scene.path.at(s + w / 2);
       const double d = side * (hw + road.sidewalk_width + setback + depth / 2);
       const Eigen::Vector2d c = p.position + d * p.normal();
@@ -264,8 +313,11 @@ Scene make_town(const SceneConfig& cfg) {
     for (double s = rng.uniform(0, 12); s < total; s += rng.uniform(10, 16)) {
       if (near_any(s, crossings, 9) || !rng.chance(0.6)) continue;
       const PathPoint p = scene.path.at(s);
-      const Eigen::Vector2d c = p.position + side * (hw + road.sidewalk_width - 0.8) * p.normal();
       const double r = rng.uniform(1.4, 2.2);
+      // (A varied town's narrow sidewalk: the crown kept off the roadway.)
+      const double at = cfg.vary_layout ? std::max(road.sidewalk_width - 0.8, r + 0.05)
+                                        : road.sidewalk_width - 0.8;
+      const Eigen::Vector2d c = p.position + side * (hw + at) * p.normal();
       const uint32_t seed = static_cast<uint32_t>(rng.next());
       Primitive trunk = box({c.x(), c.y(), 1.6}, {rng.uniform(0.15, 0.25), 0, 1.6}, 0,
                             Material::kTrunk, {0.35f, 0.25f, 0.15f}, seed);
@@ -278,7 +330,7 @@ Scene make_town(const SceneConfig& cfg) {
     }
     // Parked cars in the parking strip, facing that side's direction of travel.
     for (double s = rng.uniform(0, 6); s < total; s += rng.uniform(6.0, 7.5)) {
-      if (near_any(s, crossings, 10) || !rng.chance(0.45)) continue;
+      if (near_any(s, crossings, 10) || !rng.chance(0.45) || road.parking_width <= 0) continue;
       Object car;
       car.parts = car_parts(rng);
       car.s0 = s;
@@ -286,16 +338,19 @@ Scene make_town(const SceneConfig& cfg) {
       car.speed = side > 0 ? -1.0 : 1.0;  // only the sign (orientation) is used
       scene.objects.push_back(car);
     }
+    if (cfg.vary_layout) add_clutter(&scene, crossings, side, total, &vr);
   }
 
-  // Moving cars. Oncoming on the left lanes, same direction on the outer right lane.
+  // Moving cars. Oncoming on the left lanes, same direction on the outer right lane (on a
+  // street of one lane a side: the ego car's, faster than it, so they pull away).
+  const int lanes = road.lanes_per_side;
   const double s_end = cfg.ego_start + cfg.ego_speed * cfg.duration;
   for (int i = 0; i < cfg.oncoming_cars; ++i) {
     Object car;
     car.parts = car_parts(rng);
     car.moving = true;
     car.speed = -rng.uniform(6, 14);
-    car.d = (rng.chance(0.5) ? 0.5 : 1.5) * road.lane_width;
+    car.d = (rng.chance(0.5) || lanes == 1 ? 0.5 : 1.5) * road.lane_width;
     car.s0 = rng.uniform(cfg.ego_start + 20, s_end + 150);
     scene.objects.push_back(car);
   }
@@ -304,7 +359,8 @@ Scene make_town(const SceneConfig& cfg) {
     car.parts = car_parts(rng);
     car.moving = true;
     car.speed = rng.uniform(7, 16);
-    car.d = -1.5 * road.lane_width;
+    if (lanes == 1) car.speed = 17.0 + 0.4 * car.speed;
+    car.d = -(lanes - 0.5) * road.lane_width;
     car.s0 = cfg.ego_start + rng.uniform(8, 90);
     scene.objects.push_back(car);
   }

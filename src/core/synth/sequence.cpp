@@ -26,20 +26,25 @@ struct Wobble {
 
 }  // namespace
 
-Eigen::Isometry3d Sequence::optical_mount(double height) {
+Eigen::Isometry3d Sequence::optical_mount(double height, double pitch_deg) {
   Eigen::Matrix3d R;
   // Columns: the optical x (right), y (down), z (forward) axes in base_link.
   R << 0, 0, 1,  //
       -1, 0, 0,  //
       0, -1, 0;
   Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
-  T.linear() = R;
+  // Pitched down: the optical z axis turns towards +y (down) about the optical x axis.
+  T.linear() = R * Eigen::AngleAxisd(-pitch_deg * kPi / 180.0, Eigen::Vector3d::UnitX()).toRotationMatrix();
   T.translation() = Eigen::Vector3d(0, 0, height);
   return T;
 }
 
 Sequence::Sequence(const SequenceConfig& config)
     : config_(config), camera_(PinholeIntrinsics::kitti_like(config.width, config.height)) {
+  if (config.fx_ratio > 0) {
+    const double f = config.fx_ratio * config.width;
+    camera_ = {config.width, config.height, f, f, 0.5 * config.width, 0.5 * config.height};
+  }
   Rng rng(config.seed * 7919 + 17);
   const double duration = config.frames / config.rate;
   const double mid = 0.5 * (config.min_speed + config.max_speed);
@@ -54,7 +59,7 @@ Sequence::Sequence(const SequenceConfig& config)
   sc.duration = duration;
   sc.length = sc.ego_start + config.max_speed * duration + 100.0;
   scene_ = make_town(sc);
-  base_to_camera_ = optical_mount(config.camera_height);
+  base_to_camera_ = optical_mount(config.camera_height, config.mount_pitch_deg);
 
   const double lane = -0.5 * scene_.road.lane_width;  // right-hand traffic, inner lane
   const double noise = config.pitch_roll_noise_deg * kPi / 180.0;
@@ -89,6 +94,7 @@ Sequence::Sequence(const SequenceConfig& config)
 
 void Sequence::render(int i, Renderer* renderer, RenderedFrame* out) const {
   renderer->render(scene_, camera_pose(i), time(i), exposure(i), out);
+  apply_sensor(config_.sensor, config_.seed * 1000003ull + uint64_t(i), &out->rgb);
 }
 
 }  // namespace synth

@@ -19,6 +19,25 @@ struct RenderedFrame {
   cv::Mat moving;  // CV_8UC1, 255 where the pixel shows a moving object
 };
 
+// The solids of one frame binned on a ground grid, for shadow rays towards the sun: a ray
+// visits the cells under it (2D DDA) until it rises above the tallest solid.
+class ShadowGrid {
+ public:
+  void build(const std::vector<Primitive>& prims);
+  // Whether the ray from `point` towards `sun` (unit, z > 0) meets any solid.
+  bool occluded(const std::vector<Primitive>& prims, const Eigen::Vector3d& point,
+                const Eigen::Vector3d& sun);
+
+ private:
+  static constexpr double kCell = 4.0;  // metres
+  Eigen::Vector2d origin_ = Eigen::Vector2d::Zero();
+  int nx_ = 0, ny_ = 0;
+  double top_ = 0.0;  // highest point of any solid
+  std::vector<int> start_, items_;  // cell k holds items_[start_[k] .. start_[k + 1])
+  std::vector<uint32_t> stamp_;     // per primitive: the last query that tested it
+  uint32_t query_ = 0;
+};
+
 class Renderer {
  public:
   explicit Renderer(const PinholeIntrinsics& camera);
@@ -37,6 +56,7 @@ class Renderer {
   std::vector<double> t_;
   std::vector<int> hit_;  // primitive index, or a negative ground kind
   std::vector<int8_t> face_;
+  ShadowGrid shadows_;
 };
 
 }  // namespace synth

@@ -107,6 +107,9 @@ struct Scene {
   double shadow_strength = 0.35;  // darkening of ground shadow patches, 0 = none
   Eigen::Vector3f light = Eigen::Vector3f::Ones();  // colour of the light (RGB gains)
   float ambient = 0.45f;  // share of the radiance a surface turned away from the sun keeps
+  bool cast_shadows = false;  // solids shadow what lies behind them from the sun
+  float texture_gain = 1.0f;  // contrast of the surfaces' multi-scale texture
+  float detail = 0.0f;        // amplitude of a fine (centimetre-scale) detail layer on every surface
 
   // Every primitive of the scene at time t in the world frame (statics first).
   void primitives_at(double t, std::vector<Primitive>* out) const;
@@ -130,6 +133,11 @@ struct SceneConfig {
   double ego_start = 60.0;  // s at t = 0
   double ego_speed = 10.0;  // mean, m/s
   double duration = 20.0;   // seconds
+  // Variation (rcvc_synth --vary), each drawn from the seed and off by default, so that a
+  // default town is the same as without them.
+  bool vary_layout = false;   // lanes, lane / parking / sidewalk widths, setbacks, roadside clutter
+  bool cast_shadows = false;  // solids cast the sun's shadows; the sun 11-63 degrees up
+  bool rich_texture = false;  // stronger and finer multi-scale surface detail
 };
 
 // Builds a random town along a random path of straight and curved stretches.

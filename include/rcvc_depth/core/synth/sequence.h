@@ -7,6 +7,7 @@
 
 #include "rcvc_depth/core/synth/renderer.h"
 #include "rcvc_depth/core/synth/scene.h"
+#include "rcvc_depth/core/synth/sensor.h"
 
 namespace rcvc_depth {
 namespace core {
@@ -20,6 +21,9 @@ struct SequenceConfig {
   double rate = 10.0;  // Hz
   double min_speed = 5.0, max_speed = 15.0;
   double camera_height = 1.65;
+  double mount_pitch_deg = 0.0;  // the camera pitched down (+) or up (-) on the car
+  double fx_ratio = 0.0;         // fx / width, square pixels; 0: KITTI's (0.58 W, 1.92 H)
+  SensorConfig sensor;           // the camera's response (default: ideal)
   double pitch_roll_noise_deg = 0.5;
   bool exposure_drift = true;
   double exposure_amplitude = 0.12;  // relative, peak
@@ -44,10 +48,12 @@ class Sequence {
   const PinholeIntrinsics& camera() const { return camera_; }
   const SequenceConfig& config() const { return config_; }
 
+  // Frame i as the drive's camera sees it (its sensor applied, noise drawn per frame).
   void render(int i, Renderer* renderer, RenderedFrame* out) const;
 
-  // The optical frame `height` metres above base_link, looking along base x.
-  static Eigen::Isometry3d optical_mount(double height);
+  // The optical frame `height` metres above base_link, looking along base x, pitched down
+  // by `pitch_deg`.
+  static Eigen::Isometry3d optical_mount(double height, double pitch_deg = 0.0);
 
  private:
   SequenceConfig config_;
