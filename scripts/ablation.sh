@@ -180,8 +180,13 @@ PY
 }
 
 if [ -n "$piece" ]; then
-  # The code the piece runs: the commit when it starts (and whether the tree differed).
-  commit="$(git rev-parse HEAD)$(git diff --quiet HEAD -- . ':!docs' || echo ' with changes')"
+  # The code the piece runs: the frozen binaries' commit (a piece reuses <folder>/bin when
+  # an earlier piece froze it there), else the commit now.
+  if [ -f "$frozen/commit" ]; then
+    commit="$(cat "$frozen/commit")"
+  else
+    commit="$(git rev-parse HEAD)$(git diff --quiet HEAD -- . ':!docs' || echo ' with changes')"
+  fi
   progress "piece: seed $piece, known poses, stages $stages, commit $commit"
   if ! check_time; then
     if [ "${RCVC_ABLATION_FORCE:-0}" = 1 ]; then

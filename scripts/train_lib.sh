@@ -2,7 +2,8 @@
 # copy of the binaries (a rebuild while a run trains does not change the running recipe)
 # and the synthetic towns every recipe trains, selects and scores on.
 
-# freeze_binaries DIR: copies the tools and the libraries they link into DIR once, and
+# freeze_binaries DIR: copies the tools and the libraries they link into DIR once (with
+# DIR/commit: the code they were built from), and
 # points RCVC_BIN and LD_LIBRARY_PATH at them (the frozen tools' RUNPATH yields to it).
 freeze_binaries() {
   local dir="$1"
@@ -14,6 +15,9 @@ freeze_binaries() {
       [ ! -f "$RCVC_WS/devel/lib/librcvc_depth_$lib.so" ] ||
         cp "$RCVC_WS/devel/lib/librcvc_depth_$lib.so" "$dir.tmp/lib/"
     done
+    # The code they were built from: the commit, and whether the tree differed from it.
+    echo "$(git -C "$RCVC_ROOT" rev-parse HEAD)$(git -C "$RCVC_ROOT" diff --quiet HEAD -- . ':!docs' ||
+      echo ' with changes')" > "$dir.tmp/commit"
     rm -rf "$dir" && mv "$dir.tmp" "$dir"
   fi
   RCVC_BIN="$(cd "$dir" && pwd)"
