@@ -1,9 +1,11 @@
 # The real-camera stage of the metric model (scripts/train_real.sh): the metric model
-# fine-tuned on the synthetic towns and the two real KITTI odometry drives at once, every
+# fine-tuned on a varied synthetic town (rcvc_synth --seed 1 --vary layout,shadows,texture,
+# sensor: docs/training.md "A renderer that varies what a camera sees") and the two real
+# KITTI odometry drives at once, every
 # drive warped with its known poses (metric), each with its own intrinsics; the gray real
 # frames are replicated to three channels. kitti_object (frames with LiDAR) is evaluation
 # only: rcvc_train refuses it.
-data: build/data/synth=0.5, ../shared/data/real/kitti_odometry_clip1=0.25, ../shared/data/real/kitti_odometry_clip2=0.25
+data: build/data/synth_vary=0.5, ../shared/data/real/kitti_odometry_clip1=0.25, ../shared/data/real/kitti_odometry_clip2=0.25
 split: splits/synthetic/train_files.txt
 out: build/train/real
 width: 320
@@ -30,4 +32,4 @@ vda_weight: 0.005          # gamma, as the metric model's recipe
 seed: 0
 checkpoint_every: 50
 log_every: 25
-trained_on: rcvc_synth seed 1 (12 drives, 2376 snippets, half of each epoch) + real KITTI odometry clip1 and clip2 (gray, 49 snippets each, a quarter each), 320x96, known poses (metric), from the synthetic metric model
+trained_on: rcvc_synth seed 1 --vary layout,shadows,texture,sensor (12 drives, 2376 snippets, half of each epoch) + real KITTI odometry clip1 and clip2 (gray, 49 snippets each, a quarter each), 320x96, known poses (metric), from the synthetic metric model

@@ -109,8 +109,8 @@ TownScore score_on_unseen_town(const std::string& name, bool median_scaling) {
 TEST(ShippedModels, MetricModelGivesMetresOnAnUnseenTown) {
   configure_threads(0);
   const TownScore t = score_on_unseen_town("default_metric.rcvc", false);
-  EXPECT_LT(t.metrics.abs_rel, 0.16);  // measured 0.1217
-  EXPECT_GT(t.metrics.a1, 0.78);       // measured 0.846
+  EXPECT_LT(t.metrics.abs_rel, 0.16);  // measured 0.1146
+  EXPECT_GT(t.metrics.a1, 0.78);       // measured 0.848
   EXPECT_LT(t.saturated, 0.02);
 }
 
@@ -233,16 +233,16 @@ TEST(ShippedModels, PoseNetsBeatAssumingNoRotation) {
 }
 
 // docs/training.md's figures on the real frames (median-scaled, Garg crop), pinned: the
-// model has seen two real drives (the KITTI odometry clips) beside the synthetic towns and
-// beats constant depth on two frames of three (the previous, synthetic-only model on one);
-// no pixel sits at the floor or ceiling.
+// model has seen two real drives (the KITTI odometry clips) beside a varied synthetic town
+// and beats constant depth on two frames of three (the synthetic-only model on one); no
+// pixel sits at the floor or ceiling.
 TEST(ShippedModels, MetricModelOnTheRealKittiFrames) {
   configure_threads(0);
   DepthModel model = DepthModel::load(kModels + "default_metric.rcvc");
   EvalOptions o;
   o.garg_crop = true;
   const std::map<std::string, double> documented = {
-      {"000000", 0.2456}, {"000001", 0.2240}, {"000002", 0.5804}};
+      {"000000", 0.2081}, {"000001", 0.1877}, {"000002", 0.4639}};
   for (const auto& [id, value] : documented) {
     const cv::Mat image = cv::imread(kObject + "image_2/" + id + ".png", cv::IMREAD_COLOR);
     ASSERT_FALSE(image.empty()) << id;
