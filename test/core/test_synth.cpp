@@ -252,20 +252,13 @@ TEST_F(SynthSequence, KittiLayoutRoundTripsAndIsByteIdentical) {
   EXPECT_EQ(rgb.at<cv::Vec3b>(50, 60)[0], f.rgb.at<cv::Vec3b>(50, 60)[2]);  // stored as BGR
 
   // Calibration and poses parse back to what was rendered.
-  std::istringstream calib(rcvc_test::read_bytes(root / "a" / "2026_01_01" / "calib_cam_to_cam.txt"));
+  const std::vector<double> p =
+      rcvc_test::calib_row(root / "a" / "2026_01_01" / "calib_cam_to_cam.txt", "P_rect_02:");
+  ASSERT_EQ(p.size(), 12u);
+  EXPECT_NEAR(p[0], 0.58 * 640, 1e-6);
+  EXPECT_NEAR(p[5], 1.92 * 192, 1e-6);
+  EXPECT_NEAR(p[2], 320, 1e-6);
   std::string line;
-  bool found = false;
-  while (std::getline(calib, line)) {
-    if (line.rfind("P_rect_02:", 0) != 0) continue;
-    std::istringstream is(line.substr(10));
-    double p[12];
-    for (double& x : p) is >> x;
-    EXPECT_NEAR(p[0], 0.58 * 640, 1e-6);
-    EXPECT_NEAR(p[5], 1.92 * 192, 1e-6);
-    EXPECT_NEAR(p[2], 320, 1e-6);
-    found = true;
-  }
-  EXPECT_TRUE(found);
   std::istringstream poses(rcvc_test::read_bytes(drive / "poses.txt"));
   int n = 0;
   while (std::getline(poses, line)) {

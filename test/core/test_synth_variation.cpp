@@ -28,8 +28,6 @@ Primitive make_box(const Eigen::Vector3d& centre, const Eigen::Vector3d& half) {
   return p;
 }
 
-double luminance(const cv::Vec3b& c) { return double(c[0]) + c[1] + c[2]; }
-
 }  // namespace
 
 // A box x in [10, 12], y in [-1, 2], z in [0, 2] on a flat ground, the sun 45 degrees up
@@ -277,19 +275,10 @@ TEST(SynthVariation, RcvcSynthWritesEachDrivesOwnCalibration) {
     base.seed = 4 * 1000 + drive;
     const double fx = vary(base, Variation::parse("intrinsics")).fx_ratio * 160;
     const std::string date = "2026_01_0" + std::to_string(drive);
-    std::istringstream calib(rcvc_test::read_bytes(root / "d" / date / "calib_cam_to_cam.txt"));
-    std::string line;
-    bool found = false;
-    while (std::getline(calib, line)) {
-      if (line.rfind("P_rect_02:", 0) != 0) continue;
-      std::istringstream is(line.substr(10));
-      double p[12];
-      for (double& x : p) is >> x;
-      EXPECT_NEAR(p[0], fx, 1e-6) << date;
-      EXPECT_NEAR(p[5], fx, 1e-6) << date;
-      found = true;
-    }
-    EXPECT_TRUE(found) << date;
+    const std::vector<double> p = rcvc_test::calib_row(root / "d" / date / "calib_cam_to_cam.txt", "P_rect_02:");
+    ASSERT_EQ(p.size(), 12u) << date;
+    EXPECT_NEAR(p[0], fx, 1e-6) << date;
+    EXPECT_NEAR(p[5], fx, 1e-6) << date;
     EXPECT_TRUE(fs::exists(root / "d" / date / (date + "_drive_000" + std::to_string(drive) + "_sync") /
                            "image_02/data/0000000002.png"));
   }

@@ -18,6 +18,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <sstream>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -43,6 +44,21 @@ inline fs::path fresh_dir(const std::string& name) {
 inline std::string read_bytes(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
   return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+
+// The numbers of the first line of a KITTI calibration file that starts with `key`
+// (e.g. "P_rect_02:"), read here without the package's reader; empty when there is none.
+inline std::vector<double> calib_row(const fs::path& file, const std::string& key) {
+  std::istringstream in(read_bytes(file));
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind(key, 0) != 0) continue;
+    std::istringstream is(line.substr(key.size()));
+    std::vector<double> row;
+    for (double x; is >> x;) row.push_back(x);
+    return row;
+  }
+  return {};
 }
 
 inline void write_bytes(const fs::path& p, const std::string& bytes) {
