@@ -53,7 +53,9 @@ guard_threshold: 0.05
 # Depth guard: the first anchor_frames held-out frames keep the offline model's depth; an
 # update that moves the depth on them by more than drift_limit (mean |log(adapted /
 # offline)|, the largest over the anchors; 0.1 ~ 10 %) is rolled back (0 = no limit; the
-# drift is in the diagnostics either way). docs/adaptation.md.
+# drift is in the diagnostics either way). With use_tf_poses: true set 0.03: on the real
+# KITTI clips known poses without a limit made the depth worse, with 0.03 better; with
+# PoseNet's poses (the default) 0.03 held back most of the gain. docs/adaptation.md.
 drift_limit: 0.0
 anchor_frames: 4
 snapshot_every: 5        # kept steps between hand-offs to the depth nodelet (0: never)
