@@ -601,10 +601,7 @@ TEST_F(BagExtract, RealKittiFramesExtractAndFineTuneWithTheLossGoingDown) {
 // relative to the first's, from the bag's /tf chain odom -> base_link -> camera).
 TEST_F(BagExtract, ARecordedDriveAsABagExtractsToItsImagesIntrinsicsAndPoses) {
   const fs::path src = fs::path(RCVC_SOURCE_DIR) / "../shared/data/real/kitti_odometry_clip1";
-  if (!fs::exists(src / "poses.txt")) {
-    if (rcvc_test::in_ci()) FAIL() << "missing " << src;
-    GTEST_SKIP() << "no " << src;
-  }
+  RCVC_REQUIRE_DATA((src / "poses.txt").string());
   const fs::path dir = rcvc_test::fresh_dir("rcvc_drive_bag");
   const fs::path seq = dir / "clip";
   rcvc_test::copy_odometry_frames(src, seq, 6);

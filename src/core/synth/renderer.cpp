@@ -135,11 +135,12 @@ void footprint_of(const Primitive& p, Eigen::Vector2d* c, double* r, double* top
   *top = p.centre.z() + (p.shape == Shape::kSphere ? p.half.x() : p.half.z());
 }
 
-double hit_any(const Primitive& p, const Eigen::Vector3d& o, const Eigen::Vector3d& d) {
-  int8_t face = 0;
+// Ray against any primitive; `face` gets a box's entry face (left as it is otherwise).
+double hit_any(const Primitive& p, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+               int8_t* face) {
   switch (p.shape) {
     case Shape::kBox:
-      return hit_box(p, o, d, &face);
+      return hit_box(p, o, d, face);
     case Shape::kCylinder:
       return hit_cylinder(p, o, d);
     default:
@@ -217,7 +218,8 @@ bool ShadowGrid::occluded(const std::vector<Primitive>& prims, const Eigen::Vect
         const int i = items_[j];
         if (stamp_[i] == query_) continue;
         stamp_[i] = query_;
-        if (hit_any(prims[i], point, sun) < kInf) return true;
+        int8_t face = 0;
+        if (hit_any(prims[i], point, sun, &face) < kInf) return true;
       }
     } else if ((x < 0 && sx < 0) || (y < 0 && sy < 0) || (x >= nx_ && sx > 0) ||
                (y >= ny_ && sy > 0)) {
@@ -324,18 +326,7 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
       for (int u = x0; u <= x1; ++u) {
         const size_t k = size_t(v) * W + u;
         int8_t face = 0;
-        double t;
-        switch (p.shape) {
-          case Shape::kBox:
-            t = hit_box(p, o, dirs_[k], &face);
-            break;
-          case Shape::kCylinder:
-            t = hit_cylinder(p, o, dirs_[k]);
-            break;
-          default:
-            t = hit_sphere(p, o, dirs_[k]);
-            break;
-        }
+        const double t = hit_any(p, o, dirs_[k], &face);
         if (t < t_[k]) {
           t_[k] = t;
           hit_[k] = static_cast<int>(i);
@@ -374,6 +365,7 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
         Eigen::Vector3f n(0, 0, 1);
         float shade_ground = 1.0f;
         double tu = 0, tv = 0;  // surface texture coordinates (metres)
+        double fp = 0;          // the pixel's footprint on the surface (metres)
         uint32_t ts = scene.ground_seed;
         auto footprint = [&](const Eigen::Vector3f& nn) {
           const double cosi = std::abs(nn.cast<double>().dot(d)) / d.norm();
@@ -389,7 +381,7 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
             const Eigen::Vector2d nrm = scene.path.at(s).normal() * (dd > 0 ? -1.0 : 1.0);
             n = Eigen::Vector3f(float(nrm.x()), float(nrm.y()), 0.0f);
           }
-          const double fp = footprint(n);
+          fp = footprint(n);
           const float grain = tg * fbm(P.x(), P.y() + P.z(), 2.0, 5, fp, gs);
           const float blotch = tg * fbm(P.x(), P.y(), 0.15, 3, fp, gs + 17);
           tu = P.x();
@@ -452,7 +444,7 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
             tu = P.x() + 0.7 * P.z();
             tv = P.y() - 0.6 * P.z();
           }
-          const double fp = footprint(n);
+          fp = footprint(n);
           ts = p.texture_seed;
           const bool top = p.shape == Shape::kBox && face_[k] / 2 == 2;
           switch (p.material) {
@@ -483,7 +475,7 @@ void Renderer::render(const Scene& scene, const Eigen::Isometry3d& T_world_cam, 
           }
         }
         if (scene.detail > 0.0f)  // fine detail: grit, joints, stains (fades with distance)
-          c *= 1.0f + scene.detail * fbm(tu, tv, 6.0, 3, footprint(n), ts + 29);
+          c *= 1.0f + scene.detail * fbm(tu, tv, 6.0, 3, fp, ts + 29);
         float direct = std::max(0.0f, n.dot(sun));
         if (direct > 0.0f && scene.cast_shadows &&
             shadows_.occluded(prims_, P + 1e-3 * n.cast<double>(), scene.sun))
