@@ -195,6 +195,8 @@ add_executable(rcvc_bag_extract src/tools/rcvc_bag_extract.cpp)
 target_link_libraries(rcvc_bag_extract rcvc_depth_ros rcvc_depth_cli)
 add_executable(rcvc_drive_bag src/tools/rcvc_drive_bag.cpp)
 target_link_libraries(rcvc_drive_bag rcvc_depth_ros rcvc_depth_cli)
+add_executable(rcvc_average src/tools/rcvc_average.cpp)
+target_link_libraries(rcvc_average rcvc_depth_core rcvc_depth_cli)
 # Benchmarks run from the devel space (bench/*.sh), they are not installed (bench_depth_nodelet
 # is, for launch/bench.launch).
 #catkin_lint: ignore uninstalled_target
@@ -207,7 +209,7 @@ target_link_libraries(bench_adaptation rcvc_depth_core)
 target_compile_definitions(bench_adaptation PRIVATE RCVC_SOURCE_DIR="${RCVC_REPO_DIR}")
 
 install(TARGETS rcvc_depth_core rcvc_depth_ros rcvc_info rcvc_synth rcvc_train rcvc_adapt rcvc_eval
-  rcvc_infer rcvc_bag_extract rcvc_drive_bag
+  rcvc_infer rcvc_bag_extract rcvc_drive_bag rcvc_average
   ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
   RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -220,7 +222,8 @@ if(CATKIN_ENABLE_TESTING)
   # Paths the tests need: the source tree (scripts, shared data) and Python.
   rcvc_test(test_core_geometry test/core/test_geometry.cpp LIBS rcvc_depth_core Eigen3::Eigen)
   rcvc_test(test_core_nets test/core/test_nets.cpp LIBS rcvc_depth_core)
-  rcvc_test(test_core_checkpoint test/core/test_checkpoint.cpp LIBS rcvc_depth_core)
+  rcvc_test(test_core_checkpoint test/core/test_checkpoint.cpp LIBS rcvc_depth_core
+    TOOLS rcvc_average)
   rcvc_test(test_core_deform_conv test/core/test_deform_conv.cpp LIBS rcvc_depth_core)
   rcvc_test(test_core_losses test/core/test_losses.cpp LIBS rcvc_depth_core)
   rcvc_test(test_core_loss_references test/core/test_loss_references.cpp LIBS rcvc_depth_core)

@@ -89,13 +89,16 @@ if(CATKIN_ENABLE_TESTING)
     TOOLS depth_node)
   # Depth + adaptation nodelets in one manager (launch/adaptation.launch): a synthetic
   # drive with fine-tuning and hand-off, and real KITTI frames with TF poses.
+  # A real KITTI clip played as a bag, with TF poses and with PoseNet's, against rcvc_adapt.
   rcvc_test(test_adaptation_nodelet test/ros/test_adaptation_nodelet.cpp LIBS rcvc_depth_ros
-    ROSTEST test/ros/adaptation_synthetic.test)
+    ROSTEST test/ros/adaptation_synthetic.test TOOLS rcvc_drive_bag rcvc_adapt rcvc_eval)
   add_dependencies(test_adaptation_nodelet rcvc_depth_nodelet ${PROJECT_NAME}_generate_messages_cpp)
   #catkin_lint: ignore_once external_directory
   target_include_directories(test_adaptation_nodelet PRIVATE
     ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION})
   add_rostest(test/ros/adaptation_kitti.test DEPENDENCIES test_adaptation_nodelet)
+  add_rostest(test/ros/adaptation_real_tf.test DEPENDENCIES test_adaptation_nodelet)
+  add_rostest(test/ros/adaptation_real_posenet.test DEPENDENCIES test_adaptation_nodelet)
   # The adaptation nodelet's features by value (stride, busy windows, rate, guard, TF
   # fallback, warn, error image, train_parts, shutdown save, resume), in-process nodelets.
   rcvc_test(test_adaptation_features test/ros/test_adaptation_features.cpp

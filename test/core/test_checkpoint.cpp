@@ -100,6 +100,79 @@ TEST(Checkpoint, RoundTripKeepsWeightsAndCard) {
   fs::remove_all(dir);
 }
 
+// Weight averaging: floating tensors by their mean (hand values), counters from the last
+// input, the last card with the inputs named; inputs that differ are named errors; the
+// tool writes the average of two models, loadable.
+TEST(Checkpoint, AverageOfCheckpointsIsTheMeanOfEachWeight) {
+  auto ckpt = [](const std::string& path, std::vector<double> w, int64_t tracked, float b) {
+    Checkpoint c;
+    c.path = path;
+    c.card.trained_on = path;
+    c.tensors.emplace_back("encoder.w", torch::tensor(w, torch::kFloat32).reshape({2, 2}));
+    c.tensors.emplace_back("encoder.bn.num_batches_tracked", torch::tensor(tracked));
+    c.tensors.emplace_back("depth.b", torch::full({3}, b, torch::kFloat32));
+    return c;
+  };
+  const std::vector<Checkpoint> in = {ckpt("a", {1, 2, 3, 4}, 10, 0.5f),
+                                      ckpt("b", {3, 2, 1, 0}, 20, 1.5f),
+                                      ckpt("c", {2, 5, -1, 0.5}, 30, -0.5f)};
+  const Checkpoint avg = average_checkpoints(in);
+  ASSERT_EQ(avg.tensors.size(), 3u);
+  const torch::Tensor w = *avg.find("encoder.w");
+  EXPECT_EQ(w.scalar_type(), torch::kFloat32);
+  const std::vector<double> want = {2.0, 3.0, 1.0, 1.5};  // (1+3+2)/3, (2+2+5)/3, ...
+  for (int i = 0; i < 4; ++i) EXPECT_NEAR(w.flatten()[i].item<double>(), want[i], 1e-6) << i;
+  EXPECT_EQ(avg.find("encoder.bn.num_batches_tracked")->item<int64_t>(), 30);
+  EXPECT_NEAR(avg.find("depth.b")->max().item<double>(), 0.5, 1e-7);
+  EXPECT_NEAR(avg.find("depth.b")->min().item<double>(), 0.5, 1e-7);
+  EXPECT_EQ(avg.card.trained_on, "c");
+  EXPECT_EQ(avg.card.extra.at("averaged_from"), "a b c");
+
+  std::vector<Checkpoint> bad = in;
+  bad[1].tensors[2].second = torch::zeros({4});
+  try {
+    average_checkpoints(bad);
+    ADD_FAILURE() << "a shape mismatch was averaged";
+  } catch (const CheckpointError& e) {
+    EXPECT_NE(std::string(e.what()).find("b: cannot be averaged with c: 'depth.b'"),
+              std::string::npos)
+        << e.what();
+  }
+  bad = in;
+  bad[0].tensors[0].first = "encoder.v";
+  EXPECT_THROW(average_checkpoints(bad), CheckpointError);
+  EXPECT_THROW(average_checkpoints({}), CheckpointError);
+
+  // The tool on two differently initialised models: every weight the mean of the two.
+  const fs::path dir = fresh_dir("average");
+  torch::manual_seed(3);
+  DepthModel(ModelCard{}).save((dir / "a.rcvc").string());
+  torch::manual_seed(4);
+  DepthModel(ModelCard{}).save((dir / "b.rcvc").string());
+  const std::string out = (dir / "avg.rcvc").string();
+  ASSERT_EQ(run(std::string(RCVC_AVERAGE_BIN) + " --out " + out + " " + (dir / "a.rcvc").string() +
+                    " " + (dir / "b.rcvc").string(),
+                dir / "log"),
+            0)
+      << read_bytes(dir / "log");
+  const Checkpoint a = Checkpoint::load((dir / "a.rcvc").string());
+  const Checkpoint b = Checkpoint::load((dir / "b.rcvc").string());
+  const Checkpoint m = Checkpoint::load(out);
+  ASSERT_EQ(m.tensors.size(), a.tensors.size());
+  double worst = 0;
+  int compared = 0;
+  for (const auto& [name, t] : m.tensors) {
+    if (!t.is_floating_point()) continue;
+    worst = std::max(worst, max_abs(t, (*a.find(name) + *b.find(name)) / 2));
+    ++compared;
+  }
+  EXPECT_GT(compared, 100);
+  EXPECT_LE(worst, 1e-6);
+  EXPECT_GT(max_abs(*a.find(m.tensors[0].first), *b.find(m.tensors[0].first)), 1e-3);
+  EXPECT_NO_THROW(DepthModel::load(out));
+  fs::remove_all(dir);
+}
+
 TEST(Checkpoint, SaveIsAtomicAndLeavesNoTemporaryFile) {
   const fs::path dir = fresh_dir("atomic");
   DepthModel model{ModelCard{}};

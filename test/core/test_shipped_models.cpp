@@ -291,9 +291,7 @@ double eval_kitti_object(const std::string& model, bool median_scaling) {
   run_depth_evaluation(c);
   const std::string json = rcvc_test::read_bytes(c.json_path);
   std::remove(c.json_path.c_str());
-  const size_t all = json.find("\"all\"");
-  const size_t at = json.find("\"abs_rel\": ", all);
-  return std::stod(json.substr(at + 11));
+  return rcvc_test::json_all_abs_rel(json);
 }
 
 }  // namespace

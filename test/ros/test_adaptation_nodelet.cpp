@@ -5,6 +5,8 @@
 //    depth nodelet (its weights version advances, its output for the same image changes)
 //    with no dropped or malformed depth frame, and the save service writes a checkpoint.
 //  - Kitti: six real KITTI frames with TF odom -> camera from their ground-truth poses.
+//  - RealClip: a real KITTI drive played as a rosbag with fine-tuning, against rcvc_adapt on
+//    the same drive with the same settings, both scored on the KITTI frames with LiDAR.
 #include <diagnostic_msgs/DiagnosticArray.h>
 #include <geometry_msgs/TransformStamped.h>
 #include <gtest/gtest.h>
@@ -15,6 +17,7 @@
 #include <sensor_msgs/Image.h>
 #include <std_srvs/Trigger.h>
 #include <tf2_msgs/TFMessage.h>
+#include <tf2_ros/static_transform_broadcaster.h>
 #include <tf2_ros/transform_broadcaster.h>
 
 #include <cmath>
@@ -27,6 +30,7 @@
 #include "rcvc_depth/core/nets/checkpoint.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/ros/synth_bag_writer.h"
+#include "support/test_support.h"
 
 namespace fs = std::filesystem;
 namespace synth = rcvc_depth::core::synth;
@@ -64,6 +68,21 @@ struct Listener {
             }
           }
         });
+  }
+
+  // Both nodelets up: `image` has a subscriber, and depth/image and the consistency topic
+  // a publisher (the adaptation nodelet advertises it right before it subscribes: see
+  // SyntheticBagThroughBothNodelets); then 2 s, since the depth nodelet subscribes only
+  // after our depth/image subscription reaches it.
+  bool wait_nodelets(const ros::Publisher& image) {
+    if (!wait([&] {
+          return image.getNumSubscribers() >= 1 && s1.getNumPublishers() >= 1 &&
+                 s2.getNumPublishers() >= 1;
+        },
+        120.0))
+      return false;
+    ros::WallDuration(2.0).sleep();
+    return true;
   }
 
   // Spins until `done` or the timeout; returns done().
@@ -251,13 +270,7 @@ TEST(AdaptationNodelet, KittiFramesWithTfPoses) {
   ros::Publisher pub_image = L.nh.advertise<sensor_msgs::Image>("/camera/image_raw", 5);
   ros::Publisher pub_info = L.nh.advertise<sensor_msgs::CameraInfo>("/camera/camera_info", 5);
   tf2_ros::TransformBroadcaster tf;
-  ASSERT_TRUE(L.wait(
-      [&] {
-        return pub_image.getNumSubscribers() >= 1 && L.s1.getNumPublishers() >= 1 &&
-               L.s2.getNumPublishers() >= 1;  // the adaptation nodelet is up (see above)
-      },
-      120.0));
-  ros::WallDuration(2.0).sleep();  // the depth nodelet subscribes after our depth/image
+  ASSERT_TRUE(L.wait_nodelets(pub_image));
   const ros::Time start = ros::Time::now();
   std::vector<ros::Time> stamps;
   // Frames 6-8 repeat frame 5's image without TF (odometry stopped): windows 4-6 have a frame
@@ -331,6 +344,150 @@ TEST(AdaptationNodelet, KittiFramesWithTfPoses) {
     std::printf("KITTI window %zu: photometric %.4f vda %.4f total %.4f\n", j, c.photometric, c.vda,
                 c.total);
   }
+}
+
+// rcvc_eval's abs_rel on the KITTI frames with LiDAR (--crop none, 2 threads) of `model`.
+static double kitti_object_abs_rel(const std::string& model, bool median_scaling, const fs::path& dir) {
+  const std::string json = (dir / "eval.json").string();
+  const std::string objects = std::string(RCVC_SOURCE_DIR) + "/../shared/data/real/kitti_object";
+  const int rc = rcvc_test::wait_for(
+      rcvc_test::spawn({RCVC_EVAL_BIN, "--model", model, "--gt", "kitti-object", "--data", objects,
+                        "--crop", "none", "--median-scaling", median_scaling ? "on" : "off",
+                        "--threads", "2", "--json", json},
+                       (dir / "eval.log").string()),
+      300.0);
+  if (rc != 0) return std::nan("");
+  return rcvc_test::json_all_abs_rel(rcvc_test::read_bytes(json));
+}
+
+// The real drive ../shared/data/real/kitti_odometry_clip1 (51 gray frames) written as a bag by
+// rcvc_drive_bag (rgb8 images, camera_info, /tf odom -> base_link -> camera from its poses)
+// and played through both nodelets with fine-tuning, one frame at a time (each window's
+// consistency before the next frame: none skipped as busy). Then rcvc_adapt on the same
+// drive with the adaptation nodelet's parameters as this launch set them (poses from TF or
+// PoseNet, learning rate, parts, guard, drift limit, threads). Both adapted DepthNets are
+// scored by rcvc_eval on kitti_object (never adapted on): within 3 % of each other,
+// median-scaled and in metres, and each better than the model before adapting.
+TEST(AdaptationNodelet, RealClipBagMatchesRcvcAdapt) {
+  const std::string real = std::string(RCVC_SOURCE_DIR) + "/../shared/data/real";
+  const std::string clip = real + "/kitti_odometry_clip1";
+  RCVC_REQUIRE_DATA(clip + "/poses.txt");
+  RCVC_REQUIRE_DATA(real + "/kitti_object/velodyne");
+  const fs::path dir = rcvc_test::fresh_dir("adapt_real_bag");
+  const std::string bag_path = (dir / "clip1.bag").string();
+  ASSERT_EQ(rcvc_test::wait_for(rcvc_test::spawn({RCVC_DRIVE_BAG_BIN, "--drive", clip, "--out",
+                                                   bag_path},
+                                                  (dir / "bag.log").string()),
+                                120.0),
+            0)
+      << rcvc_test::read_bytes(dir / "bag.log");
+  std::vector<sensor_msgs::ImageConstPtr> images;
+  std::vector<sensor_msgs::CameraInfoConstPtr> infos;
+  std::vector<tf2_msgs::TFMessageConstPtr> tfs, tfs_static;
+  {
+    rosbag::Bag bag(bag_path);
+    for (const rosbag::MessageInstance& m : rosbag::View(bag)) {
+      if (auto im = m.instantiate<sensor_msgs::Image>()) images.push_back(im);
+      if (auto ci = m.instantiate<sensor_msgs::CameraInfo>()) infos.push_back(ci);
+      if (auto t = m.instantiate<tf2_msgs::TFMessage>())
+        (m.getTopic() == "/tf_static" ? tfs_static : tfs).push_back(t);
+    }
+  }
+  ASSERT_EQ(images.size(), 51u);
+  ASSERT_EQ(infos.size(), 51u);
+  ASSERT_EQ(tfs.size(), 51u);
+  EXPECT_EQ(images[0]->encoding, "rgb8");
+
+  // The adaptation nodelet's settings, as the launch gave them: rcvc_adapt runs with the same.
+  ros::NodeHandle pnh("/camera/rcvc_adaptation");
+  std::string model, parts;
+  bool tf_poses = false, dfa = false, vda = false, fine_tune = false;
+  double lr = 0, guard = 0, drift = 0;
+  int threads = 0, steps = 0, holdout = 0, anchors = 0, stride = 0;
+  ASSERT_TRUE(pnh.getParam("model", model) && pnh.getParam("use_tf_poses", tf_poses) &&
+              pnh.getParam("fine_tune", fine_tune) && pnh.getParam("learning_rate", lr) &&
+              pnh.getParam("train_parts", parts) && pnh.getParam("steps_per_window", steps) &&
+              pnh.getParam("holdout_every", holdout) && pnh.getParam("guard_threshold", guard) &&
+              pnh.getParam("drift_limit", drift) && pnh.getParam("anchor_frames", anchors) &&
+              pnh.getParam("stride_frames", stride) && pnh.getParam("num_threads", threads) &&
+              pnh.getParam("use_dfa", dfa) && pnh.getParam("use_vda", vda));
+  ASSERT_TRUE(fine_tune);
+  ASSERT_TRUE(dfa && vda) << "rcvc_adapt always runs both terms";
+
+  Listener L;
+  ros::Publisher pub_image = L.nh.advertise<sensor_msgs::Image>("/camera/image_raw", 5);
+  ros::Publisher pub_info = L.nh.advertise<sensor_msgs::CameraInfo>("/camera/camera_info", 5);
+  tf2_ros::TransformBroadcaster tf;
+  tf2_ros::StaticTransformBroadcaster tf_static;
+  for (const auto& t : tfs_static) tf_static.sendTransform(t->transforms);
+  ASSERT_TRUE(L.wait_nodelets(pub_image));
+  const ros::WallTime t0 = ros::WallTime::now();
+  for (size_t i = 0; i < images.size(); ++i) {
+    tf.sendTransform(tfs[i]->transforms);
+    ros::WallDuration(0.05).sleep();  // TF before the image it belongs to
+    pub_info.publish(*infos[i]);
+    pub_image.publish(*images[i]);
+    ASSERT_TRUE(L.wait([&] { return L.depth.size() == i + 1; }, 60.0)) << "no depth for frame " << i;
+    if (i >= 2) {
+      ASSERT_TRUE(L.wait([&] { return L.consistency.size() == i - 1; }, 120.0))
+          << "no consistency for the window ending at frame " << i;
+    }
+  }
+  const double nodelet_seconds = (ros::WallTime::now() - t0).toSec();
+  int held = 0, kept = 0, rolled = 0;
+  for (const auto& c : L.consistency) {
+    EXPECT_TRUE(finite_msg(*c));
+    EXPECT_EQ(c->pose_source, tf_poses ? "tf" : "posenet");
+    held += c->held_out;
+    kept += c->updated;
+    rolled += c->rolled_back;
+  }
+  EXPECT_GT(kept, 0);
+  std_srvs::Trigger srv;
+  ASSERT_TRUE(ros::service::call("/camera/rcvc_adaptation/save_checkpoint", srv));
+  ASSERT_TRUE(srv.response.success) << srv.response.message;
+  const std::string nodelet_model = srv.response.message;
+
+  char number[3][32];
+  std::snprintf(number[0], sizeof(number[0]), "%.9g", lr);
+  std::snprintf(number[1], sizeof(number[1]), "%.9g", guard);
+  std::snprintf(number[2], sizeof(number[2]), "%.9g", drift);
+  const std::string adapt_model = (dir / "rcvc_adapt.rcvc").string();
+  std::vector<std::string> args = {RCVC_ADAPT_BIN, "--model", model, "--drive", clip,
+                                   "--fine-tune", "--lr", number[0], "--train-parts", parts,
+                                   "--steps-per-window", std::to_string(steps),
+                                   "--holdout-every", std::to_string(holdout), "--guard",
+                                   number[1], "--drift-limit", number[2], "--anchor-frames",
+                                   std::to_string(anchors), "--stride", std::to_string(stride),
+                                   "--threads", std::to_string(threads), "--export", adapt_model};
+  if (tf_poses) args.push_back("--gt-poses");
+  const ros::WallTime t1 = ros::WallTime::now();
+  ASSERT_EQ(rcvc_test::wait_for(rcvc_test::spawn(args, (dir / "adapt.log").string()), 900.0), 0)
+      << rcvc_test::read_bytes(dir / "adapt.log");
+  const double adapt_seconds = (ros::WallTime::now() - t1).toSec();
+  const std::string adapt_log = rcvc_test::read_bytes(dir / "adapt.log");
+  const size_t summary = adapt_log.rfind("rcvc_adapt: 49 windows");
+  EXPECT_NE(summary, std::string::npos) << adapt_log;  // the nodelet's windows: 49 too
+
+  for (const bool median : {true, false}) {
+    const double before = kitti_object_abs_rel(model, median, dir);
+    const double ours = kitti_object_abs_rel(nodelet_model, median, dir);
+    const double offline = kitti_object_abs_rel(adapt_model, median, dir);
+    std::printf(
+        "kitti_object abs_rel %s, poses %s: before %.4f, nodelet %.4f (%zu windows, %d held "
+        "out, %d kept, %d rolled back, %.0f s), rcvc_adapt %.4f (%.0f s; %s)\n",
+        median ? "median-scaled" : "in metres", tf_poses ? "TF" : "PoseNet", before, ours,
+        L.consistency.size(), held, kept, rolled, nodelet_seconds, offline, adapt_seconds,
+        summary == std::string::npos ? "?"
+                                     : adapt_log.substr(summary, adapt_log.find('\n', summary) -
+                                                                     summary).c_str());
+    // The bound is 10 %; measured 0.03 % (the same windows, steps and rollbacks).
+    EXPECT_NEAR(ours, offline, 0.03 * offline);
+    EXPECT_LT(ours, before);
+    EXPECT_LT(offline, before);
+  }
+  fs::remove_all(fs::path(nodelet_model).parent_path());
+  fs::remove_all(dir);
 }
 
 int main(int argc, char** argv) {

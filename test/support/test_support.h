@@ -12,6 +12,7 @@
 
 #include <array>
 #include <chrono>
+#include <cmath>
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>
@@ -142,6 +143,14 @@ class FileSizeLimit {
   void (*old_handler_)(int) = nullptr;
   bool ok_ = false;
 };
+
+// The abs_rel of subset "all" in an rcvc_eval --json file's text (its first "abs_rel" after
+// "all"); NaN when the text has none.
+inline double json_all_abs_rel(const std::string& json) {
+  const size_t all = json.find("\"all\"");
+  const size_t at = all == std::string::npos ? all : json.find("\"abs_rel\": ", all);
+  return at == std::string::npos ? std::nan("") : std::stod(json.substr(at + 11));
+}
 
 // True in CI: the environment variable CI is set to anything but "", "0" or "false"
 // (.ci/run runs `CI=true make test`).

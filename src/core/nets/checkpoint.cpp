@@ -8,6 +8,7 @@
 #include <cstring>
 #include <fstream>
 #include <iterator>
+#include <map>
 #include <set>
 #include <sstream>
 
@@ -433,6 +434,47 @@ void load_module_state(torch::nn::Module& module, const Checkpoint& ckpt,
   }
   torch::NoGradGuard no_grad;
   for (auto& [name, target] : targets) target.copy_(*stored.at(name));
+}
+
+Checkpoint average_checkpoints(const std::vector<Checkpoint>& inputs) {
+  if (inputs.empty()) throw CheckpointError("average_checkpoints: no checkpoint given");
+  const Checkpoint& last = inputs.back();
+  std::map<std::string, torch::Tensor> sum;  // name -> float64 sum (or the last's own tensor)
+  for (const auto& [name, t] : last.tensors) {
+    sum[name] = t.is_floating_point() ? torch::zeros_like(t, torch::kFloat64) : t.clone();
+  }
+  std::string from;
+  for (const Checkpoint& c : inputs) {
+    auto differs = [&](const std::string& what) {
+      return CheckpointError(c.path + ": cannot be averaged with " + last.path + ": " + what);
+    };
+    if (c.tensors.size() != last.tensors.size())
+      throw differs(std::to_string(c.tensors.size()) + " tensors against " +
+                    std::to_string(last.tensors.size()));
+    for (const auto& [name, t] : c.tensors) {
+      const auto it = sum.find(name);
+      if (it == sum.end()) throw differs("'" + name + "' is not in both");
+      const torch::Tensor* ref = last.find(name);
+      if (t.sizes() != ref->sizes() || t.scalar_type() != ref->scalar_type()) {
+        std::ostringstream os;
+        os << "'" << name << "' is " << t.sizes() << " " << t.scalar_type() << " against "
+           << ref->sizes() << " " << ref->scalar_type();
+        throw differs(os.str());
+      }
+      if (t.is_floating_point()) it->second.add_(t.to(torch::kFloat64));
+    }
+    from += (from.empty() ? "" : " ") + c.path;
+  }
+  Checkpoint out;
+  out.card = last.card;
+  out.card.extra["averaged_from"] = from;
+  out.path = last.path;
+  const double n = double(inputs.size());
+  for (const auto& [name, t] : last.tensors) {
+    const torch::Tensor& s = sum.at(name);
+    out.tensors.emplace_back(name, t.is_floating_point() ? (s / n).to(t.scalar_type()) : s);
+  }
+  return out;
 }
 
 }  // namespace core

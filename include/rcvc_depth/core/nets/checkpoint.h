@@ -58,6 +58,14 @@ struct Checkpoint {
   const torch::Tensor* find(const std::string& name) const;
 };
 
+// The mean of checkpoints of one model (kept checkpoints of a training run: weight
+// averaging). Every input holds the same tensors by name, shape and dtype, in any order
+// (else CheckpointError naming the first file and the one that differs); floating tensors
+// are averaged element by element in double precision, the others (batch norm's
+// num_batches_tracked) taken from the last input. The card is the last input's, with
+// extra "averaged_from" listing the inputs' paths. At least one input.
+Checkpoint average_checkpoints(const std::vector<Checkpoint>& inputs);
+
 // Appends the parameters and buffers of `module` under "<component>.<name>": copies, or
 // with copy = false the module's own tensors (for saving right away without a second
 // copy of the weights).
