@@ -246,7 +246,8 @@ if(CATKIN_ENABLE_TESTING)
   rcvc_test(test_core_synth_variation test/core/test_synth_variation.cpp LIBS rcvc_depth_core
     TOOLS rcvc_synth)
   rcvc_test(test_core_cli test/core/test_cli.cpp LIBS rcvc_depth_core rcvc_depth_cli
-    TOOLS rcvc_info rcvc_infer rcvc_eval rcvc_adapt rcvc_synth rcvc_train rcvc_bag_extract)
+    TOOLS rcvc_info rcvc_infer rcvc_eval rcvc_adapt rcvc_synth rcvc_train rcvc_bag_extract
+    rcvc_average)
   rcvc_test(test_core_tool_outputs test/core/test_tool_outputs.cpp LIBS rcvc_depth_core TOOLS rcvc_eval rcvc_infer rcvc_adapt)
   rcvc_test(test_core_latest_worker test/core/test_latest_worker.cpp LIBS pthread)
   rcvc_test(test_core_ros_free test/core/test_ros_free.cpp)

@@ -163,14 +163,15 @@ TEST(Cli, EveryToolAnswersTheSameWay) {
       {"rcvc_info", RCVC_INFO_BIN},   {"rcvc_infer", RCVC_INFER_BIN},
       {"rcvc_eval", RCVC_EVAL_BIN},   {"rcvc_adapt", RCVC_ADAPT_BIN},
       {"rcvc_synth", RCVC_SYNTH_BIN}, {"rcvc_train", RCVC_TRAIN_BIN},
-      {"rcvc_bag_extract", RCVC_BAG_EXTRACT_BIN}};
+      {"rcvc_bag_extract", RCVC_BAG_EXTRACT_BIN}, {"rcvc_average", RCVC_AVERAGE_BIN}};
   for (const auto& [name, bin] : tools) {
     std::string out;
     EXPECT_EQ(run(bin + " --help", &out), 0) << name << ": " << out;
     EXPECT_EQ(out.rfind("usage: " + name + " ", 0), 0u) << name << ": " << out;
     EXPECT_EQ(run(bin + " --no-such-option 1", &out), 2) << name << ": " << out;
     EXPECT_EQ(out, name + ": unknown option --no-such-option (see --help)\n") << name;
-    // a numeric option each tool has
+    if (name == "rcvc_average") continue;  // the one tool without a numeric option
+    // a numeric option each other tool has
     const std::string opt =
         name == "rcvc_synth" ? "--frames" : name == "rcvc_bag_extract" ? "--every" : "--threads";
     EXPECT_EQ(run(bin + " " + opt + " two", &out), 2) << name << ": " << out;
