@@ -57,6 +57,9 @@ min_depth: 0.1         # (dynamic) nearer points become NaN in depth/points (0 =
 max_depth: 80.0        # (dynamic) farther points become NaN in depth/points (0 = off)
 edge_threshold: 0.0    # (dynamic) > 0: points at depth edges (a neighbour differs by more than
                        # this fraction) become NaN in depth/points; docs/mapping.md
+flip_confidence: false # (dynamic) true: a second inference on the mirrored image; depth/confidence
+                       # (32FC1) = min/max of the two depths in (0, 1]; twice the inference time
+min_confidence: 0.0    # (dynamic) with flip_confidence: points below it become NaN in depth/points
 decimation: 1          # (dynamic) depth/points keeps every n-th pixel (still organized)
 voxel_leaf: 0.0        # (dynamic) > 0: voxel-grid downsample of depth/points (unorganized)
 publish_rgb: true      # depth/points carries packed rgb from the camera image

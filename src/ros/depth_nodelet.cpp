@@ -118,6 +118,7 @@ void DepthNodelet::onInit() {
   pub_depth_ = it_->advertiseCamera("depth/image", 1, cb, cb, rcb, rcb);
   pub_color_ = it_->advertise("depth/image_color", 1, cb, cb);
   pub_points_ = nh.advertise<sensor_msgs::PointCloud2>("depth/points", 1, rcb, rcb);
+  pub_confidence_ = it_->advertiseCamera("depth/confidence", 1, cb, cb, rcb, rcb);
   if (publish_relative_)
     pub_relative_ = it_->advertiseCamera("depth_relative/image", 1, cb, cb, rcb, rcb);
 }
@@ -207,6 +208,7 @@ void DepthNodelet::connect_cb() {
   std::lock_guard<std::mutex> lock(connect_mutex_);
   const bool wanted = pub_depth_.getNumSubscribers() > 0 || pub_color_.getNumSubscribers() > 0 ||
                       pub_points_.getNumSubscribers() > 0 ||
+                      pub_confidence_.getNumSubscribers() > 0 ||
                       (publish_relative_ && pub_relative_.getNumSubscribers() > 0);
   if (!wanted) {
     sub_camera_.shutdown();

@@ -49,6 +49,9 @@ void DepthNodelet::process(const Frame& frame) {
   // stay silent (out.withheld says why).
   if (out.metric && pub_depth_.getNumSubscribers() > 0)
     pub_depth_.publish(depth_image_msg(header, out.depth), depth_info());
+  // The flip agreement is unitless: published whether or not depth is metres.
+  if (!out.confidence.empty() && pub_confidence_.getNumSubscribers() > 0)
+    pub_confidence_.publish(depth_image_msg(header, out.confidence), depth_info());
   if (pub_color_.getNumSubscribers() > 0)  // a picture: shown in any unit
     pub_color_.publish(bgr8_image_msg(header, core::DepthPipeline::color_view(out, settings)));
   if (out.metric && pub_points_.getNumSubscribers() > 0) {
@@ -96,6 +99,8 @@ core::DepthSettings DepthNodelet::depth_settings(const DepthConfig& cfg) const {
   s.min_depth = cfg.min_depth;
   s.max_depth = cfg.max_depth;
   s.edge_threshold = cfg.edge_threshold;
+  s.flip_confidence = cfg.flip_confidence;
+  s.min_confidence = cfg.min_confidence;
   s.cloud_colors = publish_rgb_;
   s.view_min_depth = cfg.color_min_depth;
   s.view_max_depth = cfg.color_max_depth;

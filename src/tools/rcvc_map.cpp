@@ -43,6 +43,9 @@ bool parse(int argc, char** argv, Options& o) {
       .number("edge-threshold", &o.map.depth.edge_threshold,
               "drop cloud points at depth edges: a neighbour's depth differs by more than this "
               "fraction (0: off)")
+      .number("min-confidence", &o.map.depth.min_confidence,
+              "drop cloud points whose flip confidence (the depth of the mirrored image "
+              "agreeing, min/max ratio) is below this; > 0 runs the second inference (0: off)")
       .number("first", &o.map.first, "first frame")
       .number("frames", &o.map.frames, "frames to fuse (0: all)")
       .number("stride", &o.map.stride, "every n-th frame")
@@ -55,6 +58,7 @@ bool parse(int argc, char** argv, Options& o) {
       .epilog("DRIVE: a KITTI raw drive folder (<date>/<drive>: image_02/data, poses.txt, "
               "../calib_cam_to_cam.txt)\nor an odometry sequence (image_0, calib.txt, poses.txt).");
   if (!cli.parse_or_throw(argc, argv)) return false;
+  o.map.depth.flip_confidence = o.map.depth.min_confidence > 0;
   if (o.model.empty() || o.out.empty() || o.drive.size() != 1) {
     throw std::invalid_argument("need --model, --out and one DRIVE folder");
   }
@@ -73,10 +77,11 @@ std::string json_of(const DriveMaps& m, const Options& o) {
   std::snprintf(head, sizeof(head),
                 "{\n  \"drive\": \"%s\",\n  \"model\": \"%s\",\n  \"resolution\": %g,\n"
                 "  \"max_range\": %g,\n  \"decimation\": %d,\n  \"edge_threshold\": %g,\n"
+                "  \"min_confidence\": %g,\n"
                 "  \"clouds\": %zu,\n  \"points\": %zu,\n  \"infer_ms\": %.2f,\n  \"fuse_ms\": %.2f",
                 o.drive[0].c_str(), o.model.c_str(), o.map.map.resolution, o.map.map.max_range,
-                o.map.depth.decimation, o.map.depth.edge_threshold, m.clouds, m.points, m.infer_ms,
-                m.fuse_ms);
+                o.map.depth.decimation, o.map.depth.edge_threshold, o.map.depth.min_confidence,
+                m.clouds, m.points, m.infer_ms, m.fuse_ms);
   std::string s = head;
   if (m.comparison) {
     char field[128];

@@ -263,6 +263,66 @@ TEST(DepthPipeline, EdgeThresholdDropsCloudPointsAtDepthStepsAndKeepsTheDepthIma
   EXPECT_EQ(count_nan(f.points.reshape(1)), 0);
 }
 
+// flip_confidence: min(d, d') / max(d, d') of the depth and the mirrored image's depth
+// mirrored back (the mirror written out here pixel by pixel), at the model's and at the
+// input's size; min_confidence drops exactly the cloud points below it and keeps the depth
+// image; without flip_confidence nothing is computed or dropped.
+TEST(DepthPipeline, FlipConfidenceIsTheAgreementWithTheMirroredImagesDepth) {
+  auto model = random_model(true);
+  DepthPipeline pipeline(model, ScaleMode::kNone);
+  const cv::Mat image = camera_image();
+  cv::Mat mirrored(image.size(), image.type());
+  for (int v = 0; v < image.rows; ++v)
+    for (int u = 0; u < image.cols; ++u)
+      mirrored.at<cv::Vec3b>(v, u) = image.at<cv::Vec3b>(v, image.cols - 1 - u);
+  for (const bool input_size : {false, true}) {
+    DepthSettings s;
+    s.output_input_size = input_size;
+    s.cloud_colors = false;
+    s.flip_confidence = true;
+    DepthFrame out = pipeline.run(image, ColorOrder::kRGB, camera_K(), s);
+    const cv::Mat d = model_depth(*model, image, ColorOrder::kRGB, input_size);
+    const cv::Mat dm = model_depth(*model, mirrored, ColorOrder::kRGB, input_size);
+    ASSERT_EQ(out.confidence.type(), CV_32FC1);
+    ASSERT_EQ(out.confidence.size(), d.size());
+    cv::Mat want(d.size(), CV_32FC1);
+    for (int v = 0; v < d.rows; ++v)
+      for (int u = 0; u < d.cols; ++u) {
+        const float a = d.at<float>(v, u), b = dm.at<float>(v, d.cols - 1 - u);
+        want.at<float>(v, u) = std::min(a, b) / std::max(a, b);
+      }
+    EXPECT_LE(max_abs_diff(out.confidence, want), 1e-6) << input_size;
+    double lo = 1, hi = 0;
+    cv::minMaxLoc(out.confidence, &lo, &hi);
+    EXPECT_GT(lo, 0.0);
+    EXPECT_LE(hi, 1.0);
+    EXPECT_LT(lo, 0.99);  // an untrained network's two depths disagree somewhere (0.956)
+    // The cloud without the points below the median confidence.
+    std::vector<float> c(out.confidence.begin<float>(), out.confidence.end<float>());
+    std::nth_element(c.begin(), c.begin() + c.size() / 2, c.end());
+    s.min_confidence = c[c.size() / 2];
+    s.min_depth = s.max_depth = 0;
+    DepthPipeline::cloud(out, s);
+    int wrong = 0, dropped = 0;
+    for (int v = 0; v < d.rows; ++v)
+      for (int u = 0; u < d.cols; ++u) {
+        const bool gone = std::isnan(out.points.at<cv::Vec3f>(v, u)[2]);
+        dropped += gone;
+        wrong += gone != (want.at<float>(v, u) < s.min_confidence);
+      }
+    EXPECT_EQ(wrong, 0) << input_size;
+    EXPECT_NEAR(double(dropped) / d.total(), 0.5, 0.01);
+    EXPECT_EQ(count_nan(out.depth), 0);  // depth/image keeps them
+  }
+  DepthSettings off;
+  off.min_confidence = 0.99;  // no effect without flip_confidence
+  off.cloud_colors = false;
+  DepthFrame plain = pipeline.run(image, ColorOrder::kRGB, camera_K(), off);
+  EXPECT_TRUE(plain.confidence.empty());
+  DepthPipeline::cloud(plain, off);
+  EXPECT_EQ(count_nan(plain.points.reshape(1)), 0);
+}
+
 TEST(DepthPipeline, CloudColoursAtModelSizeAreTheNetworkInput) {
   auto model = random_model(true);
   DepthPipeline pipeline(model, ScaleMode::kNone);

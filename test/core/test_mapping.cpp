@@ -208,4 +208,17 @@ TEST_F(MapDrive, TheShippedMetricModelsMapAgainstTheTrueDepthsMap) {
   const double p40 = figure(far, "occupied_precision_within");
   std::printf("rays cut at 40 m: within 0.5 m precision %.3f (20 m: %.3f)\n", p40, p);
   EXPECT_LT(p40, p - 0.05);
+
+  // docs/mapping.md: the flip confidence at 0.99 buys precision for some recall (the two
+  // 100-frame drives: +0.11 precision, -0.07 to -0.08 recall) and keeps free space right.
+  const std::string conf = map(model, "metric_conf", "--min-confidence 0.99");
+  const double pc = figure(conf, "occupied_precision_within");
+  const double rc = figure(conf, "occupied_recall_within");
+  std::printf("min confidence 0.99: within 0.5 m precision %.3f recall %.3f (off: %.3f / %.3f), "
+              "points %.0f of %.0f\n",
+              pc, rc, p, r, figure(conf, "points"), figure(j, "points"));
+  EXPECT_GE(pc, p + 0.06);
+  EXPECT_GE(rc, r - 0.12);
+  EXPECT_GE(figure(conf, "free_precision"), 0.98);
+  EXPECT_LT(figure(conf, "points"), 0.5 * figure(j, "points"));
 }

@@ -419,6 +419,54 @@ TEST_F(DepthNodeletTest, DecimationAndMaxDepthActOnTheCloudAndNeverClamp) {
   ASSERT_TRUE(reconfigure("a", {{"min_depth", 0.0}, {"max_depth", 0.0}}, {{"decimation", 1}}));
 }
 
+// flip_confidence (dynamic): depth/confidence, 32FC1 at the depth's size in (0, 1], the
+// input's header; min_confidence drops exactly the cloud points below it.
+TEST_F(DepthNodeletTest, FlipConfidenceIsPublishedAndDropsTheCloudPointsBelowIt) {
+  Latest<sensor_msgs::Image> confidence;
+  Latest<sensor_msgs::PointCloud2> points;
+  confidence.listen(*nh_, "/a/depth/confidence");
+  points.listen(*nh_, "/a/depth/points");
+  ASSERT_TRUE(reconfigure("a", {{"min_depth", 0.0}, {"max_depth", 0.0}, {"min_confidence", 0.0}},
+                          {{"decimation", 1}}, {{"flip_confidence", true}}));
+  const ros::Time t0 = next_stamp();
+  publish("a", make_image(t0), make_info(t0));
+  ASSERT_TRUE(spin_until([&] { return confidence.at(t0) != nullptr; }, 60.0));
+  const auto c0 = confidence.at(t0);
+  ASSERT_EQ(c0->encoding, "32FC1");
+  ASSERT_EQ(c0->width, 320u);
+  ASSERT_EQ(c0->height, 96u);
+  EXPECT_EQ(c0->header.frame_id, kFrame);
+  std::vector<float> c(reinterpret_cast<const float*>(c0->data.data()),
+                       reinterpret_cast<const float*>(c0->data.data()) + 320 * 96);
+  EXPECT_GT(*std::min_element(c.begin(), c.end()), 0.0f);
+  EXPECT_LE(*std::max_element(c.begin(), c.end()), 1.0f);
+  std::vector<float> sorted = c;
+  std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+  const double threshold = sorted[sorted.size() / 2];
+  ASSERT_LT(threshold, 1.0);
+
+  ASSERT_TRUE(reconfigure("a", {{"min_confidence", threshold}}, {}));
+  const ros::Time t1 = next_stamp();
+  publish("a", make_image(t1), make_info(t1));  // the same pixels
+  ASSERT_TRUE(spin_until([&] { return points.at(t1) && confidence.at(t1); }, 60.0));
+  const float* c1 = reinterpret_cast<const float*>(confidence.at(t1)->data.data());
+  pcl::PointCloud<pcl::PointXYZ> cloud;
+  pcl::fromROSMsg(*points.at(t1), cloud);
+  ASSERT_EQ(cloud.width, 320u);
+  int wrong = 0, dropped = 0;
+  for (int v = 0; v < 96; ++v)
+    for (int u = 0; u < 320; ++u) {
+      const bool gone = std::isnan(cloud.at(u, v).z);
+      dropped += gone;
+      wrong += gone != (c1[v * 320 + u] < threshold);
+    }
+  EXPECT_EQ(wrong, 0);
+  EXPECT_NEAR(dropped / (320.0 * 96.0), 0.5, 0.01);
+  std::printf("flip confidence: min %.3f, median %.3f; %d of %d points dropped below it\n",
+              *std::min_element(c.begin(), c.end()), threshold, dropped, 320 * 96);
+  ASSERT_TRUE(reconfigure("a", {{"min_confidence", 0.0}}, {}, {{"flip_confidence", false}}));
+}
+
 TEST_F(DepthNodeletTest, CropInputSizeFixedScaleAndTargetFrame) {
   tf2_ros::StaticTransformBroadcaster broadcaster;
   broadcast_b_base(broadcaster);

@@ -75,6 +75,7 @@ class DepthNodelet : public nodelet::Nodelet {
   image_transport::Publisher pub_color_;
   ros::Publisher pub_points_;
   image_transport::CameraPublisher pub_relative_;  // ~publish_relative only
+  image_transport::CameraPublisher pub_confidence_;  // depth/confidence (~flip_confidence)
 
   // Fixed parameters (read once in onInit)
   std::string model_path_;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
 #include <utility>
@@ -97,6 +98,7 @@ DepthFrame DepthPipeline::run(const cv::Mat& image, ColorOrder order,
   const DepthOutput inferred = model_->infer(f.camera, order, settings.output_input_size);
   f.sizes_met = PackedConv::sizes_met_on_this_thread() - sizes0;
   cv::Mat depth = tensor_to_mat(inferred.depth);
+  if (settings.flip_confidence) f.confidence = flip_agreement(depth, f.camera, order, settings);
   f.infer_ms =
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   if (inferred.image.defined())
@@ -123,11 +125,40 @@ DepthFrame DepthPipeline::run(const cv::Mat& image, ColorOrder order,
   return f;
 }
 
+cv::Mat DepthPipeline::flip_agreement(const cv::Mat& depth, const cv::Mat& camera,
+                                      ColorOrder order, const DepthSettings& settings) {
+  cv::Mat flipped;
+  cv::flip(camera, flipped, 1);
+  cv::Mat other = tensor_to_mat(model_->infer(flipped, order, settings.output_input_size).depth);
+  cv::flip(other, other, 1);
+  cv::Mat conf(depth.size(), CV_32FC1);
+  for (int v = 0; v < depth.rows; ++v) {
+    const float* a = depth.ptr<float>(v);
+    const float* b = other.ptr<float>(v);
+    float* c = conf.ptr<float>(v);
+    for (int u = 0; u < depth.cols; ++u) {
+      const bool ok = std::isfinite(a[u]) && std::isfinite(b[u]) && a[u] > 0 && b[u] > 0;
+      c[u] = ok ? std::min(a[u], b[u]) / std::max(a[u], b[u]) : std::nanf("");
+    }
+  }
+  return conf;
+}
+
 void DepthPipeline::cloud(DepthFrame& f, const DepthSettings& settings) {
   const int d = std::max(1, settings.decimation);
-  if (settings.edge_threshold > 0) {
-    cv::Mat depth = f.depth.clone();  // the published depth image keeps its edges
-    invalidate_depth_edges(depth, settings.edge_threshold);
+  const bool by_confidence = settings.min_confidence > 0 && !f.confidence.empty();
+  if (settings.edge_threshold > 0 || by_confidence) {
+    cv::Mat depth = f.depth.clone();  // the published depth image keeps these points
+    if (settings.edge_threshold > 0) invalidate_depth_edges(depth, settings.edge_threshold);
+    if (by_confidence) {
+      const float nan = std::nanf("");
+      for (int v = 0; v < depth.rows; ++v) {
+        const float* c = f.confidence.ptr<float>(v);
+        float* z = depth.ptr<float>(v);
+        for (int u = 0; u < depth.cols; ++u)
+          if (!(c[u] >= settings.min_confidence)) z[u] = nan;  // NaN confidence too
+      }
+    }
     f.points = backproject(depth, f.K, d, settings.min_depth, settings.max_depth);
   } else {
     f.points = backproject(f.depth, f.K, d, settings.min_depth, settings.max_depth);

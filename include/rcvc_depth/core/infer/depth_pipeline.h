@@ -60,6 +60,13 @@ struct DepthSettings {
   // Of the cloud: points at depth discontinuities are NaN (invalidate_depth_edges: a
   // neighbour's depth differs by more than this fraction; <= 0: off).
   double edge_threshold = 0.0;
+  // A per-pixel confidence from a second inference on the horizontally flipped image (twice
+  // the inference time): min(d, d') / max(d, d') of the depth d and the flipped image's
+  // depth d' flipped back, in (0, 1]: 1 where both agree, 0.5 where one is twice the other.
+  bool flip_confidence = false;
+  // Of the cloud, with flip_confidence: points whose confidence is below this become NaN
+  // (<= 0: none dropped; without flip_confidence it has no effect).
+  double min_confidence = 0.0;
   bool cloud_colors = true;        // paint the cloud (the nodelet's ~publish_rgb)
   // The colour view of inverse depth (colorize_inverse_depth).
   double view_min_depth = 1.0, view_max_depth = 50.0;
@@ -73,6 +80,9 @@ struct DepthFrame {
   cv::Mat relative;
   // relative * scale (the same data when the scale is 1): metres when `metric`.
   cv::Mat depth;
+  // With flip_confidence: CV_32FC1 in (0, 1] at the depth's size (NaN where either depth
+  // is); otherwise empty.
+  cv::Mat confidence;
   bool metric = false;
   std::string withheld;  // why depth is not metres ("" when it is)
   double scale = 1.0;
@@ -84,7 +94,8 @@ struct DepthFrame {
   int64_t sizes_met = 0;                   // convolution sizes the inference met first
   // DepthPipeline::cloud():
   cv::Mat points;        // CV_32FC3 backproject(depth, K, decimation, min_depth, max_depth),
-                         // NaN at the depth's edges with edge_threshold
+                         // NaN at the depth's edges with edge_threshold and below
+                         // min_confidence
   cv::Mat colors;        // bgr8 at the depth's size (empty without cloud_colors)
   cv::Mat point_colors;  // bgr8, one per point: `colors` decimated as `points`
   // What cloud() paints with: the cropped camera image (a view of the caller's image: valid
@@ -123,6 +134,11 @@ class DepthPipeline {
   static cv::Mat color_view(const DepthFrame& frame, const DepthSettings& settings);
 
  private:
+  // DepthSettings::flip_confidence: the agreement of `depth` with the depth of the
+  // horizontally flipped `camera`, flipped back.
+  cv::Mat flip_agreement(const cv::Mat& depth, const cv::Mat& camera, ColorOrder order,
+                         const DepthSettings& settings);
+
   std::shared_ptr<DepthModel> model_;
   ScaleMode mode_;
   std::unique_ptr<CameraHeightScale> height_scale_;  // kCameraHeight only
