@@ -18,11 +18,8 @@ threads="${RCVC_THREADS:-2}"
 real="$RCVC_ROOT/../shared/data/real"
 out="$RCVC_ROOT/build/adapt_real"
 mkdir -p "$out"
-score() {  # model, scaling -> abs_rel
-  "$bin/rcvc_eval" --model "$1" --gt kitti-object --data "$real/kitti_object" --crop none \
-    --median-scaling "$2" --threads "$threads" --json "$out/score.json" > /dev/null 2>&1
-  /usr/bin/python3 -c "import json,sys; print('%.4f' % json.load(open(sys.argv[1]))['subsets']['all']['abs_rel'])" "$out/score.json"
-}
+source "$RCVC_ROOT/scripts/train_lib.sh"
+score() { kitti_object_abs_rel "$1" "$2" "$out/score.json"; }  # model, on|off
 for clip in ${RCVC_CLIPS:-clip1 clip2}; do
   model="$out/${name}_$clip.rcvc"
   t0=$(date +%s)

@@ -39,3 +39,13 @@ render_towns() {
   synth build/data/val --drives 1 --test-drives 1 --frames 60 --seed 7
   synth build/data/unseen --drives 2 --test-drives 2 --frames 100 --seed 11
 }
+
+# kitti_object_abs_rel MODEL on|off JSON: rcvc_eval's abs_rel of MODEL on the three KITTI
+# frames with LiDAR (../shared/data/real/kitti_object, --crop none), median-scaled (on) or in
+# metres (off), 4 decimals; the full figures in JSON. Binaries: RCVC_BIN or the workspace's.
+kitti_object_abs_rel() {
+  "${RCVC_BIN:-$RCVC_WS/devel/lib/rcvc_depth}/rcvc_eval" --model "$1" --gt kitti-object \
+    --data "$RCVC_ROOT/../shared/data/real/kitti_object" --crop none --median-scaling "$2" \
+    --threads "${RCVC_THREADS:-2}" --json "$3" > /dev/null 2>&1
+  /usr/bin/python3 -c "import json,sys; print('%.4f' % json.load(open(sys.argv[1]))['subsets']['all']['abs_rel'])" "$3"
+}

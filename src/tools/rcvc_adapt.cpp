@@ -7,6 +7,7 @@
 // adapted model exported. Each pass restarts the windows (its stamps go back).
 
 #include <algorithm>
+#include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -160,6 +161,7 @@ int main(int argc, char** argv) {
     WindowBuilder builder({opt.stride, opt.stride_metres});
     std::vector<double> totals, eval_ms, update_ms;
     long windows = 0, updates = 0, rollbacks = 0, held = 0;
+    const auto start = std::chrono::steady_clock::now();
     for (int pass = 0; pass < opt.passes; ++pass) {
       for (int i = opt.first; i <= last; ++i) {
         const WindowBuilder::Added added = builder.add(drive.frame(i));
@@ -173,6 +175,11 @@ int main(int argc, char** argv) {
         updates += r.updated;
         rollbacks += r.rolled_back;
         held += r.held_out;
+        if (!r.checkpoint.empty())  // scripts/adaptation_curve.sh reads these lines
+          std::printf("checkpoint %s after window %ld (pass %d, frame %d) at %.1f s\n",
+                      r.checkpoint.c_str(), windows, pass, t,
+                      std::chrono::duration<double>(std::chrono::steady_clock::now() - start)
+                          .count());
         if (r.rolled_back || windows % 20 == 0)
           std::printf("window %ld (pass %d, frame %d): total %.5f vda %.5f step %ld%s%s\n", windows,
                       pass, t, totals.back(), r.terms.vda.item<double>(), long(r.step),
