@@ -478,7 +478,8 @@ TEST_F(ToolOutputs, AdaptCountsStepsAndFilesAreWhatWasAsked) {
   // Fine-tuning, every update kept.
   const fs::path exp1 = root_ / "adapt_on.rcvc", ck = root_ / "adapt_ckpt";
   ASSERT_EQ(rcvc_test::run(base + " --fine-tune --lr 1e-3 --holdout-every 2 --steps-per-window 3 "
-                               "--guard 1e9 --checkpoint-dir " + q(ck) + " --export " + q(exp1),
+                               "--guard 1e9 --checkpoint-every 1 --checkpoint-dir " + q(ck) +
+                               " --export " + q(exp1),
                            &out),
             0)
       << out;
@@ -489,6 +490,22 @@ TEST_F(ToolOutputs, AdaptCountsStepsAndFilesAreWhatWasAsked) {
   EXPECT_EQ(v[2], 2);
   EXPECT_EQ(v[3], 0);
   EXPECT_EQ(v[4], 6);  // 2 updates x 3 steps
+  // A line per checkpoint taken on the way (scripts/adaptation_curve.sh reads them): after
+  // the two trained windows, 2 and 4 (middle frames 2 and 4), at steps 3 and 6.
+  {
+    const std::regex line("checkpoint (\\S+) after window ([0-9]+) \\(pass ([0-9]+), frame ([0-9]+)\\)");
+    std::vector<std::smatch> m;
+    for (auto it = std::sregex_iterator(out.begin(), out.end(), line); it != std::sregex_iterator(); ++it)
+      m.push_back(*it);
+    ASSERT_EQ(m.size(), 2u) << out;
+    for (size_t k = 0; k < 2; ++k) {
+      EXPECT_EQ(std::stoi(m[k][2]), int(2 + 2 * k));
+      EXPECT_EQ(std::stoi(m[k][3]), 0);
+      EXPECT_EQ(std::stoi(m[k][4]), int(2 + 2 * k));
+      EXPECT_EQ(fs::path(m[k][1].str()).filename().string().rfind(k ? "adapt_step00000006_" : "adapt_step00000003_", 0), 0u) << m[k][1];
+      EXPECT_TRUE(fs::exists(m[k][1].str()));
+    }
+  }
   std::smatch s;
   ASSERT_TRUE(std::regex_search(out, s, std::regex("rcvc_adapt: checkpoint (\\S+)"))) << out;
   const fs::path ckpt = s[1].str();
