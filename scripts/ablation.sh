@@ -35,8 +35,9 @@
 # <folder>/bin.
 #
 # One piece (issue: the ablation in pieces that each fit a working day):
-#   nohup nice -n 10 scripts/ablation.sh --seed N [--minutes M] > build/ablation/seedN.out 2>&1 &
-# runs one seed with known poses: its 600-step warm-up and the five arms to step 1000, scored
+#   nohup nice -n 10 scripts/ablation.sh --seed N [--minutes M] [--poses posenet] > build/ablation/seedN.out 2>&1 &
+# runs one seed with known poses (--poses posenet: with PoseNet's poses, the paper's setting,
+# from the same warm-up; docs/ablation/seedN_posenet.json): its 600-step warm-up and the five arms to step 1000, scored
 # at steps 650, 800 and 1000, and writes the piece's scores (not its checkpoints) to
 # docs/ablation/seedN.json (scripts/ablation_table.py --write-piece). Before it trains it
 # times a few steps of the baseline and of + DFA + VDA and one scoring on this machine, and
@@ -46,20 +47,26 @@ set -euo pipefail
 {  # read whole before it runs: editing this file does not change a running ablation
 source "$(dirname "$0")/env.sh"
 cd "$RCVC_ROOT"
-piece="" minutes=170
+piece="" minutes=170 piece_poses=dataset
 while [ $# -gt 0 ]; do
   case "$1" in
     --seed) piece="$2"; shift 2 ;;
     --minutes) minutes="$2"; shift 2 ;;
-    *) echo "ablation.sh: unknown argument $1 (--seed N [--minutes M])" >&2; exit 2 ;;
+    --poses) piece_poses="$2"; shift 2 ;;
+    *) echo "ablation.sh: unknown argument $1 (--seed N [--minutes M] [--poses dataset|posenet])" >&2; exit 2 ;;
   esac
 done
+case "$piece_poses" in
+  dataset) piece_prefix="" piece_file="" ;;
+  posenet) piece_prefix="posenet_" piece_file="_posenet" ;;
+  *) echo "ablation.sh: --poses is dataset or posenet, not $piece_poses" >&2; exit 2 ;;
+esac
 threads="${RCVC_TRAIN_THREADS:-0}"
 seeds="${RCVC_ABLATION_SEEDS:-0 1 2}"
 poses="${RCVC_ABLATION_POSES:-dataset posenet}"
 stages="${RCVC_ABLATION_STAGES:-650 700 800 900 1000 1250 1500}"
-if [ -n "$piece" ]; then  # one seed, known poses, to step 1000
-  seeds="$piece" poses="dataset" stages="${RCVC_ABLATION_STAGES:-650 800 1000}"
+if [ -n "$piece" ]; then  # one seed, one pose source, to step 1000
+  seeds="$piece" poses="$piece_poses" stages="${RCVC_ABLATION_STAGES:-650 800 1000}"
 fi
 abl="${RCVC_ABLATION_DIR:-build/ablation}"
 arms="baseline dfa vda dfa_vda pc"
@@ -159,7 +166,7 @@ check_time() {  # the rest of the piece against the minutes left
   read -r base full ev <<< "$times"
   /usr/bin/python3 - "$base" "$full" "$ev" "$minutes" "$warmup" "$last_stage" "$n_stages" \
     "$(step_of "$abl/s$piece/warmup")" \
-    "$(for a in $arms; do echo -n "$(step_of "$abl/s$piece/$a") "; done)" <<'PY'
+    "$(for a in $arms; do echo -n "$(step_of "$abl/s$piece/$piece_prefix$a") "; done)" <<'PY'
 import sys
 base, full, ev, minutes = map(float, sys.argv[1:5])
 warmup, last, n_stages, done_w = map(int, sys.argv[5:9])
@@ -187,7 +194,7 @@ if [ -n "$piece" ]; then
   else
     commit="$(git rev-parse HEAD)$(git diff --quiet HEAD -- . ':!docs' || echo ' with changes')"
   fi
-  progress "piece: seed $piece, known poses, stages $stages, commit $commit"
+  progress "piece: seed $piece, $piece_poses poses, stages $stages, commit $commit"
   if ! check_time; then
     if [ "${RCVC_ABLATION_FORCE:-0}" = 1 ]; then
       progress "piece: it may not end in the time left; RCVC_ABLATION_FORCE=1 runs it anyway"
@@ -276,9 +283,9 @@ done
 if [ -n "$piece" ]; then  # the piece's scores, committed (its checkpoints are not)
   mkdir -p docs/ablation
   /usr/bin/python3 scripts/ablation_table.py "$abl" --warmup "$warmup" --seed "$piece" \
-    --write-piece "docs/ablation/seed$piece.json" --config config/train_metric.yaml \
-    --threads "$threads" --df-switch "$df_switch" --commit "$commit"
-  progress "piece: docs/ablation/seed$piece.json written"
+    --write-piece "docs/ablation/seed$piece$piece_file.json" --config config/train_metric.yaml \
+    --threads "$threads" --df-switch "$df_switch" --commit "$commit" --poses "$piece_poses"
+  progress "piece: docs/ablation/seed$piece$piece_file.json written"
 fi
 progress "done"
 exit 0

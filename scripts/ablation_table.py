@@ -3,6 +3,7 @@
 
     scripts/ablation_table.py [ABLATION_DIR | PIECES_DIR] [--stage N] [--warmup N]
     scripts/ablation_table.py ABLATION_DIR --seed N --write-piece OUT.json [--config F]
+        [--poses dataset|posenet]
 
 Reads <dir>/s<seed>/<arm>/eval/<stage>_<town>_<metres|median>.json (rcvc_eval) and each
 run's log.csv, or, where the folder holds seed<N>.json files, the committed pieces that
@@ -171,9 +172,10 @@ def run_output(cmd):
         return ""
 
 
-def write_piece(folder, seed, out, config, warmup, df_switch, threads, commit):
-    """One seed's scores, step times and what produced them, as a small JSON file."""
-    ab = Ablation(folder)
+def write_piece(folder, seed, out, config, warmup, df_switch, threads, commit, poses="dataset"):
+    """One seed's scores, step times and what produced them, as a small JSON file; poses
+    "dataset" (the runs s<seed>/<arm>) or "posenet" (s<seed>/posenet_<arm>)."""
+    ab = Ablation(folder, "" if poses == "dataset" else poses + "_")
     if seed not in ab.seeds:
         raise SystemExit("ablation_table: %s has no runs of seed %d" % (folder, seed))
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -188,7 +190,7 @@ def write_piece(folder, seed, out, config, warmup, df_switch, threads, commit):
     with open(config) as f:
         config_text = f.read()
     piece = {
-        "format": "rcvc_ablation_piece 1", "seed": seed, "poses": "dataset",
+        "format": "rcvc_ablation_piece 1", "seed": seed, "poses": poses,
         "commit": commit or run_output(["git", "-C", root, "rev-parse", "HEAD"]),
         "written": run_output(["date", "-u", "+%FT%TZ"]),
         "cpu": cpu[0] if cpu else "", "threads": threads,
@@ -245,6 +247,7 @@ def main(argv):
     stage = seed = piece = commit = None
     warmup, df_switch, threads = 600, 836, 0
     config = "config/train_metric.yaml"
+    poses = "dataset"
     args = list(argv)
     while args:
         a = args.pop(0)
@@ -264,12 +267,16 @@ def main(argv):
             threads = int(args.pop(0))
         elif a == "--commit":  # what the piece ran (ablation.sh: HEAD when it started)
             commit = args.pop(0)
+        elif a == "--poses":  # of --write-piece: dataset (default) or posenet
+            poses = args.pop(0)
+            if poses not in ("dataset", "posenet"):
+                raise SystemExit("ablation_table: --poses is dataset or posenet, not " + poses)
         else:
             folder = a
     if piece is not None:
         if seed is None:
             raise SystemExit("ablation_table: --write-piece needs --seed N")
-        return write_piece(folder, seed, piece, config, warmup, df_switch, threads, commit)
+        return write_piece(folder, seed, piece, config, warmup, df_switch, threads, commit, poses)
     printed = 0
     for prefix, label, metric in GROUPS:
         ab = open_ablation(folder, prefix)

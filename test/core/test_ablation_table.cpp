@@ -56,8 +56,9 @@ TEST(AblationTable, WritesAPieceFromARunFolderThatTheTableReads) {
   const auto dir = rcvc_test::fresh_dir("rcvc_ablation_piece");
   const auto runs = dir / "runs";
   const char* arms[] = {"baseline", "dfa", "vda", "dfa_vda", "pc"};
-  for (int a = 0; a < 5; ++a) {
-    const auto run = runs / "s3" / arms[a];
+  for (int k = 0; k < 10; ++k) {  // known poses, then PoseNet's (posenet_<arm>, +0.1)
+    const int a = k % 5;
+    const auto run = runs / "s3" / ((k < 5 ? "" : "posenet_") + std::string(arms[a]));
     rcvc_test::fs::create_directories(run / "eval");
     // log.csv past the 600-step warm-up: (1 + a / 4) s a step, then a resume's clock restart.
     std::string csv = "step,total,seconds\n";
@@ -70,7 +71,7 @@ TEST(AblationTable, WritesAPieceFromARunFolderThatTheTableReads) {
     rcvc_test::write_bytes(run / "log.csv", csv);
     for (const char* town : {"synth", "unseen", "val"}) {
       for (const char* scaling : {"median", "metres"}) {
-        const double v = 0.1 + 0.01 * a;
+        const double v = 0.1 + 0.01 * a + (k < 5 ? 0.0 : 0.1);
         rcvc_test::write_bytes(
             run / "eval" / (std::string("1000_") + town + "_" + scaling + ".json"),
             "{\"subsets\": {\"all\": {\"abs_rel\": " + std::to_string(v) +
@@ -103,4 +104,26 @@ TEST(AblationTable, WritesAPieceFromARunFolderThatTheTableReads) {
   EXPECT_EQ(line_of(t, "| + DFA + VDA | 0.1300 |").empty(), false) << t;  // one seed: no spread
   // The median step after the warm-up: 1.75 s for + DFA + VDA (a = 3), 1.75 x the baseline.
   EXPECT_EQ(line_of(t, "| + DFA + VDA | 1.75 | 1.75 |").empty(), false) << t;
+  EXPECT_NE(t.find("PoseNet's poses (the paper's setting: relative depth, Adam 2e-5)\n\nablation_table: no stage"),
+            std::string::npos)
+      << t;  // no PoseNet piece yet
+
+  // The same seed's PoseNet runs as a piece of their own (ablation.sh --seed 3 --poses posenet).
+  const std::string base = std::string(RCVC_PYTHON) + " " + RCVC_SOURCE_DIR +
+                           "/scripts/ablation_table.py " + runs.string() +
+                           " --seed 3 --threads 2 --config " + RCVC_SOURCE_DIR +
+                           "/config/train_metric.yaml --write-piece " +
+                           (dir / "pieces" / "seed3_posenet.json").string();
+  ASSERT_EQ(rcvc_test::run(base + " --poses posenet 2>&1", &out), 0) << out;
+  EXPECT_NE(rcvc_test::read_bytes(dir / "pieces" / "seed3_posenet.json").find("\"poses\": \"posenet\""),
+            std::string::npos);
+  EXPECT_NE(rcvc_test::read_bytes(dir / "pieces" / "seed3.json").find("\"poses\": \"dataset\""),
+            std::string::npos);
+  const std::string t2 = table((dir / "pieces").string(), &trc);
+  ASSERT_EQ(trc, 0) << t2;
+  const size_t pn = t2.find("# PoseNet's poses");
+  ASSERT_NE(pn, std::string::npos) << t2;
+  EXPECT_EQ(line_of(t2.substr(0, pn), "| + DFA + VDA | 0.1300 |").empty(), false) << t2;
+  EXPECT_EQ(line_of(t2.substr(pn), "| + DFA + VDA | 0.2300 |").empty(), false) << t2;
+  EXPECT_NE(rcvc_test::run(base + " --poses sometimes 2>&1", &out), 0) << out;
 }
