@@ -99,7 +99,11 @@ core::DepthSettings DepthNodelet::depth_settings(const DepthConfig& cfg) const {
   s.min_depth = cfg.min_depth;
   s.max_depth = cfg.max_depth;
   s.edge_threshold = cfg.edge_threshold;
-  s.flip_confidence = cfg.flip_confidence;
+  // The second inference only while its result is used: depth/confidence has a subscriber,
+  // or min_confidence thins a cloud that has one.
+  s.flip_confidence = cfg.flip_confidence &&
+                      (pub_confidence_.getNumSubscribers() > 0 ||
+                       (cfg.min_confidence > 0 && pub_points_.getNumSubscribers() > 0));
   s.min_confidence = cfg.min_confidence;
   s.cloud_colors = publish_rgb_;
   s.view_min_depth = cfg.color_min_depth;

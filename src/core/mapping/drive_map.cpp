@@ -71,7 +71,6 @@ DriveMaps map_drive(const kitti::DriveFrames& drive, std::shared_ptr<DepthModel>
       invalidate_out_of_range(sized, 0.0, 0.0);
       DepthSettings plain = settings;
       plain.edge_threshold = 0;
-      plain.min_confidence = 0;
       DepthFrame t;
       t.K = frame.K;
       t.depth = sized;
