@@ -9,12 +9,13 @@
 #include <string>
 #include <vector>
 
-#include "rcvc_depth/tools/cli.h"
+#include "rcvc_depth/core/geometry/camera.h"
 #include "rcvc_depth/core/geometry/depth_image.h"
 #include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/core/infer/tensor_image.h"
 #include "rcvc_depth/core/kitti/files.h"
 #include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/tools/cli.h"
 
 using namespace rcvc_depth::core;
 namespace cli = rcvc_depth::cli;
@@ -77,8 +78,11 @@ int main(int argc, char** argv) {
       .text("out", &out_dir, "where to write (default: next to each image)", "DIR")
       .flag("npy", &npy, "also write <name>_depth.npy (float32 metres, H x W)")
       .flag("ply", &ply, "also write <name>.ply (coloured points)")
-      .number("fx", &fx, "intrinsics in pixels of the input image for --ply (0: KITTI's 0.58 W)",
-              "F")
+      .number(
+          "fx", &fx,
+          "intrinsics in pixels of the input image for --ply and a model card's focal_reference "
+          "(0: KITTI's 0.58 W)",
+          "F")
       .number("fy", &fy, "(0: KITTI's 1.92 H)", "F")
       .number("cx", &cx, "(-1: the image centre)", "C")
       .number("cy", &cy, "(-1: the image centre)", "C")
@@ -120,7 +124,11 @@ int main(int argc, char** argv) {
       const cv::Mat bgr = cv::imread(f.string(), cv::IMREAD_COLOR);
       if (bgr.empty()) throw std::runtime_error(f.string() + ": cannot read image");
       const DepthOutput out = model.infer(bgr, ColorOrder::kBGR, true);
-      const cv::Mat depth = tensor_to_mat(out.depth[0][0]);
+      cv::Mat depth = tensor_to_mat(out.depth[0][0]);
+      // A model trained for a reference focal length: the depth for this camera's fx / width
+      // (--fx, else KITTI's 0.58).
+      depth *= focal_depth_factor(fx > 0 ? fx : 0.58 * bgr.cols, double(bgr.cols),
+                                  model.card().focal_reference);
       const fs::path base = (out_dir.empty() ? f.parent_path() : fs::path(out_dir)) / f.stem();
       const cv::Mat colour = colorize_inverse_depth(depth, 0, 0, true);  // the nodelet's view
       kitti::write_png_atomic(base.string() + "_disp.png", colour);

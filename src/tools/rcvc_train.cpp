@@ -9,10 +9,10 @@
 #include <cstdio>
 #include <string>
 
-#include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/threads.h"
 #include "rcvc_depth/core/train/distributed.h"
 #include "rcvc_depth/core/train/training_loop.h"
+#include "rcvc_depth/tools/cli.h"
 
 using namespace rcvc_depth::core;
 namespace cli = rcvc_depth::cli;
@@ -88,6 +88,9 @@ void add_options(cli::Parser& p, Settings& s) {
       .number("pose-rotation-weight", &o.pose_rotation_weight,
               "weight of the rotation entries against the translation in PoseNet's regression "
               "(1: equal; 10 lets PoseNet learn the yaw, docs/training.md)")
+      .number("focal-reference", &s.focal_reference,
+              "predict depth for a camera of this fx / width and scale it by each camera's "
+              "(fx / width) / this (drives of many focal lengths; 0: off; < 0: --init's)")
       .number("init-depth", &t.init_depth,
               "the disparity heads start at this depth (0: Monodepth2's sigmoid 0.5, "
               "depth ~0.2)")

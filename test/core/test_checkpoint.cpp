@@ -77,11 +77,20 @@ TEST(Checkpoint, RoundTripKeepsWeightsAndCard) {
   card.depth_scale = 5.4;
   card.trained_on = "synthetic town 3";
   card.extra["note"] = "kept";
+  card.focal_reference = 0.58;
   DepthModel model(card);
   model.eval();
   const std::string path = (dir / "m.rcvc").string();
   model.save(path);
   DepthModel back = DepthModel::load(path);
+  EXPECT_DOUBLE_EQ(back.card().focal_reference, 0.58);
+  // A card without it says nothing of it (the cards of earlier models are unchanged), and a
+  // negative one is a named error.
+  EXPECT_EQ(ModelCard().to_text().find("focal_reference"), std::string::npos);
+  EXPECT_DOUBLE_EQ(ModelCard::parse(ModelCard().to_text(), "x").focal_reference, 0.0);
+  ModelCard bad;
+  bad.focal_reference = -1;
+  EXPECT_THROW(bad.validate("bad.rcvc"), CheckpointError);
   EXPECT_EQ(back.card().trained_on, "synthetic town 3");
   EXPECT_TRUE(back.card().metric);
   EXPECT_DOUBLE_EQ(back.card().depth_scale, 5.4);

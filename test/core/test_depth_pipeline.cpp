@@ -27,9 +27,10 @@ namespace {
 constexpr int kW = 640, kH = 192;  // camera; the model is 320 x 96
 
 std::shared_ptr<DepthModel> random_model(bool metric, double depth_scale = 1.0,
-                                         double min_depth = kMinDepth,
-                                         double max_depth = kMaxDepth) {
+                                         double min_depth = kMinDepth, double max_depth = kMaxDepth,
+                                         double focal_reference = 0.0) {
   ModelCard card;
+  card.focal_reference = focal_reference;
   card.width = 320;
   card.height = 96;
   card.metric = metric;
@@ -50,9 +51,12 @@ cv::Mat camera_image() {
   return m;
 }
 
-PinholeIntrinsics camera_K() { return {kW, kH, 0.58 * kW, 1.92 * kH, 0.5 * kW - 0.5, 0.5 * kH - 0.5}; }
+PinholeIntrinsics camera_K() {
+  return {kW, kH, 0.58 * kW, 1.92 * kH, 0.5 * kW - 0.5, 0.5 * kH - 0.5};
+}
 
-cv::Mat model_depth(DepthModel& m, const cv::Mat& image, ColorOrder order, bool input_size = false) {
+cv::Mat model_depth(DepthModel& m, const cv::Mat& image, ColorOrder order,
+                    bool input_size = false) {
   return tensor_to_mat(m.infer(image, order, input_size).depth);
 }
 
@@ -102,6 +106,28 @@ TEST(DepthPipeline, MetricCardGivesTheModelsDepthAsMetres) {
   EXPECT_DOUBLE_EQ(out.K.cy, 47.5);
   EXPECT_EQ(out.K.width, 320);
   EXPECT_EQ(out.K.height, 96);
+}
+
+// A card with focal_reference (a network trained for one fx / width, rcvc_train
+// --focal-reference): the depth of a camera with fx / width r is the network's times
+// r / focal_reference; with a crop, the cropped image's fx / width (what the network saw).
+TEST(DepthPipeline, FocalReferenceScalesTheDepthByTheCamerasFocalLength) {
+  auto plain = random_model(true);
+  // The same weights (the same seed), trained for half of this camera's fx / width 0.58.
+  auto focal = random_model(true, 1.0, kMinDepth, kMaxDepth, 0.29);
+  const cv::Mat image = camera_image();
+  const cv::Mat expected = model_depth(*plain, image, ColorOrder::kRGB);
+  DepthPipeline pipeline(focal, ScaleMode::kNone);
+  DepthSettings s;
+  const DepthFrame out = pipeline.run(image, ColorOrder::kRGB, camera_K(), s);
+  EXPECT_LT(max_abs_diff(out.depth, cv::Mat(expected * 2.0)), 1e-5 * 100);
+  EXPECT_GT(max_abs_diff(out.depth, expected), 0.1);
+  // The left half of the image: fx / width doubles, and with it the depth.
+  s.crop = cv::Rect(0, 0, kW / 2, kH);
+  const DepthFrame half = pipeline.run(image, ColorOrder::kRGB, camera_K(), s);
+  const cv::Mat expected_half = model_depth(*plain, image(s.crop), ColorOrder::kRGB);
+  EXPECT_DOUBLE_EQ(half.K.fx / half.K.width, 1.16);
+  EXPECT_LT(max_abs_diff(half.depth, cv::Mat(expected_half * 4.0)), 1e-5 * 100);
 }
 
 TEST(DepthPipeline, RelativeCardWithoutScaleIsWithheldWithTheNamedReason) {
@@ -217,7 +243,7 @@ TEST(DepthPipeline, DecimationGivesTheGridOfEveryDthPixel) {
   DepthFrame out = pipeline.run(image, ColorOrder::kRGB, camera_K(), s);
   DepthPipeline::cloud(out, s);
   ASSERT_EQ(out.points.type(), CV_32FC3);
-  EXPECT_EQ(out.points.rows, (96 + 2) / 3);  // 32
+  EXPECT_EQ(out.points.rows, (96 + 2) / 3);   // 32
   EXPECT_EQ(out.points.cols, (320 + 2) / 3);  // 107
   ASSERT_EQ(out.colors.size(), cv::Size(320, 96));
   ASSERT_EQ(out.point_colors.size(), out.points.size());
@@ -230,8 +256,8 @@ TEST(DepthPipeline, DecimationGivesTheGridOfEveryDthPixel) {
       const double z = out.depth.at<float>(v, u);
       const cv::Vec3f p = out.points.at<cv::Vec3f>(i, j);
       EXPECT_EQ(p[2], float(z));
-      worst = std::max({worst, std::abs(p[0] - (u - cx) * z / fx) / z,
-                        std::abs(p[1] - (v - cy) * z / fy) / z});
+      worst = std::max(
+          {worst, std::abs(p[0] - (u - cx) * z / fx) / z, std::abs(p[1] - (v - cy) * z / fy) / z});
       colour_mismatches += out.point_colors.at<cv::Vec3b>(i, j) != out.colors.at<cv::Vec3b>(v, u);
     }
   EXPECT_LE(worst, 1e-5);
@@ -258,7 +284,7 @@ TEST(DepthPipeline, EdgeThresholdDropsCloudPointsAtDepthStepsAndKeepsTheDepthIma
   EXPECT_EQ(nan, 2 * 96);  // columns 159 and 160, both sides of the step
   EXPECT_EQ(nan_off_edge, 0);
   EXPECT_EQ(count_nan(f.depth), 0);  // depth/image keeps them
-  s.edge_threshold = 3.0;  // a larger step than this one only
+  s.edge_threshold = 3.0;            // a larger step than this one only
   DepthPipeline::cloud(f, s);
   EXPECT_EQ(count_nan(f.points.reshape(1)), 0);
 }

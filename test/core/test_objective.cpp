@@ -7,12 +7,13 @@
 #include <cmath>
 
 #include "rcvc_depth/core/geometry/camera.h"
-#include "rcvc_depth/core/switches.h"
 #include "rcvc_depth/core/losses/photometric.h"
+#include "rcvc_depth/core/losses/vda_loss.h"
 #include "rcvc_depth/core/nets/conv_kernels.h"
-#include "rcvc_depth/core/train/objective.h"
+#include "rcvc_depth/core/switches.h"
 #include "rcvc_depth/core/synth/sequence.h"
 #include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/core/train/objective.h"
 #include "support/loss_terms_support.h"
 
 using namespace rcvc_depth::core;
@@ -292,6 +293,82 @@ TEST_F(Objective, TrainingLayoutsAndTheSharedIdentityKeepTheLosses) {
   std::printf("photometric: objective %.8f, per-scale reference %.8f\n",
               fast.photometric.item<double>(), ph);
   EXPECT_NEAR(fast.photometric.item<double>(), ph, 1e-6 * std::max(1.0, ph));
+}
+
+// A card with focal_reference (rcvc_train --focal-reference): the depth that warps the
+// sources and builds the clouds is the network's times (fx / width) / focal_reference of
+// each sample. Reference from scratch: the network's depth doubled by hand (a reference of
+// half the camera's fx / width), warped with the known poses. At the camera's own fx / width
+// the terms are exactly those of a card without it.
+TEST_F(Objective, FocalReferenceScalesTheDepthOfEachSample) {
+  // The same weights for every reference: the same seed before each.
+  auto model = [](double reference) {
+    torch::manual_seed(3);
+    ModelCard c = small_card();
+    c.focal_reference = reference;
+    DepthModel m(c);
+    m.eval();
+    return m;
+  };
+  DepthModel plain = model(0);
+  const double ratio = batch_.K[0][0][0].item<double>() / 128.0;
+  std::map<int, torch::Tensor> poses;
+  for (int f : {-1, 1}) {
+    const Eigen::Matrix4d T = (seq_->camera_pose(f + 1).inverse() * seq_->camera_pose(1)).matrix();
+    poses[f] = torch::from_blob(const_cast<double*>(T.data()), {1, 4, 4}, torch::kFloat64)
+                   .transpose(1, 2)
+                   .to(torch::kFloat32)
+                   .clone();
+  }
+  ObjectiveConfig cfg;
+  cfg.use_dfa = false;
+  cfg.use_vda = false;  // (VDA's grid follows the cloud's extent: a scale changes it little)
+  cfg.use_pc = true;
+  cfg.scales = {0};
+  PoseNet pose(18);
+  pose->eval();
+  torch::NoGradGuard no_grad;
+  auto with_reference = [&](double reference) {
+    DepthModel m = model(reference);
+    return compute_objective(m, pose, nullptr, batch_, cfg, &poses);
+  };
+  const LossTerms none = compute_objective(plain, pose, nullptr, batch_, cfg, &poses);
+  const LossTerms same = with_reference(ratio);
+  const LossTerms half = with_reference(ratio / 2);
+  EXPECT_NEAR(same.photometric.item<double>(), none.photometric.item<double>(), 1e-7);
+  EXPECT_NEAR(same.pc.item<double>(), none.pc.item<double>(), 1e-7);
+
+  const torch::Tensor dep =
+      2.0 * disp_to_depth(plain.forward(batch_.images.at(0)).disp.at(0), 0.1, 100).second;
+  std::vector<torch::Tensor> warped, sources;
+  for (int f : {-1, 1}) {
+    warped.push_back(warp_to_target(batch_.images.at(f), dep, batch_.K, poses.at(f)));
+    sources.push_back(batch_.images.at(f));
+  }
+  const double ph = photometric_loss(batch_.images.at(0), warped, sources).loss.item<double>();
+  // L_pc of the doubled clouds, the source's moved into the target frame.
+  const torch::Tensor inv_K = torch::inverse(batch_.K);
+  const torch::Tensor P_t = backproject_depth(dep, inv_K);
+  double pc = 0;
+  for (int f : {-1, 1}) {
+    const torch::Tensor dep_s =
+        2.0 * disp_to_depth(plain.forward(batch_.images.at(f)).disp.at(0), 0.1, 100).second;
+    pc += point_cloud_loss(
+              P_t, torch::matmul(torch::inverse(poses.at(f)), backproject_depth(dep_s, inv_K)))
+              .item<double>();
+  }
+  pc /= 2;
+  std::printf(
+      "photometric: no reference %.6f, reference = fx / width %.6f, half of it %.6f, "
+      "doubled depth by hand %.6f\n",
+      none.photometric.item<double>(), same.photometric.item<double>(),
+      half.photometric.item<double>(), ph);
+  EXPECT_NEAR(half.photometric.item<double>(), ph, 1e-6);
+  std::printf("L_pc: no reference %.6f, half of it %.6f, doubled depth by hand %.6f\n",
+              none.pc.item<double>(), half.pc.item<double>(), pc);
+  EXPECT_NEAR(half.pc.item<double>(), pc, 1e-5 * pc);
+  EXPECT_GT(std::abs(half.photometric.item<double>() - none.photometric.item<double>()), 1e-4);
+  EXPECT_GT(std::abs(half.pc.item<double>() - none.pc.item<double>()), 1e-3);
 }
 
 // The frames of a window share one forward of each network when no batch norm follows

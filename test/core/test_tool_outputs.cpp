@@ -139,6 +139,7 @@ class ToolOutputs : public ::testing::Test {
     }
     const kitti::DriveRecord rec = w.finish();
     folder_ = rec.folder;
+    fx_ratio_ = seq.camera().fx / double(kW);
     kitti::write_splits(root_.string(), "tiny", {rec}, {});
     // A test split of our own with both tags (which tag a frame has is the renderer's
     // business, tested in test_synth): frames 1..5, motion on the odd ones.
@@ -172,9 +173,11 @@ class ToolOutputs : public ::testing::Test {
 
   static fs::path root_, split_, model_;
   static std::string folder_;
+  static double fx_ratio_;  // the drive camera's fx / width
 };
 fs::path ToolOutputs::root_, ToolOutputs::split_, ToolOutputs::model_;
 std::string ToolOutputs::folder_;
+double ToolOutputs::fx_ratio_ = 0;
 
 }  // namespace
 
@@ -266,6 +269,35 @@ TEST_F(ToolOutputs, EvalMetricsEqualARecomputationFromTheModelsOwnDepth) {
       EXPECT_NEAR(std::stod(s[3]), m.ratio, 5e-7 + 1e-9) << "frame " << i << " ratio";
     }
   }
+}
+
+// rcvc_eval with a card whose focal_reference is half the drive camera's fx / width (the
+// renderer's camera): every depth doubles, so the median-scaling ratio (truth / prediction)
+// halves and the median-scaled abs_rel stays.
+TEST_F(ToolOutputs, EvalScalesTheDepthOfAFocalReferenceCardByTheCamerasFocalLength) {
+  Checkpoint ck = Checkpoint::load(model_.string());
+  ck.card.focal_reference = fx_ratio_ / 2;
+  const fs::path focal = root_ / "focal.rcvc";
+  ck.save(focal.string());
+  auto eval = [&](const fs::path& model, const char* name) {
+    const fs::path json = root_ / name;
+    std::string out;
+    const int rc = rcvc_test::run(std::string(RCVC_EVAL_BIN) + " --model " + q(model) +
+                                      " --data " + q(root_) + " --split " + q(split_) +
+                                      " --median-scaling on --json " + q(json) + " --threads 2",
+                                  &out);
+    EXPECT_EQ(rc, 0) << out;
+    const std::string js = rcvc_test::read_bytes(json);
+    std::smatch m;
+    EXPECT_TRUE(std::regex_search(js, m, std::regex("\"median_ratio\": ([-+0-9.eE]+)"))) << js;
+    return std::make_pair(m.size() > 1 ? std::stod(m[1]) : 0.0, json_subset(js, "all")["abs_rel"]);
+  };
+  const auto [ratio, abs_rel] = eval(model_, "eval_plain.json");
+  const auto [focal_ratio, focal_abs_rel] = eval(focal, "eval_focal.json");
+  std::printf("median ratio %.6f -> %.6f with focal_reference %.4f; abs_rel %.6f, %.6f\n", ratio,
+              focal_ratio, fx_ratio_ / 2, abs_rel, focal_abs_rel);
+  EXPECT_NEAR(focal_ratio, ratio / 2, 1e-4 * ratio);
+  EXPECT_NEAR(focal_abs_rel, abs_rel, 1e-4 * abs_rel);
 }
 
 // rcvc_infer: <name>_depth.npy is a numpy v1.0 '<f4' H x W array of the input's size

@@ -163,9 +163,12 @@ void evaluate_poses(const std::string& model_path, const std::string& root,
     const torch::Tensor target = s.images.at(0).unsqueeze(0), source = s.images.at(1).unsqueeze(0);
     est.push_back(pose->transform(target, source, 1)[0]);
     truth.push_back(s.poses.at(1));
-    depths.push_back(disp_to_depth(depth.forward(target).disp.at(0), depth.card().min_depth,
-                                   depth.card().max_depth)
-                         .second);
+    torch::Tensor d = disp_to_depth(depth.forward(target).disp.at(0), depth.card().min_depth,
+                                    depth.card().max_depth)
+                          .second;
+    const torch::Tensor focal =
+        focal_depth_factor(s.K.unsqueeze(0), target.size(3), depth.card().focal_reference);
+    depths.push_back(focal.defined() ? d * focal : d);
     samples.push_back(std::move(s));
     std::fprintf(stderr, "\r%zu/%zu", i + 1, ds.size());
   }
@@ -282,11 +285,13 @@ void run_depth_evaluation(const DepthEvalConfig& c) {
                                         : drive + "/" + cam + "/data/" + frame_file(e.frame, "png");
     const cv::Mat image = cv::imread(img_path, cv::IMREAD_COLOR);
     if (image.empty()) throw std::runtime_error(img_path + ": cannot read image");
+    double fx_ratio = 0;  // fx / width of the camera (a card with focal_reference scales by it)
     if (object) {
-      gt = kitti::velodyne_depth(
-          kitti::read_velodyne(c.root + "/velodyne/" + e.folder + ".bin"),
-          kitti::read_kitti_object_calib(c.root + "/calib/" + e.folder + ".txt"), image.cols,
-          image.rows);
+      const kitti::VelodyneCalib calib =
+          kitti::read_kitti_object_calib(c.root + "/calib/" + e.folder + ".txt");
+      gt = kitti::velodyne_depth(kitti::read_velodyne(c.root + "/velodyne/" + e.folder + ".bin"),
+                                 calib, image.cols, image.rows);
+      fx_ratio = calib.P2(0, 0) / double(image.cols);
     } else if (c.gt_kind == "velodyne") {
       const std::string date = e.folder.substr(0, e.folder.find('/'));
       gt = kitti::velodyne_depth(
@@ -310,6 +315,16 @@ void run_depth_evaluation(const DepthEvalConfig& c) {
       const DepthOutput out = model->infer(image, ColorOrder::kBGR);
       pred = tensor_to_mat(out.depth[0][0]);
       const ModelCard& card = model->card();
+      if (card.focal_reference > 0) {
+        if (!object) {
+          const std::string date = e.folder.substr(0, e.folder.find('/'));
+          fx_ratio =
+              kitti::read_normalised_intrinsics(c.root + "/" + date + "/calib_cam_to_cam.txt",
+                                                e.side == 'r' ? 'r' : 'l')[0][0]
+                  .item<double>();
+        }
+        pred *= focal_depth_factor(fx_ratio, 1.0, card.focal_reference);
+      }
       t.floor_px += cv::countNonZero(pred < float(card.min_depth * 1.01));
       t.ceiling_px += cv::countNonZero(pred > float(card.max_depth * 0.99));
       t.all_px += double(pred.total());

@@ -19,6 +19,17 @@ torch::Tensor depth_to_disp(const torch::Tensor& depth, double min_depth, double
   return (1.0 / depth - min_disp) / (max_disp - min_disp);
 }
 
+torch::Tensor focal_depth_factor(const torch::Tensor& K, int64_t width, double focal_reference) {
+  if (!(focal_reference > 0)) return {};
+  TORCH_CHECK(K.dim() == 3 && K.size(1) >= 3 && K.size(2) >= 3,
+              "focal_depth_factor: K must be [B, 4, 4] or [B, 3, 3], got ", K.sizes());
+  return (K.select(1, 0).select(1, 0) / (double(width) * focal_reference)).view({-1, 1, 1, 1});
+}
+
+double focal_depth_factor(double fx, double width, double focal_reference) {
+  return focal_reference > 0 ? fx / (width * focal_reference) : 1.0;
+}
+
 torch::Tensor intrinsics_matrix(double fx, double fy, double cx, double cy, int64_t batch) {
   torch::Tensor K = torch::eye(4, torch::kFloat32);
   K[0][0] = fx;

@@ -7,6 +7,7 @@
 #include <stdexcept>
 #include <utility>
 
+#include "rcvc_depth/core/geometry/camera.h"
 #include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/core/infer/tensor_image.h"
 #include "rcvc_depth/core/nets/conv_kernels.h"
@@ -104,6 +105,11 @@ DepthFrame DepthPipeline::run(const cv::Mat& image, ColorOrder order,
   if (inferred.image.defined())
     f.network_input = std::make_shared<const at::Tensor>(inferred.image);
   f.K = crop_and_resize(camera, settings.crop, depth.cols, depth.rows);
+  // A model trained for a reference focal length (card focal_reference): its depth for this
+  // camera's fx / width (the cropped image's, which the network saw).
+  const double focal_reference = model_->card().focal_reference;
+  if (focal_reference > 0 && f.K.valid())
+    depth *= focal_depth_factor(f.K.fx, double(f.K.width), focal_reference);
 
   if (mode_ == ScaleMode::kFixed) {
     f.scale = settings.scale_factor;
@@ -125,8 +131,8 @@ DepthFrame DepthPipeline::run(const cv::Mat& image, ColorOrder order,
   return f;
 }
 
-cv::Mat DepthPipeline::flip_agreement(const cv::Mat& depth, const cv::Mat& camera,
-                                      ColorOrder order, const DepthSettings& settings) {
+cv::Mat DepthPipeline::flip_agreement(const cv::Mat& depth, const cv::Mat& camera, ColorOrder order,
+                                      const DepthSettings& settings) {
   cv::Mat flipped;
   cv::flip(camera, flipped, 1);
   cv::Mat other = tensor_to_mat(model_->infer(flipped, order, settings.output_input_size).depth);

@@ -140,8 +140,9 @@ std::string ModelCard::to_text() const {
      << "min_depth: " << fmt(min_depth) << "\n"
      << "max_depth: " << fmt(max_depth) << "\n"
      << "metric: " << (metric ? "true" : "false") << "\n"
-     << "depth_scale: " << fmt(depth_scale) << "\n"
-     << "trained_on: " << trained_on << "\n"
+     << "depth_scale: " << fmt(depth_scale) << "\n";
+  if (focal_reference > 0) os << "focal_reference: " << fmt(focal_reference) << "\n";
+  os << "trained_on: " << trained_on << "\n"
      << "source: " << source << "\n";
   for (const auto& [k, v] : extra) os << k << ": " << v << "\n";
   return os.str();
@@ -179,6 +180,8 @@ ModelCard ModelCard::parse(const std::string& text, const std::string& file) {
       card.metric = parse_bool(value, key, file);
     } else if (key == "depth_scale") {
       card.depth_scale = parse_number<double>(value, key, file);
+    } else if (key == "focal_reference") {
+      card.focal_reference = parse_number<double>(value, key, file);
     } else if (key == "trained_on") {
       card.trained_on = value;
     } else if (key == "source") {
@@ -212,6 +215,8 @@ void ModelCard::validate(const std::string& file) const {
     throw CheckpointError(file + ": model card: need 0 < min_depth < max_depth");
   }
   if (!(depth_scale > 0)) throw CheckpointError(file + ": model card: depth_scale must be > 0");
+  if (!(focal_reference >= 0 && focal_reference < 100))
+    throw CheckpointError(file + ": model card: focal_reference must be >= 0 (fx / width)");
 }
 
 void Checkpoint::save(const std::string& target, bool fp16) const {

@@ -77,6 +77,13 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
   }
   TORCH_CHECK(!sources.empty(), "compute_objective: need source frames besides frame 0");
   const ModelCard& card = depth.card();
+  // A card with focal_reference: the network's depth is that of the reference focal length;
+  // each sample's camera sees it scaled by (fx / width) / focal_reference.
+  const torch::Tensor focal = focal_depth_factor(batch.K, w, card.focal_reference);
+  auto to_depth = [&](const torch::Tensor& disp) {
+    const torch::Tensor d = disp_to_depth(disp, card.min_depth, card.max_depth).second;
+    return focal.defined() ? d * focal : d;
+  };
 
   LossTerms L;
   const torch::Tensor zero = torch::zeros({}, target.options());
@@ -137,7 +144,7 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
     RECORD_USER_SCOPE("rcvc::photometric");
     const torch::Tensor disp = out.disp.at(s);
     const torch::Tensor d_full = resize(disp, h, w, false);
-    const torch::Tensor dep = disp_to_depth(d_full, card.min_depth, card.max_depth).second;
+    const torch::Tensor dep = to_depth(d_full);
     std::vector<torch::Tensor> warped;
     for (int f : sources) {
       warped.push_back(warp_to_target(images.at(f), dep, batch.K, L.poses.at(f)));
@@ -194,13 +201,11 @@ LossTerms compute_objective(DepthModel& depth, PoseNet& pose, OffsetNet* offset,
   if (cfg.use_vda || cfg.use_pc) {
     RECORD_USER_SCOPE("rcvc::vda");
     const torch::Tensor inv_K = torch::inverse(batch.K);
-    const torch::Tensor depth_t =
-        disp_to_depth(out.disp.at(0), card.min_depth, card.max_depth).second;
+    const torch::Tensor depth_t = to_depth(out.disp.at(0));
     const torch::Tensor P_t = backproject_depth(depth_t, inv_K);
     torch::Tensor vda = zero, pc = zero;
     for (int f : sources) {
-      const torch::Tensor depth_s =
-          disp_to_depth(src_out.at(f).disp.at(0), card.min_depth, card.max_depth).second;
+      const torch::Tensor depth_s = to_depth(src_out.at(f).disp.at(0));
       // T maps t -> t+m; its inverse brings the t+m cloud into frame t. The pose is held
       // fixed here (PoseNet learns from L_ph): otherwise the cheapest way to make the two
       // clouds agree is to predict no motion at all.

@@ -154,6 +154,7 @@ std::unique_ptr<Checkpoint> initial_checkpoint(TrainingRunConfig& s) {
   card.height = init->card.height;
   card.min_depth = init->card.min_depth;
   card.max_depth = init->card.max_depth;
+  card.focal_reference = init->card.focal_reference;
   return init;
 }
 
@@ -362,6 +363,11 @@ void run_training(TrainingRunConfig& s, const std::atomic<bool>& stop_flag) {
   const bool known_poses = s.pose_source == "dataset";
   card.metric = known_poses;  // warped with metric poses: the depth is in metres
   card.depth_scale = 1.0;
+  if (s.focal_reference >= 0) {
+    card.focal_reference = s.focal_reference;
+  } else if (!init && s.resume && fs::exists(s.out + "/checkpoint.rcvc")) {
+    card.focal_reference = Checkpoint::load(s.out + "/checkpoint.rcvc").card.focal_reference;
+  }
   card.source = "rcvc_train";
   card.trained_on =
       s.trained_on.empty() ? ("self-supervised on " + s.data + " " + s.split) : s.trained_on;

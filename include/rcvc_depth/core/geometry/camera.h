@@ -22,6 +22,15 @@ std::pair<torch::Tensor, torch::Tensor> disp_to_depth(const torch::Tensor& disp,
 torch::Tensor depth_to_disp(const torch::Tensor& depth, double min_depth = kMinDepth,
                             double max_depth = kMaxDepth);
 
+// The depth factor of a network trained for a reference focal length (the model card's
+// focal_reference, fx / width): (K[b, 0, 0] / width) / focal_reference per sample of K
+// [B, 4, 4] (or [B, 3, 3]) at an image `width` pixels wide, [B, 1, 1, 1]; undefined when
+// focal_reference <= 0 (no scaling).
+torch::Tensor focal_depth_factor(const torch::Tensor& K, int64_t width, double focal_reference);
+
+// The same for one camera: (fx / width) / focal_reference, 1 when focal_reference <= 0.
+double focal_depth_factor(double fx, double width, double focal_reference);
+
 // 4x4 intrinsics [B, 4, 4] (float32) from fx, fy, cx, cy in pixels.
 torch::Tensor intrinsics_matrix(double fx, double fy, double cx, double cy, int64_t batch = 1);
 

@@ -29,6 +29,10 @@ struct ModelCard {
   double max_depth = kMaxDepth;
   bool metric = false;       // depth_scale * depth is in metres
   double depth_scale = 1.0;  // 5.4 for stereo-trained Monodepth2 models
+  // > 0: the network predicts depth as a camera with fx / width = focal_reference would see
+  // it; a camera with fx / width = r gets depth_scale * (r / focal_reference) * that (so one
+  // network serves many focal lengths: rcvc_train --focal-reference). 0: no such scaling.
+  double focal_reference = 0.0;
   std::string trained_on = "untrained";
   std::string source = "rcvc_depth";
   std::map<std::string, std::string> extra;  // unknown keys, kept as read

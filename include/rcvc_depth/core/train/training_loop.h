@@ -32,8 +32,11 @@ struct TrainingRunConfig {
   DistributedConfig dist;
   std::string step_trace;               // per-rank trace of every step (tests)
   std::string pose_source = "posenet";  // posenet | dataset
-  std::string init;                     // checkpoint to start from (fine-tuning)
-  std::string init_pose;                // PoseNet from this checkpoint instead
+  // The card's focal_reference (fx / width the depth is predicted for; 0: none); < 0: the
+  // --init checkpoint's, or the resumed checkpoint's (0 when starting fresh).
+  double focal_reference = -1;
+  std::string init;       // checkpoint to start from (fine-tuning)
+  std::string init_pose;  // PoseNet from this checkpoint instead
 };
 
 // Runs the training (or the export / gradient report it asks for); `stop` set (SIGINT)
