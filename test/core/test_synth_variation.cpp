@@ -7,6 +7,7 @@
 #include <cmath>
 #include <filesystem>
 #include <opencv2/imgcodecs.hpp>
+#include <map>
 #include <set>
 #include <sstream>
 
@@ -141,6 +142,66 @@ TEST(SynthVariation, VariedLayoutsSpanNarrowAndWideStreetsAndKeepTheRoadClear) {
   EXPECT_EQ(lanes, (std::set<int>{1, 2}));
   EXPECT_LT(narrowest, 4.0);
   EXPECT_GT(widest, 8.5);
+}
+
+// Thirty narrow streets (--vary narrow): one lane a side, at most 5.3 m to the curb, every
+// solid off the roadway; walls and fences line the street (along most of it something
+// stands within 2.5 m of the curb on each side), vans or trailers among the parked
+// vehicles; half of the drives of a town draw one.
+TEST(SynthVariation, NarrowStreetsHaveNearWallsAndTallParkedVehicles) {
+  int tall = 0, parked = 0;
+  double lined = 0, samples = 0;
+  for (uint64_t seed = 1; seed <= 30; ++seed) {
+    SceneConfig c;
+    c.seed = seed;
+    c.length = 200;
+    c.vary_layout = true;
+    c.narrow_street = true;
+    const Scene town = make_town(c);
+    const double hw = town.road.half_width();
+    EXPECT_EQ(town.road.lanes_per_side, 1);
+    EXPECT_LE(hw, 5.3);
+    // Per side, 1 m slices of road: is a solid's near face within 2.5 m of the curb?
+    std::map<std::pair<int, int>, bool> near;
+    for (const Primitive& p : town.statics) {
+      double s, d;
+      town.path.road_coordinates(p.centre.x(), p.centre.y(), &s, &d);
+      if (s < 5 || s > town.path.length() - 5) continue;
+      const double a = p.yaw - town.path.at(s).heading;
+      const double reach = p.shape == Shape::kBox ? std::abs(p.half.x() * std::sin(a)) +
+                                                        std::abs(p.half.y() * std::cos(a))
+                                                  : p.half.x();
+      const double along = p.shape == Shape::kBox ? std::abs(p.half.x() * std::cos(a)) +
+                                                        std::abs(p.half.y() * std::sin(a))
+                                                  : p.half.x();
+      EXPECT_GE(std::abs(d) - reach, hw - 0.05) << "seed " << seed << " at s " << s;
+      if (std::abs(d) - reach - hw > 2.5 || p.material == Material::kPole) continue;
+      for (int k = int(std::ceil(s - along)); k <= int(std::floor(s + along)); ++k)
+        near[{d > 0 ? 1 : -1, k}] = true;
+    }
+    for (int side : {-1, 1})
+      for (int k = 10; k < 190; ++k, ++samples) lined += near.count({side, k});
+    for (const Object& o : town.objects) {
+      if (o.moving) continue;
+      ++parked;
+      double top = 0;
+      for (const Primitive& p : o.parts) top = std::max(top, p.centre.z() + p.half.z());
+      tall += top > 1.75;  // a car's roof is at 1.49 m
+    }
+  }
+  std::printf("narrow streets: %.0f%% of 1 m slices lined within 2.5 m of the curb; %d of %d "
+              "parked vehicles taller than a car\n",
+              100 * lined / samples, tall, parked);
+  EXPECT_GT(lined / samples, 0.6);
+  EXPECT_GT(tall, parked / 6);
+  EXPECT_LT(tall, parked / 2);
+  int narrow = 0;
+  for (uint64_t seed = 1; seed <= 200; ++seed) {
+    SequenceConfig base;
+    base.seed = seed;
+    narrow += vary(base, Variation::parse("narrow")).scene.narrow_street;
+  }
+  EXPECT_NEAR(narrow / 200.0, 0.5, 0.1);
 }
 
 // A camera pitched down by 2 degrees sees the horizon fy tan 2 deg (12.9 px) above the

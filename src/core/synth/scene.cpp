@@ -66,32 +66,67 @@ bool near_any(double s, const std::vector<double>& marks, double r) {
   return false;
 }
 
+// A van or a trailer in its own frame (parked in a narrow street): a tall box body on four
+// tyres; a van with a glass band at its front, a trailer low and short.
+std::vector<Primitive> van_parts(Rng& rng) {
+  static const std::vector<Eigen::Vector3f> paints = {{0.85f, 0.85f, 0.85f},
+                                                      {0.15f, 0.2f, 0.45f},
+                                                      {0.55f, 0.57f, 0.6f},
+                                                      {0.6f, 0.1f, 0.08f},
+                                                      {0.2f, 0.22f, 0.25f}};
+  const bool trailer = rng.chance(0.4);
+  const double L = trailer ? rng.uniform(2.4, 3.6) : rng.uniform(4.8, 6.0);
+  const double W = trailer ? rng.uniform(1.5, 2.0) : rng.uniform(1.9, 2.2);
+  const double H = trailer ? rng.uniform(1.1, 1.7) : rng.uniform(1.9, 2.6);
+  const double z0 = trailer ? 0.55 : 0.35;
+  const uint32_t seed = static_cast<uint32_t>(rng.next());
+  std::vector<Primitive> parts;
+  parts.push_back(box({0, 0, z0 + H / 2}, {L / 2, W / 2, H / 2}, 0,
+                      trailer ? Material::kMatte : Material::kCarBody, colour(rng, paints, 0.08),
+                      seed));
+  if (!trailer) {
+    parts.push_back(box({0.42 * L, 0, z0 + 0.72 * H}, {0.09 * L, W / 2 + 0.01, 0.16 * H}, 0,
+                        Material::kCarGlass, {0.12f, 0.14f, 0.17f}, seed + 1));
+  }
+  for (int sx : {-1, 1}) {
+    for (int sy : {-1, 1}) {
+      if (trailer && sx < 0) continue;  // one axle
+      parts.push_back(box({trailer ? 0.0 : sx * 0.33 * L, sy * (W / 2 - 0.12), 0.3},
+                          {0.32, 0.13, 0.3}, 0, Material::kTyre, {0.05f, 0.05f, 0.05f}, seed + 2));
+    }
+  }
+  return parts;
+}
+
 // Roadside clutter of a varied town (rcvc_synth --vary layout) on one side of the road:
 // low walls, fences and hedges along the sidewalk's outer edge, and bins, boxes and kiosks
 // on the sidewalk, so that near objects stand at many distances from the road.
+// `dense` (a narrow street): near-continuous walls, fences and hedges.
 void add_clutter(Scene* scene, const std::vector<double>& crossings, int side, double total,
-                 Rng* rng) {
+                 Rng* rng, bool dense = false) {
   const RoadLayout& road = scene->road;
   const double hw = road.half_width();
   static const std::vector<Eigen::Vector3f> tones = {{0.55f, 0.52f, 0.48f}, {0.3f, 0.28f, 0.26f},
                                                      {0.62f, 0.4f, 0.3f},   {0.2f, 0.35f, 0.18f},
                                                      {0.7f, 0.7f, 0.72f},   {0.15f, 0.25f, 0.4f}};
-  for (double s = rng->uniform(0, 20); s < total; s += rng->uniform(8, 30)) {
-    const double len = rng->uniform(0.6, 14.0);
+  for (double s = rng->uniform(0, 20); s < total;
+       s += dense ? rng->uniform(0.5, 5.0) : rng->uniform(8, 30)) {
+    const double len = dense ? rng->uniform(3.0, 18.0) : rng->uniform(0.6, 14.0);
     if (near_any(s + len / 2, crossings, len / 2 + 8)) continue;
     const PathPoint p = scene->path.at(s + len / 2);
     const bool line = len > 3.0;  // a wall, fence or hedge; otherwise a box-like object
-    const double h = line ? rng->uniform(0.5, 2.0) : rng->uniform(0.8, 2.6);
+    const double h = line ? rng->uniform(dense ? 1.0 : 0.5, 2.0) : rng->uniform(0.8, 2.6);
     const double thick = line ? rng->uniform(0.15, 0.8) : rng->uniform(0.5, 2.0);
     const double near = line ? hw + road.sidewalk_width
                              : hw + rng->uniform(0.5, std::max(0.6, road.sidewalk_width - 0.3));
     const Eigen::Vector2d c = p.position + side * (near + thick / 2) * p.normal();
     const bool leafy = line && rng->chance(0.3);
-    scene->statics.push_back(box({c.x(), c.y(), road.curb_height + h / 2}, {len / 2, thick / 2, h / 2},
-                                 p.heading + (line ? 0.0 : rng->uniform(-0.15, 0.15)),
-                                 leafy ? Material::kFoliage : Material::kMatte,
-                                 leafy ? Eigen::Vector3f(0.18f, 0.38f, 0.14f) : colour(*rng, tones, 0.1),
-                                 static_cast<uint32_t>(rng->next())));
+    scene->statics.push_back(
+        box({c.x(), c.y(), road.curb_height + h / 2}, {len / 2, thick / 2, h / 2},
+            p.heading + (line ? 0.0 : rng->uniform(-0.15, 0.15)),
+            leafy ? Material::kFoliage : Material::kMatte,
+            leafy ? Eigen::Vector3f(0.18f, 0.38f, 0.14f) : colour(*rng, tones, 0.1),
+            static_cast<uint32_t>(rng->next())));
   }
 }
 
@@ -236,6 +271,17 @@ Scene make_town(const SceneConfig& cfg) {
     r.sidewalk_width = vr.uniform(1.5, 4.0);
     r.curb_height = vr.uniform(0.08, 0.18);
   }
+  // A narrow street draws from its own generator too (the other variations' draws kept).
+  Rng nr(cfg.seed * 0x9E3779B97F4A7C15ull + 0xA11Eull);
+  const bool narrow = cfg.narrow_street;
+  if (narrow) {
+    RoadLayout& r = scene.road;
+    r.lanes_per_side = 1;
+    r.lane_width = nr.uniform(2.5, 3.1);
+    r.parking_width = nr.chance(0.5) ? 0.0 : nr.uniform(1.8, 2.2);
+    r.sidewalk_width = nr.uniform(0.6, 1.6);
+    r.curb_height = nr.uniform(0.08, 0.16);
+  }
   scene.sun =
       Eigen::Vector3d(std::cos(az) * std::cos(el), std::sin(az) * std::cos(el), std::sin(el));
 
@@ -283,14 +329,19 @@ Scene make_town(const SceneConfig& cfg) {
         s += 4;
         continue;
       }
-      const double depth = rng.uniform(8, 15), height = rng.uniform(6, 22);
+      const double depth = rng.uniform(8, 15);
+      double height = rng.uniform(6, 22);
       double setback = rng.uniform(0.5, 3.0);
       if (cfg.vary_layout) setback = vr.chance(0.3) ? vr.uniform(3.0, 9.0) : vr.uniform(0.0, 2.0);
+      if (narrow) {
+        setback = nr.chance(0.8) ? nr.uniform(0.0, 0.8) : nr.uniform(2.0, 6.0);
+        if (nr.chance(0.33)) height = nr.uniform(2.4, 3.6);  // a garage
+      }
       const PathPoint p = scene.path.at(s + w / 2);
       const double d = side * (hw + road.sidewalk_width + setback + depth / 2);
       const Eigen::Vector2d c = p.position + d * p.normal();
-      const bool plain = rng.chance(dusk ? std::max(0.5, cfg.low_texture_fraction)
-                                         : cfg.low_texture_fraction);
+      const bool plain =
+          rng.chance(dusk ? std::max(0.5, cfg.low_texture_fraction) : cfg.low_texture_fraction);
       scene.statics.push_back(box({c.x(), c.y(), height / 2}, {w / 2, depth / 2, height / 2},
                                   p.heading, plain ? Material::kPlainWall : Material::kFacade,
                                   colour(rng, dusk ? dusk_walls : walls, 0.08),
@@ -311,7 +362,7 @@ Scene make_town(const SceneConfig& cfg) {
     }
     // Trees on the sidewalk's outer edge.
     for (double s = rng.uniform(0, 12); s < total; s += rng.uniform(10, 16)) {
-      if (near_any(s, crossings, 9) || !rng.chance(0.6)) continue;
+      if (near_any(s, crossings, 9) || !rng.chance(0.6) || narrow) continue;
       const PathPoint p = scene.path.at(s);
       const double r = rng.uniform(1.4, 2.2);
       // (A varied town's narrow sidewalk: the crown kept off the roadway.)
@@ -333,12 +384,14 @@ Scene make_town(const SceneConfig& cfg) {
       if (near_any(s, crossings, 10) || !rng.chance(0.45) || road.parking_width <= 0) continue;
       Object car;
       car.parts = car_parts(rng);
+      if (narrow && nr.chance(0.33)) car.parts = van_parts(nr);
       car.s0 = s;
       car.d = side * (hw - road.parking_width / 2);
       car.speed = side > 0 ? -1.0 : 1.0;  // only the sign (orientation) is used
       scene.objects.push_back(car);
     }
     if (cfg.vary_layout) add_clutter(&scene, crossings, side, total, &vr);
+    if (narrow) add_clutter(&scene, crossings, side, total, &nr, true);
   }
 
   // Moving cars. Oncoming on the left lanes, same direction on the outer right lane (on a

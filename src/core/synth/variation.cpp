@@ -15,22 +15,31 @@ Variation Variation::parse(const std::string& list) {
   Variation v;
   if (list.empty() || list == "none") return v;
   if (list == "all") {
-    v.layout = v.shadows = v.texture = v.camera = v.intrinsics = v.sensor = true;
+    v.layout = v.shadows = v.texture = v.camera = v.intrinsics = v.sensor = v.narrow = true;
     return v;
   }
   std::stringstream in(list);
   std::string name;
   while (std::getline(in, name, ',')) {
-    if (name == "layout") v.layout = true;
-    else if (name == "shadows") v.shadows = true;
-    else if (name == "texture") v.texture = true;
-    else if (name == "camera") v.camera = true;
-    else if (name == "intrinsics") v.intrinsics = true;
-    else if (name == "sensor") v.sensor = true;
+    if (name == "layout")
+      v.layout = true;
+    else if (name == "shadows")
+      v.shadows = true;
+    else if (name == "texture")
+      v.texture = true;
+    else if (name == "camera")
+      v.camera = true;
+    else if (name == "intrinsics")
+      v.intrinsics = true;
+    else if (name == "sensor")
+      v.sensor = true;
+    else if (name == "narrow")
+      v.narrow = true;
     else
-      throw std::invalid_argument("unknown variation '" + name +
-                                  "' (layout, shadows, texture, camera, intrinsics, sensor, "
-                                  "all or none)");
+      throw std::invalid_argument(
+          "unknown variation '" + name +
+          "' (layout, shadows, texture, camera, intrinsics, sensor, narrow, "
+          "all or none)");
   }
   return v;
 }
@@ -46,6 +55,7 @@ std::string Variation::names() const {
   add(camera, "camera");
   add(intrinsics, "intrinsics");
   add(sensor, "sensor");
+  add(narrow, "narrow");
   return s.empty() ? "none" : s;
 }
 
@@ -64,14 +74,18 @@ SequenceConfig vary(const SequenceConfig& base, const Variation& v) {
     Rng rng(base.seed * 31 + 2);
     c.fx_ratio = std::exp(rng.uniform(std::log(0.45), std::log(1.2)));
   }
+  if (v.narrow) {
+    Rng rng(base.seed * 31 + 4);
+    c.scene.narrow_street = rng.chance(0.5);
+  }
   if (v.sensor) {
     Rng rng(base.seed * 31 + 3);
     SensorConfig& s = c.sensor;
     s.blur = rng.chance(0.5) ? rng.uniform(0.3, 1.0) : 0.0;
     s.vignetting = rng.uniform(0.0, 0.35);
     s.exposure = std::exp(rng.uniform(std::log(0.8), std::log(1.6)));
-    s.white_balance = Eigen::Vector3f(float(rng.uniform(0.88, 1.12)), 1.0f,
-                                      float(rng.uniform(0.88, 1.12)));
+    s.white_balance =
+        Eigen::Vector3f(float(rng.uniform(0.88, 1.12)), 1.0f, float(rng.uniform(0.88, 1.12)));
     s.gamma = rng.uniform(0.8, 1.25);
     s.gray = rng.chance(0.25);
     s.noise = rng.uniform(0.003, 0.02);
@@ -84,7 +98,8 @@ std::string describe_camera(const SequenceConfig& c) {
   const double fx_ratio = c.fx_ratio > 0 ? c.fx_ratio : 0.58;
   std::snprintf(line, sizeof(line), "camera %.2f m high, pitched %.2f deg down, fx / width %.3f; ",
                 c.camera_height, c.mount_pitch_deg, fx_ratio);
-  return line + c.sensor.describe();
+  return (c.scene.narrow_street ? std::string("narrow street; ") : std::string()) + line +
+         c.sensor.describe();
 }
 
 }  // namespace synth

@@ -104,12 +104,12 @@ struct Scene {
   std::vector<Object> objects;                                          // cars (parked and moving)
   Eigen::Vector3d sun = Eigen::Vector3d(0.4, -0.3, 0.85).normalized();  // towards the sun
   uint32_t ground_seed = 1;
-  double shadow_strength = 0.35;  // darkening of ground shadow patches, 0 = none
+  double shadow_strength = 0.35;                    // darkening of ground shadow patches, 0 = none
   Eigen::Vector3f light = Eigen::Vector3f::Ones();  // colour of the light (RGB gains)
-  float ambient = 0.45f;  // share of the radiance a surface turned away from the sun keeps
+  float ambient = 0.45f;      // share of the radiance a surface turned away from the sun keeps
   bool cast_shadows = false;  // solids shadow what lies behind them from the sun
   float texture_gain = 1.0f;  // contrast of the surfaces' multi-scale texture
-  float detail = 0.0f;        // amplitude of a fine (centimetre-scale) detail layer on every surface
+  float detail = 0.0f;  // amplitude of a fine (centimetre-scale) detail layer on every surface
 
   // Every primitive of the scene at time t in the world frame (statics first).
   void primitives_at(double t, std::vector<Primitive>* out) const;
@@ -138,6 +138,11 @@ struct SceneConfig {
   bool vary_layout = false;   // lanes, lane / parking / sidewalk widths, setbacks, roadside clutter
   bool cast_shadows = false;  // solids cast the sun's shadows; the sun 11-63 degrees up
   bool rich_texture = false;  // stronger and finer multi-scale surface detail
+  // A narrow residential street (rcvc_synth --vary narrow, half the drives): one lane a side
+  // of 2.5-3.1 m, parking on both sides or none, a sidewalk of 0.6-1.6 m, most buildings at
+  // its edge (a third of them garages 2.4-3.6 m high), near-continuous walls, fences and
+  // hedges along it, a third of the parked vehicles vans or trailers; no sidewalk trees.
+  bool narrow_street = false;
 };
 
 // Builds a random town along a random path of straight and curved stretches.

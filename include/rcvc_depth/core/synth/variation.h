@@ -17,8 +17,13 @@ struct Variation {
   bool texture = false;     // texture contrast x1.3-2.5 and a fine detail layer
   bool camera = false;      // camera height 1.2-2.2 m, pitch -3..3 degrees
   bool intrinsics = false;  // fx / width 0.45-1.2 (log-uniform), square pixels
-  bool sensor = false;      // blur, vignetting, exposure, white balance, gamma, gray (1 in 4), noise
-  bool any() const { return layout || shadows || texture || camera || intrinsics || sensor; }
+  bool sensor = false;  // blur, vignetting, exposure, white balance, gamma, gray (1 in 4), noise
+  // Half the drives on a narrow residential street: one lane a side, walls, garages and
+  // fences at the sidewalk's edge, vans and trailers parked (SceneConfig::narrow_street).
+  bool narrow = false;
+  bool any() const {
+    return layout || shadows || texture || camera || intrinsics || sensor || narrow;
+  }
   // "none", "all" or a comma-separated list of the names above; throws
   // std::invalid_argument naming an unknown one.
   static Variation parse(const std::string& list);
