@@ -47,6 +47,19 @@ class Objective : public ::testing::Test {
     batch_.K = intrinsics_matrix(c.fx, c.fy, c.cx, c.cy);
   }
   static void TearDownTestSuite() { delete seq_; }
+  // True relative poses (target camera -> source camera) of the snippet.
+  static std::map<int, torch::Tensor> true_poses() {
+    std::map<int, torch::Tensor> poses;
+    for (int f : {-1, 1}) {
+      const Eigen::Matrix4d T =
+          (seq_->camera_pose(f + 1).inverse() * seq_->camera_pose(1)).matrix();
+      poses[f] = torch::from_blob(const_cast<double*>(T.data()), {1, 4, 4}, torch::kFloat64)
+                     .transpose(1, 2)
+                     .to(torch::kFloat32)
+                     .clone();
+    }
+    return poses;
+  }
   static synth::Sequence* seq_;
   static Batch batch_;
 };
@@ -141,15 +154,7 @@ TEST_F(Objective, AblationSwitchesAndExternalPoses) {
   cfg.use_dfa = false;
   cfg.use_vda = false;
   cfg.use_pc = true;
-  // True relative poses (target camera -> source camera) from the synthetic drive.
-  std::map<int, torch::Tensor> poses;
-  for (int f : {-1, 1}) {
-    const Eigen::Matrix4d T = (seq_->camera_pose(f + 1).inverse() * seq_->camera_pose(1)).matrix();
-    poses[f] = torch::from_blob(const_cast<double*>(T.data()), {1, 4, 4}, torch::kFloat64)
-                   .transpose(1, 2)
-                   .to(torch::kFloat32)
-                   .clone();
-  }
+  const std::map<int, torch::Tensor> poses = true_poses();
   const LossTerms L = compute_objective(depth, pose, nullptr, batch_, cfg, &poses);
   EXPECT_EQ(L.dfa.item<double>(), 0.0);
   EXPECT_EQ(L.vda.item<double>(), 0.0);
@@ -312,14 +317,7 @@ TEST_F(Objective, FocalReferenceScalesTheDepthOfEachSample) {
   };
   DepthModel plain = model(0);
   const double ratio = batch_.K[0][0][0].item<double>() / 128.0;
-  std::map<int, torch::Tensor> poses;
-  for (int f : {-1, 1}) {
-    const Eigen::Matrix4d T = (seq_->camera_pose(f + 1).inverse() * seq_->camera_pose(1)).matrix();
-    poses[f] = torch::from_blob(const_cast<double*>(T.data()), {1, 4, 4}, torch::kFloat64)
-                   .transpose(1, 2)
-                   .to(torch::kFloat32)
-                   .clone();
-  }
+  const std::map<int, torch::Tensor> poses = true_poses();
   ObjectiveConfig cfg;
   cfg.use_dfa = false;
   cfg.use_vda = false;  // (VDA's grid follows the cloud's extent: a scale changes it little)

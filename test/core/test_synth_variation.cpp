@@ -6,8 +6,8 @@
 
 #include <cmath>
 #include <filesystem>
-#include <opencv2/imgcodecs.hpp>
 #include <map>
+#include <opencv2/imgcodecs.hpp>
 #include <set>
 #include <sstream>
 
@@ -111,6 +111,15 @@ TEST(SynthVariation, EachVariationDrawsFromItsOwnStream) {
   EXPECT_EQ((make_town(layout).sun - plain.sun).norm(), 0.0);
 }
 
+// How far a solid reaches from its centre across the road (along: false) or along it, for a
+// road heading `heading` (a box by its yaw; a cylinder or sphere by its radius).
+static double half_extent(const Primitive& p, double heading, bool along) {
+  if (p.shape != Shape::kBox) return p.half.x();
+  const double a = p.yaw - heading;
+  return along ? std::abs(p.half.x() * std::cos(a)) + std::abs(p.half.y() * std::sin(a))
+               : std::abs(p.half.x() * std::sin(a)) + std::abs(p.half.y() * std::cos(a));
+}
+
 // Thirty varied towns: streets of one and two lanes a side, from about 3 m to 9 m to the
 // curb; every building, wall, box, pole and tree off the roadway.
 TEST(SynthVariation, VariedLayoutsSpanNarrowAndWideStreetsAndKeepTheRoadClear) {
@@ -130,13 +139,9 @@ TEST(SynthVariation, VariedLayoutsSpanNarrowAndWideStreetsAndKeepTheRoadClear) {
       double s, d;
       town.path.road_coordinates(p.centre.x(), p.centre.y(), &s, &d);
       if (s < 5 || s > town.path.length() - 5) continue;  // the path's ends
-      const double reach = p.shape == Shape::kBox
-                               ? std::abs(p.half.x() * std::sin(p.yaw - town.path.at(s).heading)) +
-                                     std::abs(p.half.y() * std::cos(p.yaw - town.path.at(s).heading))
-                               : p.half.x();
-      EXPECT_GE(std::abs(d) - reach, hw - 0.05)
-          << "seed " << seed << " at s " << s << ": shape " << int(p.shape) << " material "
-          << int(p.material);
+      const double reach = half_extent(p, town.path.at(s).heading, false);
+      EXPECT_GE(std::abs(d) - reach, hw - 0.05) << "seed " << seed << " at s " << s << ": shape "
+                                                << int(p.shape) << " material " << int(p.material);
     }
   }
   EXPECT_EQ(lanes, (std::set<int>{1, 2}));
@@ -167,13 +172,8 @@ TEST(SynthVariation, NarrowStreetsHaveNearWallsAndTallParkedVehicles) {
       double s, d;
       town.path.road_coordinates(p.centre.x(), p.centre.y(), &s, &d);
       if (s < 5 || s > town.path.length() - 5) continue;
-      const double a = p.yaw - town.path.at(s).heading;
-      const double reach = p.shape == Shape::kBox ? std::abs(p.half.x() * std::sin(a)) +
-                                                        std::abs(p.half.y() * std::cos(a))
-                                                  : p.half.x();
-      const double along = p.shape == Shape::kBox ? std::abs(p.half.x() * std::cos(a)) +
-                                                        std::abs(p.half.y() * std::sin(a))
-                                                  : p.half.x();
+      const double reach = half_extent(p, town.path.at(s).heading, false);
+      const double along = half_extent(p, town.path.at(s).heading, true);
       EXPECT_GE(std::abs(d) - reach, hw - 0.05) << "seed " << seed << " at s " << s;
       if (std::abs(d) - reach - hw > 2.5 || p.material == Material::kPole) continue;
       for (int k = int(std::ceil(s - along)); k <= int(std::floor(s + along)); ++k)
@@ -189,9 +189,10 @@ TEST(SynthVariation, NarrowStreetsHaveNearWallsAndTallParkedVehicles) {
       tall += top > 1.75;  // a car's roof is at 1.49 m
     }
   }
-  std::printf("narrow streets: %.0f%% of 1 m slices lined within 2.5 m of the curb; %d of %d "
-              "parked vehicles taller than a car\n",
-              100 * lined / samples, tall, parked);
+  std::printf(
+      "narrow streets: %.0f%% of 1 m slices lined within 2.5 m of the curb; %d of %d "
+      "parked vehicles taller than a car\n",
+      100 * lined / samples, tall, parked);
   EXPECT_GT(lined / samples, 0.6);
   EXPECT_GT(tall, parked / 6);
   EXPECT_LT(tall, parked / 2);
@@ -310,8 +311,8 @@ TEST(SynthSensor, EachStageFollowsItsFormula) {
   cv::meanStdDev(diff.reshape(1), mean, std);
   EXPECT_NEAR(std[0], 5.1, 0.25);
   EXPECT_NEAR(mean[0], 0.0, 0.1);
-  EXPECT_GT(cv::norm(a, b, cv::NORM_L1), 1e4);                  // another frame, other noise
-  EXPECT_EQ(cv::norm(a, apply(s, 1), cv::NORM_INF), 0.0);       // the same frame, the same
+  EXPECT_GT(cv::norm(a, b, cv::NORM_L1), 1e4);             // another frame, other noise
+  EXPECT_EQ(cv::norm(a, apply(s, 1), cv::NORM_INF), 0.0);  // the same frame, the same
   s = SensorConfig();
   s.blur = 1.0;  // a bright dot spreads with its total kept: peak 1 / (2 pi) of it
   cv::Mat dot(41, 41, CV_8UC3, cv::Scalar::all(0));
@@ -326,26 +327,30 @@ TEST(SynthSensor, EachStageFollowsItsFormula) {
 TEST(SynthVariation, RcvcSynthWritesEachDrivesOwnCalibration) {
   const fs::path root = rcvc_test::fresh_dir("rcvc_vary");
   const std::string log = (root / "log.txt").string();
-  const pid_t pid = rcvc_test::spawn({RCVC_SYNTH_BIN, "--out", (root / "d").string(), "--drives", "2",
-                                      "--test-drives", "1", "--frames", "3", "--width", "160",
-                                      "--height", "48", "--seed", "4", "--vary", "intrinsics,sensor"},
-                                     log);
+  const pid_t pid =
+      rcvc_test::spawn({RCVC_SYNTH_BIN, "--out", (root / "d").string(), "--drives", "2",
+                        "--test-drives", "1", "--frames", "3", "--width", "160", "--height", "48",
+                        "--seed", "4", "--vary", "intrinsics,sensor"},
+                       log);
   ASSERT_EQ(rcvc_test::wait_for(pid, 120), 0) << rcvc_test::read_bytes(log);
   for (int drive = 1; drive <= 2; ++drive) {
     SequenceConfig base;
     base.seed = 4 * 1000 + drive;
     const double fx = vary(base, Variation::parse("intrinsics")).fx_ratio * 160;
     const std::string date = "2026_01_0" + std::to_string(drive);
-    const std::vector<double> p = rcvc_test::calib_row(root / "d" / date / "calib_cam_to_cam.txt", "P_rect_02:");
+    const std::vector<double> p =
+        rcvc_test::calib_row(root / "d" / date / "calib_cam_to_cam.txt", "P_rect_02:");
     ASSERT_EQ(p.size(), 12u) << date;
     EXPECT_NEAR(p[0], fx, 1e-6) << date;
     EXPECT_NEAR(p[5], fx, 1e-6) << date;
-    EXPECT_TRUE(fs::exists(root / "d" / date / (date + "_drive_000" + std::to_string(drive) + "_sync") /
-                           "image_02/data/0000000002.png"));
+    EXPECT_TRUE(
+        fs::exists(root / "d" / date / (date + "_drive_000" + std::to_string(drive) + "_sync") /
+                   "image_02/data/0000000002.png"));
   }
   const pid_t bad = rcvc_test::spawn(
       {RCVC_SYNTH_BIN, "--out", (root / "e").string(), "--vary", "layout,fog"}, log);
   EXPECT_EQ(rcvc_test::wait_for(bad, 60), 2);
-  EXPECT_NE(rcvc_test::read_bytes(log).find("'fog'"), std::string::npos) << rcvc_test::read_bytes(log);
+  EXPECT_NE(rcvc_test::read_bytes(log).find("'fog'"), std::string::npos)
+      << rcvc_test::read_bytes(log);
   fs::remove_all(root);
 }
