@@ -167,6 +167,9 @@ void DepthNodelet::load_model(ros::NodeHandle& pnh) {
       NODELET_INFO("model '%s': ResNet-%d %dx%d, %s depth (scale %g), trained on: %s",
                    model_path_.c_str(), c.num_layers, c.width, c.height,
                    c.metric ? "metric" : "relative", c.depth_scale, c.trained_on.c_str());
+      if (c.focal_reference > 0)
+        NODELET_INFO("model '%s': depth for fx / width %g, scaled by camera_info's fx / width",
+                     model_path_.c_str(), c.focal_reference);
     }
   } catch (const std::exception& e) {
     NODELET_FATAL("cannot load model '%s': %s", model_path_.c_str(), e.what());

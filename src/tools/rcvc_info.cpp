@@ -7,9 +7,9 @@
 #include <opencv2/imgcodecs.hpp>
 #include <string>
 
-#include "rcvc_depth/tools/cli.h"
 #include "rcvc_depth/core/infer/depth_model.h"
 #include "rcvc_depth/core/threads.h"
+#include "rcvc_depth/tools/cli.h"
 
 using rcvc_depth::core::ColorOrder;
 using rcvc_depth::core::DepthModel;
@@ -20,7 +20,7 @@ int main(int argc, char** argv) {
   std::string model_path, image_path;
   int threads = 0;
   rcvc_depth::cli::Parser cli("rcvc_info", "[--model FILE.rcvc] [--image FILE] [--threads N]",
-                                    "What this build has; with a model, its card and a timed run.");
+                              "What this build has; with a model, its card and a timed run.");
   cli.text("model", &model_path, "checkpoint to describe and run (none: untrained R18 timing)",
            "FILE")
       .text("image", &image_path, "image to run on (none: a mid-gray image)", "FILE")
@@ -42,6 +42,10 @@ int main(int argc, char** argv) {
     std::printf("  ResNet-%d, input %dx%d, depth %.3g..%.3g, %s (scale %.3g), trained on: %s\n",
                 c.num_layers, c.width, c.height, c.min_depth, c.max_depth,
                 c.metric ? "metric" : "relative", c.depth_scale, c.trained_on.c_str());
+    if (c.focal_reference > 0)
+      std::printf(
+          "  depth for a camera of fx / width %.3g, scaled by each camera's fx / width over it\n",
+          c.focal_reference);
     std::printf("  parameters: %.3f M\n", model.num_parameters() / 1e6);
 
     cv::Mat image = image_path.empty() ? cv::Mat(375, 1242, CV_8UC3, cv::Scalar::all(128))

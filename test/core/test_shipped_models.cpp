@@ -17,6 +17,7 @@
 #include "rcvc_depth/core/kitti/lidar.h"
 #include "rcvc_depth/core/geometry/depth_image.h"
 #include "rcvc_depth/core/infer/depth_model.h"
+#include "rcvc_depth/core/infer/depth_pipeline.h"
 #include "rcvc_depth/core/eval/metrics.h"
 #include "rcvc_depth/core/nets/pose_net.h"
 #include "rcvc_depth/core/geometry/pose.h"
@@ -53,6 +54,10 @@ TEST(ShippedModels, CardsSayWhatTheyAre) {
     EXPECT_EQ(c.card.height, 96) << name;
     EXPECT_EQ(c.card.metric, std::string(name) == "default_metric.rcvc") << name;
     EXPECT_DOUBLE_EQ(c.card.depth_scale, 1.0) << name;
+    // The metric model learnt depth for fx / width 0.58 and scales it by each camera's.
+    EXPECT_DOUBLE_EQ(c.card.focal_reference,
+                     std::string(name) == "default_metric.rcvc" ? 0.58 : 0.0)
+        << name;
     // Online adaptation needs PoseNet and OffsetNet beside DepthNet.
     for (const char* part : {"encoder", "depth", "pose_encoder", "pose", "offset"})
       EXPECT_TRUE(c.has_component(part)) << name << " lacks " << part;
@@ -112,6 +117,42 @@ TEST(ShippedModels, MetricModelGivesMetresOnAnUnseenTown) {
   EXPECT_LT(t.metrics.abs_rel, 0.16);  // measured 0.1146
   EXPECT_GT(t.metrics.a1, 0.78);       // measured 0.848
   EXPECT_LT(t.saturated, 0.02);
+}
+
+// The metric model's card has a focal reference (fx / width 0.58): through DepthPipeline (the
+// nodelet's code) a camera of another focal length gets metres too. The unseen town seen by
+// cameras of fx / width 0.45, 0.8 and 1.2, without any scaling; the network's depth
+// unscaled (what a model without the reference gives) is far off at 0.8 and 1.2.
+TEST(ShippedModels, MetricModelGivesMetresOnCamerasOfOtherFocalLengths) {
+  configure_threads(0);
+  auto model = std::make_shared<DepthModel>(DepthModel::load(kModels + "default_metric.rcvc"));
+  EXPECT_DOUBLE_EQ(model->card().focal_reference, 0.58);
+  DepthPipeline pipeline(model, ScaleMode::kNone);
+  EvalOptions o;
+  o.median_scaling = false;
+  for (const double fx_ratio : {0.45, 0.8, 1.2}) {
+    synth::SequenceConfig cfg;
+    cfg.seed = 11 * 1000 + 1;
+    cfg.frames = 40;
+    cfg.fx_ratio = fx_ratio;
+    const synth::Sequence seq(cfg);
+    synth::Renderer r(seq.camera());
+    synth::RenderedFrame f;
+    std::vector<ImageEval> scaled, unscaled;
+    for (int i = 0; i < seq.size(); i += 5) {
+      seq.render(i, &r, &f);
+      cv::Mat bgr;
+      cv::cvtColor(f.rgb, bgr, cv::COLOR_RGB2BGR);
+      const DepthFrame d = pipeline.run(bgr, ColorOrder::kBGR, seq.camera(), DepthSettings());
+      scaled.push_back(evaluate_image(f.depth, d.depth, o));
+      unscaled.push_back(evaluate_image(f.depth, predict(*model, bgr), o));
+    }
+    const double ours = mean_metrics(scaled).abs_rel, plain = mean_metrics(unscaled).abs_rel;
+    std::printf("fx / width %.2f: abs_rel in metres %.4f (the network's depth unscaled %.4f)\n",
+                fx_ratio, ours, plain);
+    EXPECT_LT(ours, 0.16) << fx_ratio;
+    if (fx_ratio > 0.6) EXPECT_GT(plain, 0.25) << fx_ratio;
+  }
 }
 
 // The relative model (PoseNet's poses, the paper's setting), median-scaled as any relative
@@ -234,15 +275,15 @@ TEST(ShippedModels, PoseNetsBeatAssumingNoRotation) {
 
 // docs/training.md's figures on the real frames (median-scaled, Garg crop), pinned: the
 // model has seen two real drives (the KITTI odometry clips) beside a varied synthetic town
-// and beats constant depth on two frames of three (the synthetic-only model on one); no
-// pixel sits at the floor or ceiling.
+// and beats constant depth on every frame (the previous model on two of three, the
+// synthetic-only model on one); no pixel sits at the floor or ceiling.
 TEST(ShippedModels, MetricModelOnTheRealKittiFrames) {
   configure_threads(0);
   DepthModel model = DepthModel::load(kModels + "default_metric.rcvc");
   EvalOptions o;
   o.garg_crop = true;
   const std::map<std::string, double> documented = {
-      {"000000", 0.2081}, {"000001", 0.1877}, {"000002", 0.4639}};
+      {"000000", 0.2297}, {"000001", 0.2209}, {"000002", 0.2382}};
   for (const auto& [id, value] : documented) {
     const cv::Mat image = cv::imread(kObject + "image_2/" + id + ".png", cv::IMREAD_COLOR);
     ASSERT_FALSE(image.empty()) << id;
@@ -256,7 +297,7 @@ TEST(ShippedModels, MetricModelOnTheRealKittiFrames) {
     std::printf("KITTI object %s: abs_rel %.4f, constant depth %.4f, saturated %.4f\n", id.c_str(),
                 ours, flat, saturated_share(pred, model.card()));
     EXPECT_NEAR(ours, value, 2e-3) << id;
-    EXPECT_EQ(ours < flat, id != "000002") << id;
+    EXPECT_LT(ours, flat) << id;
     EXPECT_LT(saturated_share(pred, model.card()), 0.02) << id;
   }
 }

@@ -101,9 +101,9 @@ TEST(Demo, WritesDepthPngsACloudAndASummaryThatAgree) {
               pngs, png_abs_rel, abs_rel, png_delta1, delta1, cloud_err, latency);
   EXPECT_NEAR(png_abs_rel, abs_rel, 2e-3);  // the summary prints 3 decimals; PNGs: 1/256 m
   EXPECT_NEAR(png_delta1, delta1, 2e-3);
-  EXPECT_LT(abs_rel, 0.16);  // README: abs_rel 0.131 in metres, delta 0.837
+  EXPECT_LT(abs_rel, 0.16);  // README: abs_rel 0.128 in metres, delta 0.845
   EXPECT_GT(delta1, 0.78);
-  EXPECT_LT(cloud_err, 0.07);  // README: the cloud's median relative point error 5.7 %
+  EXPECT_LT(cloud_err, 0.07);  // README: the cloud's median relative point error 6.4 %
 
   // The PCD: the organized cloud of frame `cloud_frame`, its points at that PNG's depths.
   char name[40];
