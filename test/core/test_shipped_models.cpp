@@ -291,7 +291,12 @@ TEST(ShippedModels, MetricModelOnTheRealKittiFrames) {
                                       kitti::read_kitti_object_calib(kObject + "calib/" + id + ".txt"),
                                       image.cols, image.rows);
     const cv::Mat pred = predict(model, image);
-    const double ours = evaluate_image(gt, pred, o).metrics.abs_rel;
+    const ImageEval e = evaluate_image(gt, pred, o);
+    const double ours = e.metrics.abs_rel;
+    // The README's median-scaling ratios per frame, 1.00-1.27 (the network's depth; the
+    // focal factor of these frames, 0.581 / 0.58, is 1.002).
+    EXPECT_GT(e.ratio, 0.99) << id;
+    EXPECT_LT(e.ratio, 1.28) << id;
     const double flat =
         evaluate_image(gt, cv::Mat(gt.size(), CV_32FC1, cv::Scalar(1.0f)), o).metrics.abs_rel;
     std::printf("KITTI object %s: abs_rel %.4f, constant depth %.4f, saturated %.4f\n", id.c_str(),
