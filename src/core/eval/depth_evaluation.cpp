@@ -268,9 +268,20 @@ void run_depth_evaluation(const DepthEvalConfig& c) {
     height = std::make_unique<CameraHeightScale>(g);
   }
   Totals t;
+  // A raw drive's normalised intrinsics (its date folder's calib_cam_to_cam.txt), read once
+  // per date and camera.
+  std::map<std::string, torch::Tensor> intrinsics;
+  auto normalised_K = [&](const std::string& date, char side) {
+    torch::Tensor& K = intrinsics[date + side];
+    if (!K.defined())
+      K = kitti::read_normalised_intrinsics(c.root + "/" + date + "/calib_cam_to_cam.txt", side);
+    return K;
+  };
   for (size_t k = 0; k < entries.size(); ++k) {
     const kitti::SplitEntry& e = entries[k];
     const std::string drive = c.root + "/" + e.folder;
+    const std::string date = e.folder.substr(0, e.folder.find('/'));
+    const char side = e.side == 'r' ? 'r' : 'l';
     const std::string cam = e.side == 'r' ? "image_03" : "image_02";
     cv::Mat gt;
     if (c.gt_kind == "png") {
@@ -293,7 +304,6 @@ void run_depth_evaluation(const DepthEvalConfig& c) {
                                  calib, image.cols, image.rows);
       fx_ratio = calib.P2(0, 0) / double(image.cols);
     } else if (c.gt_kind == "velodyne") {
-      const std::string date = e.folder.substr(0, e.folder.find('/'));
       gt = kitti::velodyne_depth(
           kitti::read_velodyne(drive + "/velodyne_points/data/" + frame_file(e.frame, "bin")),
           kitti::read_raw_velodyne_calib(c.root + "/" + date), image.cols, image.rows);
@@ -316,13 +326,7 @@ void run_depth_evaluation(const DepthEvalConfig& c) {
       pred = tensor_to_mat(out.depth[0][0]);
       const ModelCard& card = model->card();
       if (card.focal_reference > 0) {
-        if (!object) {
-          const std::string date = e.folder.substr(0, e.folder.find('/'));
-          fx_ratio =
-              kitti::read_normalised_intrinsics(c.root + "/" + date + "/calib_cam_to_cam.txt",
-                                                e.side == 'r' ? 'r' : 'l')[0][0]
-                  .item<double>();
-        }
+        if (!object) fx_ratio = normalised_K(date, side)[0][0].item<double>();
         pred *= focal_depth_factor(fx_ratio, 1.0, card.focal_reference);
       }
       t.floor_px += cv::countNonZero(pred < float(card.min_depth * 1.01));
@@ -337,9 +341,7 @@ void run_depth_evaluation(const DepthEvalConfig& c) {
     }
     if (height && !c.constant) {  // the model's own depth, at its size, as the nodelet fits it
       if (!height_K.valid()) {
-        const std::string date = e.folder.substr(0, e.folder.find('/'));
-        const torch::Tensor Kn = kitti::read_normalised_intrinsics(
-            c.root + "/" + date + "/calib_cam_to_cam.txt", e.side == 'r' ? 'r' : 'l');
+        const torch::Tensor Kn = normalised_K(date, side);
         height_K.width = pred.cols;
         height_K.height = pred.rows;
         height_K.fx = Kn[0][0].item<double>() * pred.cols;
